@@ -49,6 +49,7 @@ from planner.separation import ConflictGraph
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -596,42 +597,8 @@ def pair_swap_search(
             conf[pos[int(j)], hit[ok]] = 1
         cnt_pool = cnt[pool_idx]
         c = A[:, sel].sum(axis=1)
-        nl = min(m, 8)
         while moves < opts.rounds:
-            best = float(c.min())
-            pstar = int(np.argmin(c))
-            low = np.argpartition(c, nl - 1)[:nl] if nl < m else np.arange(m)
-            AT_low = np.ascontiguousarray(AT[:, low])  # (P, nl)
-            move: tuple[int, int, int, int] | None = None
-            # a bound for every out pair at once: each point gains at most the sum of the two
-            # largest pool values there; pairs are scanned best bound first
-            two_top = -np.partition(-AT_low, 1, axis=0)[:2].sum(axis=0)  # (nl,)
-            A_sel = A[np.ix_(low, sel)].T  # (S, nl)
-            pair_ub = (c[low] + two_top - A_sel[:, None, :] - A_sel[None, :, :]).min(axis=2)
-            ia, ib = np.triu_indices(S, 1)
-            bounds = pair_ub[ia, ib]
-            for t in np.argsort(-bounds, kind="stable")[: opts.max_pairs]:
-                if bounds[t] <= best + opts.tol:
-                    break
-                a, b = int(ia[t]), int(ib[t])
-                f = np.flatnonzero((cnt_pool - conf[a] - conf[b]) == 0)
-                if f.size < 2:
-                    continue
-                first = f[np.argsort(-AT[f, pstar], kind="stable")[: opts.first_in]]
-                base = c - A[:, sel[a]] - A[:, sel[b]]
-                # upper bound of the new minimum over the nl lowest points, (K, F)
-                part = base[low][None, :] + AT_low[first]
-                ub = (part[:, None, :] + AT_low[f][None, :, :]).min(axis=2)
-                ub[adj[np.ix_(first, f)]] = -np.inf
-                r1s, r2s = np.nonzero(ub > best + opts.tol)
-                if r1s.size == 0:
-                    continue
-                i1s, i2s = first[r1s], f[r2s]
-                vals = (base[None, :] + AT[i1s] + AT[i2s]).min(axis=1)
-                top = int(np.argmax(vals))
-                if vals[top] > best + opts.tol:
-                    best = float(vals[top])
-                    move = (a, b, int(i1s[top]), int(i2s[top]))
+            move = _best_pair_move(A, AT, c, sel, cnt_pool, conf, adj, opts)
             if move is None:
                 break
             a, b, i1, i2 = move
@@ -652,3 +619,109 @@ def pair_swap_search(
         moves=moves,
         seconds=time.perf_counter() - t0,
     )
+
+
+def _best_pair_move(
+    A: FloatArray,
+    AT: FloatArray,
+    c: FloatArray,
+    sel: IntArray,
+    cnt_pool: IntArray,
+    conf: IntArray,
+    adj: BoolArray,
+    opts: PairSwapOptions,
+) -> tuple[int, int, int, int] | None:
+    """The best 2-swap of one :func:`pair_swap_search` round, or ``None``.
+
+    Every pair of chosen guards ``(a, b)`` (best bound first, at most ``max_pairs``) is
+    bounded at once rather than one pair at a time: the per-pair work is a few dozen tiny
+    array operations, so one batched pass over all pairs is several times faster. The
+    answer is the one of the pair-by-pair scan -- pairs in bound order, the first strictly
+    better move (by more than ``tol``) of each, the last such record kept -- which is
+    replayed on the batched values.
+
+    Parameters
+    ----------
+    A
+        Coverage, shape ``(m, k)``.
+    AT
+        ``(P, m)`` the pool's columns of ``A``, row by row.
+    c
+        ``(m,)`` coverage of ``sel``.
+    sel
+        ``(S,)`` chosen columns over ``k``.
+    cnt_pool
+        ``(P,)`` chosen guards each pool candidate conflicts with (a chosen one counts
+        itself).
+    conf
+        ``(S, P)`` conflicts of each chosen guard with the pool (itself included).
+    adj
+        ``(P, P)`` pool conflicts, diagonal set.
+    opts
+        Search parameters.
+
+    Returns
+    -------
+    ``(a, b, i1, i2)`` or ``None``
+        Replace ``sel[a]`` by pool candidate ``i1`` and ``sel[b]`` by ``i2``.
+    """
+    m = A.shape[0]
+    S = sel.size
+    tol = opts.tol
+    best = float(c.min())
+    pstar = int(np.argmin(c))
+    nl = min(m, 8)
+    low = np.argpartition(c, nl - 1)[:nl] if nl < m else np.arange(m)
+    AT_low = np.ascontiguousarray(AT[:, low])  # (P, nl)
+    # a bound for every out pair at once: each point gains at most the sum of the two
+    # largest pool values there
+    two_top = -np.partition(-AT_low, 1, axis=0)[:2].sum(axis=0)  # (nl,)
+    A_sel = A[np.ix_(low, sel)].T  # (S, nl)
+    pair_ub = (c[low] + two_top - A_sel[:, None, :] - A_sel[None, :, :]).min(axis=2)
+    ia, ib = np.triu_indices(S, 1)
+    bounds = pair_ub[ia, ib]
+    order = np.argsort(-bounds, kind="stable")[: opts.max_pairs]
+    # bounds are sorted, so the pairs that can beat the minimum are a prefix
+    live = order[bounds[order] > best + tol]
+    T = live.size
+    if T == 0:
+        return None
+    a_l, b_l = ia[live], ib[live]
+    # pool candidates free to go in once a and b are out, (T, P)
+    free = (cnt_pool[None, :] - conf[a_l] - conf[b_l]) == 0
+    # i1: the first_in free candidates that cover the bottleneck point best (stable order)
+    by_p = np.argsort(-AT[:, pstar], kind="stable")
+    free_sorted = free[:, by_p]
+    rank = np.cumsum(free_sorted, axis=1)
+    tt, cc = np.nonzero(free_sorted & (rank <= opts.first_in))
+    K = min(opts.first_in, AT.shape[0])
+    first = np.zeros((T, K), dtype=np.intp)
+    has = np.zeros((T, K), dtype=bool)
+    first[tt, rank[tt, cc] - 1] = by_p[cc]
+    has[tt, rank[tt, cc] - 1] = True
+    base = c[None, :] - A[:, sel[a_l]].T - A[:, sel[b_l]].T  # (T, m)
+    part = base[:, low][:, None, :] + AT_low[first]  # (T, K, nl)
+    # upper bound of the new minimum over the nl lowest points, (T, K, P), a running
+    # minimum over the points (exact, so the same values as a min over the last axis)
+    ub = part[:, :, None, 0] + AT_low[None, None, :, 0]
+    for r in range(1, nl):
+        np.minimum(ub, part[:, :, None, r] + AT_low[None, None, :, r], out=ub)
+    ub[~(has[:, :, None] & free[:, None, :]) | adj[first]] = -np.inf
+    tt, r1s, i2s = np.nonzero(ub > best + tol)
+    if tt.size == 0:
+        return None
+    i1s = first[tt, r1s]
+    vals = (base[tt] + AT[i1s] + AT[i2s]).min(axis=1)
+    # replay the pair-by-pair scan: per pair its first best move, records kept in order
+    cuts = np.flatnonzero(np.diff(tt)) + 1
+    heads = np.concatenate(([0], cuts))
+    tops = heads + np.array([int(np.argmax(v)) for v in np.split(vals, cuts)], dtype=np.intp)
+    move: tuple[int, int, int, int] | None = None
+    for h in tops.tolist():
+        t = int(tt[h])
+        if bounds[live[t]] <= best + tol:
+            break
+        if vals[h] > best + tol:
+            best = float(vals[h])
+            move = (int(a_l[t]), int(b_l[t]), int(i1s[h]), int(i2s[h]))
+    return move

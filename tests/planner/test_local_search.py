@@ -23,6 +23,7 @@ from planner.local_search import (
 )
 from planner.separation import ConflictGraph, conflict_graph, greedy_separated
 from planner.solve import solve
+from tests.planner.search_oracle import pair_swap_reference
 
 
 def _instance(seed: int, n: int = 60, m: int = 15) -> tuple[np.ndarray, ConflictGraph]:
@@ -187,3 +188,29 @@ def test_pair_swap_options_validation() -> None:
         with pytest.raises(PlannerInputError) as err:
             PairSwapOptions(**kwargs)
         assert err.value.field == field
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 100_000),
+    s=st.integers(2, 7),
+    ties=st.booleans(),
+    first_in=st.sampled_from([1, 3, 16]),
+    max_pairs=st.sampled_from([1, 4, 66]),
+)
+def test_pair_swap_matches_the_pair_by_pair_scan(
+    seed: int, s: int, ties: bool, first_in: int, max_pairs: int
+) -> None:
+    """The batched 2-swap search makes exactly the moves of the pair-by-pair reference."""
+    rng = np.random.default_rng(seed)
+    A, graph = _instance(seed, n=50, m=12)
+    if ties:  # coarse values: many equal bounds and moves, so the tie-breaking is exercised
+        A = np.round(4 * A) / 4
+    start = _start(A, graph, s, seed)
+    pool = np.flatnonzero(rng.random(A.shape[1]) < 0.7)
+    opts = PairSwapOptions(first_in=first_in, max_pairs=max_pairs)
+    out = pair_swap_search(A, start, graph, pool, opts)
+    ref = pair_swap_reference(A, start, graph, pool, opts)
+    assert out.moves == ref.moves
+    assert np.array_equal(out.selected, ref.selected)
+    assert out.min_coverage == ref.min_coverage
