@@ -21,6 +21,10 @@ IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
+#: Slack of the closed-neighbourhood screen of :func:`violated_cliques`, far above the
+#: rounding error of a sum of a few dozen values in ``[0, 1]``.
+_SCREEN_MARGIN = 1e-12
+
 
 def conflict_pairs(guards: npt.ArrayLike, min_separation_m: float) -> IntArray:
     """Return every pair of candidates closer than ``min_separation_m``.
@@ -81,6 +85,8 @@ class ConflictGraph:
     pairs: IntArray
     indptr: IntArray = field(init=False, repr=False)
     indices: IntArray = field(init=False, repr=False)
+    #: ``pairs`` are unique, ``i < j`` and sorted: then they can be read off the CSR.
+    _canonical: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.n < 0:
@@ -97,6 +103,23 @@ class ConflictGraph:
         object.__setattr__(self, "pairs", p)
         object.__setattr__(self, "indptr", adj.indptr.astype(np.int64))
         object.__setattr__(self, "indices", adj.indices.astype(np.int64))
+        object.__setattr__(self, "_canonical", _is_canonical(p))
+
+    @classmethod
+    def _from_csr(
+        cls, n: int, pairs: IntArray, indptr: IntArray, indices: IntArray, canonical: bool
+    ) -> ConflictGraph:
+        """A graph from parts already consistent with each other (no checks, no scipy)."""
+        graph = object.__new__(cls)
+        for name, value in (
+            ("n", n),
+            ("pairs", pairs),
+            ("indptr", indptr),
+            ("indices", indices),
+            ("_canonical", canonical),
+        ):
+            object.__setattr__(graph, name, value)
+        return graph
 
     @classmethod
     def empty(cls, n: int) -> ConflictGraph:
@@ -129,13 +152,50 @@ class ConflictGraph:
         return not bool(np.any(mask[self.pairs[:, 0]] & mask[self.pairs[:, 1]]))
 
     def subgraph(self, keep: npt.ArrayLike) -> ConflictGraph:
-        """The graph induced on ``keep`` (sorted indices), renumbered ``0..len(keep)-1``."""
-        k = np.asarray(keep, dtype=np.int64)
+        """The graph induced on ``keep`` (sorted indices), renumbered ``0..len(keep)-1``.
+
+        The solver takes a few subgraphs a step (allowed candidates, non-zero columns,
+        search pools), so the induced CSR is cut from this one -- only the kept rows are
+        read -- instead of being rebuilt from the pairs through scipy.
+        """
+        k = np.asarray(keep, dtype=np.int64).ravel()
         pos = np.full(self.n, -1, dtype=np.int64)
         pos[k] = np.arange(k.size)
-        p = pos[self.pairs]
-        p = p[(p[:, 0] >= 0) & (p[:, 1] >= 0)] if p.size else p.reshape(0, 2)
-        return ConflictGraph(int(k.size), p)
+        if k.size > 1 and not bool(np.all(k[1:] > k[:-1])):  # not sorted: the slow path
+            p = pos[self.pairs]
+            p = p[(p[:, 0] >= 0) & (p[:, 1] >= 0)] if p.size else p.reshape(0, 2)
+            return ConflictGraph(int(k.size), p)
+        rows, cols = self._induced_entries(k, pos)
+        indptr = np.zeros(k.size + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=k.size), out=indptr[1:])
+        if self._canonical:
+            # canonical pairs are the CSR's entries above the diagonal, in row-major order
+            upper = rows < cols
+            pairs = np.ascontiguousarray(np.stack([rows[upper], cols[upper]], axis=1))
+        else:
+            p = pos[self.pairs]
+            pairs = p[(p[:, 0] >= 0) & (p[:, 1] >= 0)] if p.size else p.reshape(0, 2)
+        return ConflictGraph._from_csr(int(k.size), pairs, indptr, cols, self._canonical)
+
+    def _induced_entries(self, k: IntArray, pos: IntArray) -> tuple[IntArray, IntArray]:
+        """``(rows, cols)`` of the CSR entries between members of ``k`` (sorted), renumbered
+        by ``pos``, in row-major order with sorted columns."""
+        starts = self.indptr[k]
+        lens = self.indptr[k + 1] - starts
+        entry = np.repeat(starts - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
+        cols = pos[self.indices[entry]]
+        rows = np.repeat(np.arange(k.size, dtype=np.int64), lens)
+        inside = cols >= 0
+        return rows[inside], cols[inside]
+
+
+def _is_canonical(pairs: IntArray) -> bool:
+    """Whether ``pairs`` (``(P, 2)``) are unique, ``i < j``, and sorted lexicographically."""
+    if pairs.shape[0] == 0:
+        return True
+    i, j = pairs[:, 0], pairs[:, 1]
+    rising = (i[1:] > i[:-1]) | ((i[1:] == i[:-1]) & (j[1:] > j[:-1]))
+    return bool(np.all(i < j) and np.all(rising))
 
 
 def conflict_graph(guards: npt.ArrayLike, min_separation_m: float) -> ConflictGraph:
@@ -240,16 +300,22 @@ def violated_cliques(x: FloatArray, graph: ConflictGraph, tol: float = 1e-9) -> 
     support = np.flatnonzero(x > tol)
     if support.size < 2 or graph.num_pairs == 0:
         return []
-    in_support = np.zeros(graph.n, dtype=bool)
-    in_support[support] = True
+    pos = np.full(graph.n, -1, dtype=np.int64)
+    pos[support] = np.arange(support.size)
+    rows, cols = graph._induced_entries(support, pos)
+    if rows.size == 0:
+        return []
+    # A clique through i lies in i's closed neighbourhood, so when no neighbourhood of the
+    # support sums to more than 1 no clique can (most calls: the LP already separates);
+    # the margin covers the rounding of sums taken in another order.
+    xs = x[support]
+    hood = xs + np.bincount(rows, weights=xs[cols], minlength=support.size)
+    if float(hood.max()) <= 1.0 + tol - _SCREEN_MARGIN:
+        return []
+    upper = rows < cols
     sub = nx.Graph()
     sub.add_nodes_from(support.tolist())
-    for i in support:
-        nb = graph.neighbours(int(i))
-        nb = nb[in_support[nb] & (nb > i)]
-        sub.add_edges_from((int(i), int(j)) for j in nb)
-    if sub.number_of_edges() == 0:
-        return []
+    sub.add_edges_from(np.stack([support[rows[upper]], support[cols[upper]]], axis=1).tolist())
     found: dict[tuple[int, ...], IntArray] = {}
     for members in nx.find_cliques(sub):
         if len(members) < 2 or float(x[members].sum()) <= 1.0 + tol:

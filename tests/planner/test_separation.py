@@ -19,6 +19,7 @@ from planner.separation import (
     min_degree_order,
     violated_cliques,
 )
+from tests.planner.separation_oracle import subgraph_reference, violated_cliques_reference
 
 
 def _brute_pairs(g: np.ndarray, d: float) -> set[tuple[int, int]]:
@@ -127,3 +128,49 @@ def test_empty_graph() -> None:
     assert graph.is_separated([0, 1, 2, 3])
     assert maximal_cliques(graph) == []
     assert violated_cliques(np.ones(4), graph) == []
+
+
+def _graph_parts(graph: ConflictGraph) -> tuple[int, list[list[int]], list[int], list[int]]:
+    return graph.n, graph.pairs.tolist(), graph.indptr.tolist(), graph.indices.tolist()
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    layout=st.sampled_from(["canonical", "shuffled", "duplicated", "reversed"]),
+    sorted_keep=st.booleans(),
+)
+def test_subgraph_matches_a_rebuild_from_pairs(seed: int, layout: str, sorted_keep: bool) -> None:
+    """The CSR-cut subgraph equals the one rebuilt from its pairs, nested ones included."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 40))
+    pairs = conflict_pairs(rng.uniform(0, 40, size=(n, 2)), 10.0)
+    if layout == "shuffled":
+        pairs = rng.permutation(pairs)
+    elif layout == "duplicated":
+        pairs = np.concatenate([pairs, pairs[: pairs.shape[0] // 2]])
+    elif layout == "reversed":
+        pairs = pairs[:, ::-1]
+    graph = ConflictGraph(n, pairs)
+    keep = np.flatnonzero(rng.random(n) < 0.6)
+    if not sorted_keep:
+        keep = rng.permutation(keep)
+    sub = graph.subgraph(keep)
+    assert _graph_parts(sub) == _graph_parts(subgraph_reference(graph, keep))
+    inner = np.flatnonzero(rng.random(sub.n) < 0.6)
+    assert _graph_parts(sub.subgraph(inner)) == _graph_parts(subgraph_reference(sub, inner))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), coarse=st.booleans())
+def test_violated_cliques_match_the_unscreened_search(seed: int, coarse: bool) -> None:
+    """The screened clique separation returns exactly the unscreened search's cliques."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 30))
+    graph = conflict_graph(rng.uniform(0, 30, size=(n, 2)), 10.0)
+    x = rng.uniform(0, 1, size=n) * (rng.random(n) < 0.6)
+    if coarse:  # sums of exactly 1 sit on the screen's edge
+        x = np.round(4 * x) / 4
+    got = violated_cliques(x, graph)
+    want = violated_cliques_reference(x, graph)
+    assert [c.tolist() for c in got] == [c.tolist() for c in want]
