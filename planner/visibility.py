@@ -40,19 +40,24 @@ L^2`` (``L`` the scene scale, coordinates centred first); a proper crossing of e
 is then ``sign(o_a) * sign(o_b) == -1`` and ``sign(d_P) * sign(d_G) == -1``, broadcast over
 guards x points x edges. Guards are grouped in square tiles; a tile only meets the points within
 ``max_distance_m`` of it and the buildings whose bounding box meets the tile-and-points box, and
-large tiles are cut into chunks to bound memory. The guard-dependent half (edge sides of the
-guards, tiles) is kept by :class:`SightCache`, so new points cost only their own half. Pairs
-whose answer the signs cannot decide robustly -- a vertex within the tolerance band of the
-segment, an endpoint on (or within the band of) an edge, a point inside a footprint, a height
-test within the band, a drone straight above the point -- are recomputed exactly with shapely
-(``relate_pattern(F, segment, "T********")`` on the part of the segment below the roof). In
-general position there are none, so the result agrees with the definition above everywhere.
+large tiles are cut into chunks to bound memory. A batch of at most ``POINT_BLOCKS`` points (the
+one or two new points of a parade step) is cast point by point instead, each building against
+the guards within reach whose sight line's box meets its box. The guard-dependent half (edge
+sides of the guards, tiles) is kept by :class:`SightCache`, so new points cost only their own
+half. Pairs whose answer the signs cannot decide robustly -- a vertex within the tolerance band
+of the segment, an endpoint on (or within the band of) an edge, a point inside a footprint, a
+height test within the band, a drone straight above the point -- are recomputed exactly with
+shapely (``relate_pattern(F, segment, "T********")`` on the part of the segment below the
+roof). In general position there are none, so the result agrees with the definition above
+everywhere.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -69,6 +74,9 @@ TOL_REL = 1e-9
 CHUNK_ELEMENTS = 1_500_000
 #: Target number of guards per spatial tile.
 TILE_GUARDS = 128
+#: Batches of at most this many points are ray-cast point by point instead of by tile.
+POINT_BLOCKS = 8
+
 
 
 def validate_points(points: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
@@ -197,6 +205,10 @@ class _GuardSet:
         )
         self.sG = _sign(dG, tol)
         self.adG = np.abs(dG)
+        # edges x guards copies for the one-point casts (numpy's inner loops over guards)
+        self.sGT = np.ascontiguousarray(self.sG.T)
+        self.adGT = np.ascontiguousarray(self.adG.T)
+        self.GT = np.ascontiguousarray(G.T)
         self.exact_cols = self._on_edge_band(G, self.sG)
         self.tiles = _tiles(G)
         self.tile_lo = np.array([G[t].min(axis=0) for t in self.tiles])
@@ -226,7 +238,7 @@ class _GuardSet:
             wider = _GuardSet(self.scene, self.gds, extent=float(np.abs(P).max()))
             return wider.line_of_sight(pts, h, max_distance_m)
         scene, G, A, AB, tol = self.scene, self.G, self.A, self.AB, self.tol
-        sG, adG, nxt, heights = self.sG, self.adG, self.nxt, self.heights
+        heights = self.heights
         m, n, E = len(P), len(G), len(A)
         verts = A
 
@@ -253,66 +265,13 @@ class _GuardSet:
         maxd = math.inf if max_distance_m is None else float(max_distance_m)
         blocked = np.zeros((n, m), dtype=bool)
         exact_pairs: list[tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]] = []
-        loc = np.empty(E, dtype=np.intp)
-        if math.isfinite(maxd):
-            # (tiles, m): squared distance from each tile's box to each point.
-            gap = np.maximum(
-                np.maximum(self.tile_lo[:, None, :] - P[None], P[None] - self.tile_hi[:, None, :]),
-                0.0,
-            )
-            reach = np.einsum("tij,tij->ti", gap, gap) <= maxd * maxd
-        for t, tile in enumerate(self.tiles):
-            t_lo, t_hi = self.tile_lo[t], self.tile_hi[t]
-            if math.isfinite(maxd):
-                isub = np.flatnonzero(reach[t])
-                if len(isub) == 0:
-                    continue
-            else:
-                isub = np.arange(m)
-            Pt = P[isub]
-            r_lo = np.minimum(t_lo, Pt.min(axis=0))
-            r_hi = np.maximum(t_hi, Pt.max(axis=0))
-            near_b = np.flatnonzero(np.all((self.b_lo <= r_hi) & (self.b_hi >= r_lo), axis=1))
-            if len(near_b) == 0:
-                continue
-            eidx = np.concatenate([self.b_edges[b] for b in near_b])
-            loc[eidx] = np.arange(len(eidx))
-            nxt_l = loc[nxt[eidx]]
-            ms, es = len(isub), len(eidx)
-            coef_t = coef[:, isub][:, :, eidx].reshape(3, ms * es)
-            sP_t = sP[isub][:, eidx]
-            low_l = np.flatnonzero(k_all[eidx] > 0)
-            k_low = k_all[eidx[low_l]]
-            adP_low = k_low * adP[isub][:, eidx[low_l]]
-            chunk = max(1, CHUNK_ELEMENTS // (ms * es))
-            for c0 in range(0, len(tile), chunk):
-                jg = tile[c0 : c0 + chunk]
-                Gc = G[jg]
-                orient = Gc[:, 0:1] * coef_t[0] + Gc[:, 1:2] * coef_t[1] + coef_t[2]
-                sO = _sign(orient, tol).reshape(len(jg), ms, es)
-                cross = (sO * sO[:, :, nxt_l]) == -1
-                cross &= (sG[jg][:, eidx][:, None, :] * sP_t[None, :, :]) == -1
-                if len(low_l):
-                    lhs = adG[jg][:, eidx[low_l]][:, None, :]
-                    sub = cross[:, :, low_l]
-                    cross[:, :, low_l] = sub & (lhs > adP_low)
-                    band = sub & (np.abs(lhs - adP_low) <= tol * (1.0 + k_low))
-                    if band.any():
-                        jj, ii, _ = np.nonzero(band)
-                        exact_pairs.append((jg[jj], isub[ii]))
-                blocked[jg[:, None], isub[None, :]] = cross.any(axis=2)
-
-                # Vertices within the band of the sight line, between its endpoints.
-                jj, ii, vv = np.nonzero(sO == 0)
-                if len(jj):
-                    d = Gc[jj] - Pt[ii]
-                    dd = np.einsum("ij,ij->i", d, d)
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        proj = np.einsum("ij,ij->i", verts[eidx[vv]] - Pt[ii], d) / dd
-                    slack = 1e-6 + np.sqrt(tol / np.maximum(dd, tol))
-                    hit = ~(dd > tol) | ((proj >= -slack) & (proj <= 1 + slack))
-                    exact_pairs.append((jg[jj[hit]], isub[ii[hit]]))
-                # A drone straight above the point: every orientation is zero, caught above.
+        cast = _Cast(P, coef, sP, adP, k_all, blocked, exact_pairs)
+        if m <= POINT_BLOCKS:
+            for i in range(m):
+                self._cast_point(cast, i, maxd)
+        else:
+            for guards, isub, near_b in self._tile_blocks(P, maxd):
+                self._cast_block(cast, guards, isub, near_b)
 
         # Exact recomputation of the undecided pairs.
         pair_mask = np.zeros((n, m), dtype=bool)
@@ -333,6 +292,167 @@ class _GuardSet:
         if within is not None:
             vis &= within
         return np.ascontiguousarray(vis.T)
+
+
+    def _tile_blocks(
+        self, P: npt.NDArray[np.float64], maxd: float
+    ) -> Iterator[tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.intp]]]:
+        """``(guards, points, buildings)`` per guard tile: the points within ``maxd`` of the
+        tile and the buildings whose box meets the tile-and-points box."""
+        m = len(P)
+        if math.isfinite(maxd):
+            # (tiles, m): squared distance from each tile's box to each point.
+            gap = np.maximum(
+                np.maximum(self.tile_lo[:, None, :] - P[None], P[None] - self.tile_hi[:, None, :]),
+                0.0,
+            )
+            reach = np.einsum("tij,tij->ti", gap, gap) <= maxd * maxd
+        for t, tile in enumerate(self.tiles):
+            isub = np.flatnonzero(reach[t]) if math.isfinite(maxd) else np.arange(m)
+            if len(isub) == 0:
+                continue
+            Pt = P[isub]
+            lo = np.minimum(self.tile_lo[t], Pt.min(axis=0))
+            hi = np.maximum(self.tile_hi[t], Pt.max(axis=0))
+            near_b = np.flatnonzero(np.all((self.b_lo <= hi) & (self.b_hi >= lo), axis=1))
+            if len(near_b):
+                yield tile, isub, near_b
+
+    def _cast_point(self, cast: _Cast, i: int, maxd: float) -> None:
+        """:meth:`_cast_block` for point ``i`` alone, building by building.
+
+        A parade step brings one or two new points; by tile they would cost a pass over
+        every tile and every nearby edge. Here a building is tested only against the
+        guards (within ``maxd``) whose sight line's box meets its box -- widened far past
+        the sign tests' band, so no vertex a tile would flag is missed -- and the arrays
+        run edges x guards, so numpy's inner loops go over the many guards rather than the
+        few edges. The arithmetic is the tiles', term for term.
+        """
+        G = self.G
+        p = cast.P[i]
+        guards = np.arange(len(G))
+        if math.isfinite(maxd):
+            d = G - p
+            guards = np.flatnonzero(np.einsum("ij,ij->i", d, d) <= maxd * maxd)
+        if len(guards) == 0:
+            return
+        gx, gy = self.GT[0, guards], self.GT[1, guards]
+        # (buildings, guards): the sight line's box meets the building's box
+        slack = 1e-4 * self.scale
+        meets = np.minimum(gx, p[0])[None, :] <= self.b_hi[:, 0:1] + slack
+        meets &= np.maximum(gx, p[0])[None, :] >= self.b_lo[:, 0:1] - slack
+        meets &= np.minimum(gy, p[1])[None, :] <= self.b_hi[:, 1:2] + slack
+        meets &= np.maximum(gy, p[1])[None, :] >= self.b_lo[:, 1:2] - slack
+        for b in np.flatnonzero(meets.any(axis=1)):
+            cols = np.flatnonzero(meets[b])
+            self._cast_point_building(cast, i, int(b), guards[cols], gx[cols], gy[cols])
+
+    def _cast_point_building(
+        self,
+        cast: _Cast,
+        i: int,
+        b: int,
+        jg: npt.NDArray[np.intp],
+        gx: npt.NDArray[np.float64],
+        gy: npt.NDArray[np.float64],
+    ) -> None:
+        """Sign tests of the sight lines from point ``i`` to guards ``jg`` (at ``gx, gy``)
+        against building ``b``'s edges, edges x guards."""
+        tol = self.tol
+        eb = self.b_edges[b]
+        nxt_l = self.nxt[eb] - eb[0]  # a building's edges are consecutive
+        c0, c1, c2 = cast.coef[0, i, eb], cast.coef[1, i, eb], cast.coef[2, i, eb]
+        orient = gx[None, :] * c0[:, None] + gy[None, :] * c1[:, None] + c2[:, None]
+        sO = _sign(orient, tol)  # (edges, guards); vertex e starts edge e
+        cross = (sO * sO[nxt_l]) == -1
+        cross &= (self.sGT[eb][:, jg] * cast.sP[i, eb][:, None]) == -1
+        k = float(cast.k_all[eb[0]])  # one height per building
+        if k > 0:
+            lhs = self.adGT[eb][:, jg]
+            adP_low = (k * cast.adP[i, eb])[:, None]
+            band = cross & (np.abs(lhs - adP_low) <= tol * (1.0 + k))
+            cross &= lhs > adP_low
+            if band.any():
+                cast.exact_pairs.append((jg[np.nonzero(band)[1]], np.full(1, i)))
+        cast.blocked[jg[cross.any(axis=0)], i] = True
+
+        # Vertices within the band of the sight line, between its endpoints.
+        vv, jj = np.nonzero(sO == 0)
+        if len(jj):
+            Pt = cast.P[i : i + 1]
+            d = self.G[jg[jj]] - Pt
+            dd = np.einsum("ij,ij->i", d, d)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                proj = np.einsum("ij,ij->i", self.A[eb[vv]] - Pt, d) / dd
+            slack = 1e-6 + np.sqrt(tol / np.maximum(dd, tol))
+            hit = ~(dd > tol) | ((proj >= -slack) & (proj <= 1 + slack))
+            cast.exact_pairs.append((jg[jj[hit]], np.full(1, i)))
+
+    def _cast_block(
+        self,
+        cast: _Cast,
+        guards: npt.NDArray[np.intp],
+        isub: npt.NDArray[np.intp],
+        near_b: npt.NDArray[np.intp],
+    ) -> None:
+        """Sign tests of the sight lines from ``isub`` to ``guards`` against the edges of
+        the buildings ``near_b``: fills ``cast.blocked`` and ``cast.exact_pairs``."""
+        G, A, tol, nxt = self.G, self.A, self.tol, self.nxt
+        sG, adG, verts = self.sG, self.adG, self.A
+        Pt = cast.P[isub]
+        eidx = np.concatenate([self.b_edges[b] for b in near_b])
+        loc = np.empty(len(A), dtype=np.intp)
+        loc[eidx] = np.arange(len(eidx))
+        nxt_l = loc[nxt[eidx]]
+        ms, es = len(isub), len(eidx)
+        coef_t = cast.coef[:, isub][:, :, eidx].reshape(3, ms * es)
+        sP_t = cast.sP[isub][:, eidx]
+        low_l = np.flatnonzero(cast.k_all[eidx] > 0)
+        k_low = cast.k_all[eidx[low_l]]
+        adP_low = k_low * cast.adP[isub][:, eidx[low_l]]
+        chunk = max(1, CHUNK_ELEMENTS // (ms * es))
+        for c0 in range(0, len(guards), chunk):
+            jg = guards[c0 : c0 + chunk]
+            Gc = G[jg]
+            orient = Gc[:, 0:1] * coef_t[0] + Gc[:, 1:2] * coef_t[1] + coef_t[2]
+            sO = _sign(orient, tol).reshape(len(jg), ms, es)
+            cross = (sO * sO[:, :, nxt_l]) == -1
+            cross &= (sG[jg][:, eidx][:, None, :] * sP_t[None, :, :]) == -1
+            if len(low_l):
+                lhs = adG[jg][:, eidx[low_l]][:, None, :]
+                sub = cross[:, :, low_l]
+                cross[:, :, low_l] = sub & (lhs > adP_low)
+                band = sub & (np.abs(lhs - adP_low) <= tol * (1.0 + k_low))
+                if band.any():
+                    jj, ii, _ = np.nonzero(band)
+                    cast.exact_pairs.append((jg[jj], isub[ii]))
+            cast.blocked[jg[:, None], isub[None, :]] = cross.any(axis=2)
+
+            # Vertices within the band of the sight line, between its endpoints.
+            jj, ii, vv = np.nonzero(sO == 0)
+            if len(jj):
+                d = Gc[jj] - Pt[ii]
+                dd = np.einsum("ij,ij->i", d, d)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    proj = np.einsum("ij,ij->i", verts[eidx[vv]] - Pt[ii], d) / dd
+                slack = 1e-6 + np.sqrt(tol / np.maximum(dd, tol))
+                hit = ~(dd > tol) | ((proj >= -slack) & (proj <= 1 + slack))
+                cast.exact_pairs.append((jg[jj[hit]], isub[ii[hit]]))
+            # A drone straight above the point: every orientation is zero, caught above.
+
+
+@dataclass(frozen=True, eq=False)
+class _Cast:
+    """The point-dependent arrays of one :meth:`_GuardSet.line_of_sight` call, and its
+    outputs (filled block by block)."""
+
+    P: npt.NDArray[np.float64]
+    coef: npt.NDArray[np.float64]
+    sP: npt.NDArray[np.int8]
+    adP: npt.NDArray[np.float64]
+    k_all: npt.NDArray[np.float64]
+    blocked: npt.NDArray[np.bool_]
+    exact_pairs: list[tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]]
 
 
 def _tiles(G: npt.NDArray[np.float64]) -> list[npt.NDArray[np.intp]]:

@@ -9,7 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.errors import PlannerInputError
+from planner.scenarios import report_city
 from planner.scene import Building, Scene
+from planner.timeline import ParadeTimeline, TimelineOptions, scene_from_scenario
 from planner.visibility import SightCache, line_of_sight
 from tests.planner import oracle
 from tests.planner.scenes import ALTITUDE, general_case, grid_case
@@ -53,6 +55,46 @@ def test_max_distance_only_drops_far_pairs(
     dist = np.hypot(*(pts[:, None, :] - gds[None, :, :]).transpose(2, 0, 1))
     want = oracle.visible_matrix(scene, pts, gds, ALTITUDE) & (dist <= max_distance)
     np.testing.assert_array_equal(got, want)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.one_of(general_case(), grid_case()),
+    st.sampled_from([None, 20.0, 300.0]),
+    st.sampled_from([0, 10_000]),
+)
+def test_point_by_point_and_tile_casts_match_the_oracle(
+    case: tuple[Scene, np.ndarray, np.ndarray], max_distance: float | None, point_blocks: int
+) -> None:
+    """Point by point (few points) or by tile (many): the oracle's answer either way."""
+    scene, pts, gds = case
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("planner.visibility.POINT_BLOCKS", point_blocks)
+        got = line_of_sight(scene, pts, gds, ALTITUDE, max_distance_m=max_distance)
+    want = oracle.visible_matrix(scene, pts, gds, ALTITUDE)
+    if max_distance is not None:
+        want &= np.hypot(*(pts[:, None, :] - gds[None, :, :]).transpose(2, 0, 1)) <= max_distance
+    np.testing.assert_array_equal(got, want)
+
+
+def test_one_point_cast_matches_tiles_in_a_city() -> None:
+    """The report's city: one new point at a time gives the tiles' rows, bit for bit."""
+    sc = report_city()
+    timeline = ParadeTimeline(
+        scene_from_scenario(sc), TimelineOptions(robots=4, candidates=1024), route=sc.route
+    )
+    cam = timeline.camera
+    pts = np.vstack([timeline.route_points(inst)[[0, -1]] for inst in sc.instances[::4]])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("planner.visibility.POINT_BLOCKS", 0)
+        tiles = line_of_sight(
+            timeline.scene, pts, timeline.candidates, cam.altitude_m, max_distance_m=cam.reach_m
+        )
+    for i, p in enumerate(pts):
+        one = line_of_sight(
+            timeline.scene, p[None], timeline.candidates, cam.altitude_m, max_distance_m=cam.reach_m
+        )
+        np.testing.assert_array_equal(one[0], tiles[i])
 
 
 def test_tiles_and_culling_do_not_change_the_result(monkeypatch: pytest.MonkeyPatch) -> None:
