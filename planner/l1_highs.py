@@ -37,7 +37,6 @@ import warnings
 import highspy
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse import csc_matrix
 
 from planner.errors import PlannerWarning, SolverError
 from planner.l1 import L1Options, L1Result, effective_alpha, reweight
@@ -71,6 +70,35 @@ def initial_columns(A: FloatArray, per_point: int = _TOP_PER_POINT) -> IntArray:
         return np.arange(k, dtype=np.int64)
     top = np.argpartition(-A, c - 1, axis=1)[:, :c]
     return np.unique(top).astype(np.int64)
+
+
+def column_block(
+    A: FloatArray, idx: IntArray, cliques: list[IntArray]
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], FloatArray]:
+    """CSC ``(starts, index, value)`` of the model columns of candidates ``idx``.
+
+    Column ``j``: ``-A[:, j]`` in the point rows ``0..m-1``, ``1`` in the sum row ``m``,
+    ``1`` in clique row ``m + 1 + r`` when ``j`` is in ``cliques[r]``; rows ascending, zeros
+    left out -- the structure of ``csc_matrix`` on the dense block, built without it (the
+    dense block is ``(m + 1 + cliques) x q``, mostly zeros, on every column-generation round).
+    """
+    m = A.shape[0]
+    q = int(idx.size)
+    cols, rows = np.nonzero(A[:, idx].T)  # column-major: by column, rows ascending
+    vals = -A[rows, idx[cols]]
+    parts_c = [cols, np.arange(q)]
+    parts_r = [rows, np.full(q, m)]
+    for r, clique in enumerate(cliques):
+        hit = np.flatnonzero(np.isin(idx, clique, assume_unique=True))
+        parts_c.append(hit)
+        parts_r.append(np.full(hit.size, m + 1 + r))
+    all_c = np.concatenate(parts_c)
+    all_r = np.concatenate(parts_r)
+    all_v = np.concatenate([vals, np.ones(all_c.size - vals.size)])
+    order = np.lexsort((all_r, all_c))
+    counts = np.bincount(all_c, minlength=q)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
+    return starts, all_r[order].astype(np.int32), np.ascontiguousarray(all_v[order])
 
 
 class HighsLP:
@@ -146,15 +174,7 @@ class HighsLP:
         if idx.size == 0:
             return
         q = int(idx.size)
-        block = np.zeros((self.m + 1 + len(self.cliques), q))
-        block[: self.m] = -self.A[:, idx]
-        block[self.m] = 1.0
-        for r, clique in enumerate(self.cliques):
-            block[self.m + 1 + r] = np.isin(idx, clique, assume_unique=True)
-        csc = csc_matrix(block)
-        starts = csc.indptr[:-1].astype(np.int32)
-        index = csc.indices.astype(np.int32)
-        value = csc.data
+        starts, index, value = column_block(self.A, idx, self.cliques)
         self.h.addCols(
             q, self.cost[idx], np.zeros(q), np.ones(q), int(index.size), starts, index, value
         )

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse import csc_matrix
 
 from planner.errors import PlannerInputError
 from planner.instances import brute_force, city_instance, random_instance
 from planner.l1 import L1Options, effective_alpha, is_boolean, weights
 from planner.l1_cvxpy import l1_cvxpy
-from planner.l1_highs import l1_highs
+from planner.l1_highs import column_block, l1_highs
 from planner.separation import ConflictGraph, conflict_graph
 
 
@@ -130,3 +133,25 @@ def test_l1_options_validation(kwargs: dict[str, float], field: str) -> None:
     with pytest.raises(PlannerInputError) as err:
         L1Options(**kwargs)  # type: ignore[arg-type]
     assert err.value.field == field
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), cliques=st.integers(0, 4))
+def test_column_block_matches_scipy_csc(seed: int, cliques: int) -> None:
+    """The HiGHS column block is the CSC scipy makes of the dense block, entry for entry."""
+    rng = np.random.default_rng(seed)
+    m, k = int(rng.integers(1, 12)), int(rng.integers(1, 30))
+    A = rng.random((m, k)) * (rng.random((m, k)) < 0.4)
+    idx = np.sort(rng.choice(k, size=int(rng.integers(1, k + 1)), replace=False))
+    size = min(k, 5)
+    rows = [np.sort(rng.choice(k, size=size, replace=False)) for _ in range(cliques)]
+    block = np.zeros((m + 1 + len(rows), idx.size))
+    block[:m] = -A[:, idx]
+    block[m] = 1.0
+    for r, clique in enumerate(rows):
+        block[m + 1 + r] = np.isin(idx, clique)
+    want = csc_matrix(block)
+    starts, index, value = column_block(A, idx, rows)
+    np.testing.assert_array_equal(starts, want.indptr[:-1])
+    np.testing.assert_array_equal(index, want.indices)
+    np.testing.assert_array_equal(value, want.data)
