@@ -197,7 +197,7 @@ def reweight(
     options: L1Options,
     tol: float,
 ) -> tuple[FloatArray, int, bool, float]:
-    """The iterated weighted l1 loop, the same for every backend.
+    r"""The iterated weighted l1 loop, the same for every backend.
 
     Starting from the LP relaxation's ``x_lp`` (iteration 1), solve
     :math:`\max t - w^T x` with :math:`w_i = \alpha_{\mathrm{eff}} / (\tau + x_i)` until
