@@ -1,0 +1,186 @@
+r"""Transit layers for one formation change: who flies level, who climbs, and how high.
+
+When a plan moves the drones, each one either **hops** -- flies its single straight leg at the
+guard altitude -- or **transits**: climbs at its position to a layer, flies its path there and
+descends at its guard. Two drones on layers at least one separation apart never meet on their
+legs, so the question is only the vertical moves: a drone climbing or descending crosses every
+lower layer at that spot. This module chooses, for one formation change, the hops and a layer
+per transiting drone so that, as far as the geometry allows,
+
+* a hop passes at least ``separation_m`` from every other drone's start and end (where it
+  holds, climbs or descends at the guard altitude) and from every other hop;
+* a drone whose horizontal track passes within ``separation_m`` of another's climb or descent
+  point flies on a *higher* layer (then the columns stay below its leg);
+* two drones whose tracks come within ``separation_m`` of each other fly on different layers;
+* layers are as low as possible: short climbs, and most drones of a parade step on the first.
+
+Rule (deterministic): hops are accepted shortest first. The transiting drones are placed one
+at a time from the bottom, Kahn's order on "must be above" (ties by index); a cycle (two drones
+each passing the other's column) is broken at the drone with the fewest unplaced drones below
+it, and counted in :attr:`LayerPlan.broken`. Each drone then takes the lowest layer above every
+placed drone it must be above and different from every placed drone its track comes near;
+past ``layers`` it shares the top one. The caller still checks the airspace before each move
+(what this plans is the *nominal* geometry; timing decides the rest).
+
+Tracks are ENU metres: the drone's position now, then its path waypoints, its guard last.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+
+from planner.errors import PlannerInputError
+
+__all__ = ["LayerPlan", "plan_layers"]
+
+
+@dataclass(frozen=True)
+class LayerPlan:
+    """Result of :func:`plan_layers`.
+
+    Attributes
+    ----------
+    hop
+        Per drone: it flies level at the guard altitude (a single leg, or no move at all).
+    layer
+        Per drone: its layer, 1 = the lowest (one separation above the guard altitude). A hop
+        gets a layer too, above every transit layer, for when its hop turns out not clear.
+    broken
+        "Must be above" constraints the order could not honour (cycles).
+    """
+
+    hop: tuple[bool, ...]
+    layer: tuple[int, ...]
+    broken: int
+
+
+def _track_geometries(
+    tracks: Sequence[npt.NDArray[np.float64]],
+) -> tuple[npt.NDArray[np.object_], npt.NDArray[np.object_], npt.NDArray[np.object_]]:
+    lines = []
+    starts = []
+    ends = []
+    for i, track in enumerate(tracks):
+        t = np.asarray(track, dtype=float)
+        if t.ndim != 2 or t.shape[1] != 2 or len(t) < 1:
+            raise PlannerInputError(f"tracks[{i}]", f"must be a (k >= 1, 2) array, got {t.shape}")
+        if not np.isfinite(t).all():
+            raise PlannerInputError(f"tracks[{i}]", "has a non-finite coordinate")
+        lines.append(shapely.LineString(t) if len(t) > 1 else shapely.Point(t[0]))
+        starts.append(shapely.Point(t[0]))
+        ends.append(shapely.Point(t[-1]))
+    return (
+        np.array(lines, dtype=object),
+        np.array(starts, dtype=object),
+        np.array(ends, dtype=object),
+    )
+
+
+def plan_layers(
+    tracks: Sequence[npt.NDArray[np.float64]],
+    level: Sequence[bool],
+    separation_m: float,
+    layers: int,
+    pinned: Sequence[int | None] | None = None,
+) -> LayerPlan:
+    """Hops and transit layers for one formation change (module docstring).
+
+    Parameters
+    ----------
+    tracks
+        Per drone, a ``(k, 2)`` array: its position now, then its path, its guard last
+        (``k = 1``: it is at its guard already).
+    level
+        Per drone: it holds at the guard altitude now (only such a drone can hop; one on the
+        ground or on a layer transits).
+    separation_m
+        The minimum separation (> 0).
+    layers
+        How many layers fit under the ceiling (>= 1).
+    pinned
+        Per drone, the layer it is flying on now (``None``: not on a layer). A pinned drone
+        keeps its layer -- a vertical move mid-air would cross the legs of the others -- and
+        the others are placed around it: below it where its track passes their column.
+    """
+    if len(level) != len(tracks):
+        raise PlannerInputError("level", f"has {len(level)} entries for {len(tracks)} tracks")
+    if not (np.isfinite(separation_m) and separation_m > 0):
+        raise PlannerInputError("separation_m", f"must be > 0, got {separation_m}")
+    if layers < 1:
+        raise PlannerInputError("layers", f"must be >= 1, got {layers}")
+    n = len(tracks)
+    pins = list(pinned) if pinned is not None else [None] * n
+    if len(pins) != n:
+        raise PlannerInputError("pinned", f"has {len(pins)} entries for {n} tracks")
+    for i, pin in enumerate(pins):
+        if pin is not None and not 1 <= pin <= layers:
+            raise PlannerInputError(f"pinned[{i}]", f"must be a layer in [1, {layers}], got {pin}")
+    if n == 0:
+        return LayerPlan((), (), 0)
+    lines, starts, ends = _track_geometries(tracks)
+    # (n, n): distance from drone i's track to drone j's start / end / track
+    to_start = shapely.distance(lines[:, None], starts[None, :])
+    to_end = shapely.distance(lines[:, None], ends[None, :])
+    between = shapely.distance(lines[:, None], lines[None, :])
+    near_column = np.minimum(to_start, to_end) < separation_m  # i's track passes j's column
+    np.fill_diagonal(near_column, False)
+    near_track = between < separation_m
+    np.fill_diagonal(near_track, False)
+
+    hop = [False] * n
+    lengths = [float(lines[i].length) for i in range(n)]
+    candidates = sorted(
+        (i for i in range(n) if level[i] and len(tracks[i]) <= 2), key=lambda i: (lengths[i], i)
+    )
+    for i in candidates:
+        if len(tracks[i]) == 1:
+            hop[i] = True  # it stays: the others' hops keep clear of its start (= end)
+            continue
+        if near_column[i].any():
+            continue
+        if any(hop[j] and near_track[i, j] for j in range(n)):
+            continue
+        hop[i] = True
+
+    transit = [i for i in range(n) if not hop[i]]
+    # below[j] = the transiting drones that must fly below j (j's track passes their column)
+    below = {j: {i for i in transit if i != j and near_column[j, i]} for j in transit}
+    layer = [0] * n
+    placed = [i for i in transit if pins[i] is not None]
+    for i in placed:
+        pin = pins[i]
+        assert pin is not None
+        layer[i] = pin
+    remaining = {i for i in transit if pins[i] is None}
+    broken = 0
+    while remaining:
+        pick = min(remaining, key=lambda j: (len(below[j] & remaining), j))
+        broken += len(below[pick] & remaining)
+        remaining.discard(pick)
+        floor = max((layer[i] for i in below[pick] if i in placed), default=0)
+        ceiling = min(
+            (layer[j] for j in placed if pins[j] is not None and pick in below[j]),
+            default=layers + 1,
+        )
+        taken = {layer[i] for i in placed if near_track[pick, i]}
+        free = [k for k in range(floor + 1, layers + 1) if k not in taken]
+        fits = [k for k in free if k < ceiling]
+        if fits:
+            k = fits[0]
+        else:
+            broken += 1 if ceiling <= layers else 0
+            k = free[0] if free else layers
+        layer[pick] = k
+        placed.append(pick)
+    top = max((layer[i] for i in transit), default=0)
+    spare = top
+    for i in range(n):
+        if hop[i]:
+            spare += 1
+            layer[i] = min(spare, layers)
+    return LayerPlan(tuple(hop), tuple(layer), broken)

@@ -1,0 +1,196 @@
+"""Transit layers: hops, "must be above" for columns, shared and distinct layers, pins."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.layers import plan_layers
+
+SEP = 10.0
+
+
+def track(*points: tuple[float, float]) -> np.ndarray:
+    return np.array(points, dtype=float)
+
+
+def seg_point_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
+    """Distance from point p to segment a-b (the test's own oracle, not shapely)."""
+    d = b - a
+    length2 = float(d @ d)
+    s = 0.0 if length2 == 0.0 else min(1.0, max(0.0, float((p - a) @ d) / length2))
+    return float(np.linalg.norm(a + s * d - p))
+
+
+def track_point_distance(t: np.ndarray, p: np.ndarray) -> float:
+    if len(t) == 1:
+        return float(np.linalg.norm(t[0] - p))
+    return min(seg_point_distance(t[k], t[k + 1], p) for k in range(len(t) - 1))
+
+
+def track_track_distance(t: np.ndarray, u: np.ndarray) -> float:
+    """Exact for polylines that do not cross (a crossing is caught by the sign test)."""
+    best = min([track_point_distance(t, p) for p in u] + [track_point_distance(u, p) for p in t])
+    for i in range(len(t) - 1):
+        for j in range(len(u) - 1):
+            if _segments_cross(t[i], t[i + 1], u[j], u[j + 1]):
+                return 0.0
+    return best
+
+
+def _segments_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> bool:
+    def orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> float:
+        return float((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+    return (orient(a, b, c) * orient(a, b, d) < 0) and (orient(c, d, a) * orient(c, d, b) < 0)
+
+
+def test_far_apart_level_moves_are_hops_and_far_transits_share_the_lowest_layer() -> None:
+    """Two short level moves far apart hop; two far-apart transits both take layer 1."""
+    tracks = [
+        track((0, 0), (5, 0)),
+        track((100, 0), (105, 0)),
+        track((0, 200), (0, 230), (30, 230)),
+        track((300, 200), (300, 230), (330, 230)),
+    ]
+    plan = plan_layers(tracks, [True, True, True, False], SEP, 12)
+    assert plan.hop == (True, True, False, False)
+    assert plan.layer[2] == plan.layer[3] == 1
+    assert min(plan.layer[0], plan.layer[1]) > 1  # a hop's fallback layer is above transits
+    assert plan.layer[0] != plan.layer[1]
+    assert plan.broken == 0
+
+
+def test_a_hop_passing_another_drones_spot_goes_by_a_layer() -> None:
+    """A level single leg passing 4 m from where another drone holds is not a hop."""
+    tracks = [track((0, 0), (40, 0)), track((20, 4))]
+    plan = plan_layers(tracks, [True, True], SEP, 12)
+    assert plan.hop == (False, True)
+    assert plan.layer[0] == 1
+
+
+def test_crossing_hops_do_not_both_hop() -> None:
+    """Two level legs that cross: the shorter hops, the other goes by a layer."""
+    tracks = [track((0, -20), (0, 20)), track((-30, 0), (30, 0))]
+    plan = plan_layers(tracks, [True, True], SEP, 12)
+    assert plan.hop == (True, False)
+
+
+def test_a_track_over_anothers_climb_flies_above_it() -> None:
+    """B's track passes over A's start (where A climbs): B's layer is above A's."""
+    a = track((0, 0), (0, -50))
+    b = track((-40, 3), (40, 3))
+    for order in ([a, b], [b, a]):
+        plan = plan_layers(order, [False, False], SEP, 12)
+        ia, ib = (0, 1) if order[0] is a else (1, 0)
+        assert plan.layer[ib] > plan.layer[ia]
+        assert plan.broken == 0
+
+
+def test_tracks_that_come_close_get_distinct_layers() -> None:
+    """Parallel tracks 6 m apart never share a layer; 30 m apart they share layer 1."""
+    near = plan_layers([track((0, 0), (100, 0)), track((-10, 6), (90, 6))], [False, False], SEP, 12)
+    assert near.layer[0] != near.layer[1]
+    far = plan_layers([track((0, 0), (100, 0)), track((0, 30), (100, 30))], [False, False], SEP, 12)
+    assert far.layer == (1, 1)
+
+
+def test_a_cycle_is_counted_as_broken() -> None:
+    """Each track passes the other's end column: one constraint cannot hold."""
+    a = track((0, 0), (50, 0), (50, 40))
+    b = track((50, 45), (0, 45), (0, 3))
+    plan = plan_layers([a, b], [False, False], SEP, 12)
+    assert plan.broken >= 1
+    assert plan.layer[0] != plan.layer[1]
+
+
+def test_a_pinned_drone_keeps_its_layer_and_the_others_go_below_it() -> None:
+    """A drone on layer 3 crossing the climb of another: the other takes a layer below 3."""
+    pinned = track((-40, 3), (40, 3))
+    climber = track((0, 0), (0, -50))
+    plan = plan_layers([pinned, climber], [False, False], SEP, 12, pinned=[3, None])
+    assert plan.layer[0] == 3
+    assert plan.layer[1] < 3
+
+
+def test_more_transits_than_layers_share_the_top_one() -> None:
+    """Five mutually close tracks and three layers: every layer in range, the top shared."""
+    tracks = [track((0, k), (100, k)) for k in range(5)]
+    plan = plan_layers(tracks, [False] * 5, SEP, 3)
+    assert sorted(plan.layer) == [1, 2, 3, 3, 3]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"tracks": [np.zeros((0, 2))], "level": [False]}, "tracks[0]"),
+        ({"tracks": [np.array([[0.0, np.nan]])], "level": [False]}, "tracks[0]"),
+        ({"tracks": [np.zeros((1, 2))], "level": []}, "level"),
+        ({"tracks": [np.zeros((1, 2))], "level": [False], "separation_m": 0.0}, "separation_m"),
+        ({"tracks": [np.zeros((1, 2))], "level": [False], "layers": 0}, "layers"),
+        ({"tracks": [np.zeros((1, 2))], "level": [False], "pinned": [5]}, "pinned[0]"),
+        ({"tracks": [np.zeros((1, 2))], "level": [False], "pinned": []}, "pinned"),
+    ],
+)
+def test_bad_input_names_the_field(kwargs: dict[str, object], field: str) -> None:
+    """Each bad argument raises ValueError naming it."""
+    args: dict[str, object] = {"separation_m": SEP, "layers": 4, **kwargs}
+    with pytest.raises(ValueError, match="^" + re.escape(field)):
+        plan_layers(**args)  # type: ignore[arg-type]
+
+
+points = st.tuples(st.floats(-150, 150), st.floats(-150, 150))
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(st.lists(points, min_size=1, max_size=4), min_size=1, max_size=8),
+    st.data(),
+)
+def test_invariants_hold_on_random_formation_changes(
+    raw: list[list[tuple[float, float]]], data: st.DataObject
+) -> None:
+    """Hops keep clear of every other start, end and hop; close transits never share a layer
+    while layers suffice; with nothing broken, every track over a column flies above it."""
+    tracks = [np.array(t, dtype=float) for t in raw]
+    level = data.draw(st.lists(st.booleans(), min_size=len(tracks), max_size=len(tracks)))
+    layers = 12
+    plan = plan_layers(tracks, level, SEP, layers)
+    n = len(tracks)
+    margin = 1e-6
+    for i in range(n):
+        if not plan.hop[i]:
+            continue
+        assert level[i] and len(tracks[i]) <= 2
+        if len(tracks[i]) == 1:
+            continue
+        for j in range(n):
+            if j == i:
+                continue
+            assert track_point_distance(tracks[i], tracks[j][0]) >= SEP - margin
+            assert track_point_distance(tracks[i], tracks[j][-1]) >= SEP - margin
+            if plan.hop[j]:
+                assert track_track_distance(tracks[i], tracks[j]) >= SEP - margin
+    transit = [i for i in range(n) if not plan.hop[i]]
+    assert all(1 <= plan.layer[i] <= layers for i in range(n))
+    for i in transit:
+        for j in transit:
+            if i >= j:
+                continue
+            if track_track_distance(tracks[i], tracks[j]) < SEP - margin:
+                assert plan.layer[i] != plan.layer[j]
+    if plan.broken == 0:
+        for a in transit:
+            for b in transit:
+                if a == b:
+                    continue
+                column = min(
+                    track_point_distance(tracks[b], tracks[a][0]),
+                    track_point_distance(tracks[b], tracks[a][-1]),
+                )
+                if column < SEP - margin:
+                    assert plan.layer[b] > plan.layer[a]
