@@ -170,11 +170,14 @@ async def _parade(
     latencies: list[float] = []
     latencies_unhindered: list[float] = []
     waits: list[int] = []
+    partials: list[int] = []
     answered: list[float] = []
     started: list[float] = []
     spread: list[list[float]] = []
     compute: list[float] = []
     incomplete = 0
+    unsettled = 0
+    formation: list[float] = []
     for route in routes[1:]:
         start, answered_at, plan = await post(route)
         seq = plan["properties"]["seq"]
@@ -199,13 +202,17 @@ async def _parade(
             if unhindered is not None:
                 latencies_unhindered.append((unhindered - start) * 1000.0)
             waits.append(len(record.waited))
+            partials.append(len(record.partial))
             answered.append((answered_at - start) * 1000.0)
             started.append((record.started_s - start) * 1000.0)
             firsts = sorted((t - start) * 1000.0 for t in record.first_sent_s.values())
             spread.append(firsts)
         else:
             incomplete += 1
-        await _wait(settled, 5.0)
+        if await _wait(settled, 5.0):
+            formation.append((time.monotonic() - start) * 1000.0)
+        else:
+            unsettled += 1
 
     # throughput with dispatch off: a second mission, the same updates back to back
     body_off = {**body, "auto_dispatch": False, "name": "throughput"}
@@ -230,9 +237,14 @@ async def _parade(
         else float("nan"),
         "e2e_unhindered_p95_ms": _percentile(latencies_unhindered, 0.95),
         "steps_with_airspace_waits": sum(1 for w in waits if w),
+        "steps_with_partial_first_gotos": sum(1 for p in partials if p),
         "planner_median_ms": statistics.median(compute),
         "planner_p95_ms": _percentile(compute, 0.95),
         "incomplete_dispatches": incomplete,
+        "steps_still_flying_at_next_update": unsettled,
+        "formation_complete_median_ms": statistics.median(formation)
+        if formation
+        else float("nan"),
         "route_answer_median_ms": statistics.median(answered) if answered else float("nan"),
         "dispatch_start_median_ms": statistics.median(started) if started else float("nan"),
         "first_commands_ms": spread,
@@ -265,8 +277,18 @@ def _print(result: dict[str, Any]) -> None:
     )
     print(
         f"  e2e, vehicles not held       {result['e2e_unhindered_median_ms']:7.1f}"
-        f"  {result['e2e_unhindered_p95_ms']:7.1f}   (steps with an airspace wait:"
-        f" {result['steps_with_airspace_waits']})"
+        f"  {result['e2e_unhindered_p95_ms']:7.1f}   (steps with a first command held"
+        f" for airspace: {result['steps_with_airspace_waits']})"
+    )
+    print(
+        f"  steps where a first goto flew the clear part of its motion only:"
+        f" {result['steps_with_partial_first_gotos']}"
+    )
+    print(
+        f"  formation complete (median ms, steps done within 5 s):"
+        f" {result['formation_complete_median_ms']:.0f}"
+        f" ({result['steps'] - result['steps_still_flying_at_next_update']}"
+        f" of {result['steps']})"
     )
     print(
         f"  planner step (compute_ms)    {result['planner_median_ms']:7.1f}"

@@ -25,37 +25,42 @@ event and a command-log entry. A vehicle whose order fails holds where it is.
 
 Deconfliction: transit layers and airspace reservations
 -------------------------------------------------------
-Two rules together keep every pair of vehicles at least ``min_separation_m`` apart while they
+Three rules together keep every pair of vehicles at least ``min_separation_m`` apart while they
 move (3-D distance), and the test ``tests/service/test_dispatch.py`` checks it on telemetry:
 
-* **Transit layers.** Vehicle number ``r`` of the mission's vehicle list transits at
-  ``guard altitude + (r % L + 1) * spacing``, ``spacing = max(min_separation_m, 1 m)`` and
-  ``L`` the number of layers that fit under ``max_alt_m``. Each vehicle keeps its layer from
-  plan to plan. The lowest layer is one spacing *above* the guard altitude, so a transiting
-  vehicle never meets one holding at its guard, and two vehicles on distinct layers are at
-  least one spacing apart vertically wherever their horizontal paths cross. Why not lower:
-  the planner's paths only avoid footprints at the guard altitude or above. Why one spacing
-  and not more: the layers must fit under the ceiling (12 vehicles, 10 m separation, 30 m
-  camera altitude: 40 to 150 m); the drones of one mission fly the same area, so their
-  barometric altitudes err alike and the relative vertical error is ~1 m.
+* **Transit layers, chosen per dispatch** (:func:`planner.layers.plan_layers`). The mission has
+  layers ``guard altitude + k * spacing``, ``k = 1 .. L``, ``spacing = max(min_separation_m,
+  1 m)``, ``L`` as many as fit under ``max_alt_m`` (:class:`Layers`). The lowest is one spacing
+  *above* the guard altitude, so a transiting vehicle never meets one holding at its guard.
+  For each plan the dispatcher gives every vehicle that must transit a layer from where it is
+  now: a vehicle whose track passes over another's climb or descent point flies above it,
+  two vehicles whose tracks come within the separation fly on different layers, and the rest
+  share the lowest layers (short climbs). A vehicle already on a layer keeps it (a vertical
+  move mid-air would cross the others' legs). Why not lower than one spacing: the planner's
+  paths only avoid footprints at the guard altitude or above. Why one spacing and not more:
+  the drones of one mission fly the same area, so their barometric altitudes err alike and
+  the relative vertical error is ~1 m.
+* **Direct hops.** A vehicle holding at the guard altitude whose path is one straight leg that
+  keeps the separation from every other vehicle's start, end and hop flies it at the guard
+  altitude (no climb and descent): the common small move between two parade steps. If the
+  hop is not clear when it starts (airspace or the gate), the vehicle goes by a layer at once.
 * **Airspace reservations** (:class:`Airspace`). Every motion -- a climb, a leg, a descent,
-  the takeoff -- is a 3-D segment, and a pilot starts one only when its segment is at least
-  ``min_separation_m`` from every other vehicle's reservation (the segment it is flying, or
-  the point it holds at) and from every other airborne vehicle's live position. Until then it
-  holds and retries (``airspace_wait_s``). So vertical moves, which cross other layers, happen
-  only where no leg passes, and two vehicles sharing a layer (more vehicles than layers) take
-  turns. A vehicle on the ground reserves nothing (homes are the fleet's layout).
-* **Direct hops.** A path that is a single leg whose segment *at the guard altitude* is clear
-  of every reservation is flown at the guard altitude (no climb and descent): the common
-  small move between two parade steps. If the gate refuses the hop for separation (another
-  vehicle still holds near that guard), the vehicle goes by its layer instead of waiting.
+  a hop, the takeoff -- is a 3-D segment; a pilot reserves the part of it that is at least
+  ``min_separation_m`` from every other vehicle's reservation (the rest of the segment it is
+  flying, ahead of it, or the point it holds at) and from every other airborne vehicle's live
+  position, and sends the goto there at once. When the whole motion is clear it goes to its
+  end; when only a part is, it flies that part (the goto's log payload says ``partial``) and
+  extends it as the airspace ahead clears; when not even a step is, it holds and retries
+  (``airspace_wait_s``). So vertical moves, which cross other layers, happen only where no
+  leg passes, and two vehicles sharing a layer take turns. A vehicle on the ground reserves
+  nothing (homes are the fleet's layout).
 
 The guarantee is on the nominal trajectories (straight segments between the positions the
 vehicles hold within ``arrive_tolerance_m`` / ``arrive_alt_tolerance_m``): choose
 ``min_separation_m`` with the vehicles' position-hold and tracking errors in it. Vehicles the
 service does not fly (other software, a lost link) are avoided at their last known position.
-Waiting for airspace is what keeps them apart, so a vehicle's first command can be late; the
-dispatch answer then says ``Pending`` for it and its outcome follows as an event.
+A vehicle's first goto is usually sent at once (the clear part of its first motion); one that
+cannot move even a step answers ``Pending`` and its outcome follows as an event.
 
 The safety gate adds its own, horizontal, rule on the targets (no goto within the minimum
 separation of another vehicle's target); a goto it refuses for separation is retried until
@@ -80,6 +85,8 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 import shapely
 from shapely.geometry import LineString, Polygon
 
@@ -88,6 +95,7 @@ from fleet.errors import SafetyViolation
 from fleet.manager import Fleet
 from fleet.safety import KeepOut, SafetyConfig, SafetyGate, SafetyRule
 from fleet.types import CommandOutcome, GeoPosition, GotoTarget, HealthState, Telemetry
+from planner.layers import plan_layers
 from service.events import EventBus, EventKind
 from service.metrics import Metrics
 from service.schemas import (
@@ -105,9 +113,10 @@ __all__ = [
     "DispatchRecord",
     "Dispatcher",
     "FlightOrder",
+    "Layers",
     "Pilot",
     "mission_gate",
-    "transit_layer_amsl",
+    "mission_layers",
 ]
 
 logger = logging.getLogger(__name__)
@@ -116,6 +125,8 @@ XYZ = tuple[float, float, float]
 
 #: Seconds one snapshot of the vehicles' live positions serves the airspace checks.
 LIVE_CACHE_S = 0.02
+#: Bisection steps finding the clear part of a segment (1/1024 of it: a few cm).
+PREFIX_BISECTIONS = 10
 #: Rounding slack of the airspace check: two layers exactly one separation apart are clear.
 SEPARATION_EPS_M = 1e-3
 
@@ -205,6 +216,18 @@ def _closest_segment_distance(p1: XYZ, q1: XYZ, p2: XYZ, q2: XYZ) -> float:
     return math.dist(c1, c2)
 
 
+def _remaining_start(res: Reservation, position: XYZ | None) -> XYZ:
+    """Where the rest of ``res`` starts for a vehicle at ``position``: the point of the
+    segment nearest to it (the segment's start without a position)."""
+    if position is None or res.start == res.end:
+        return res.start
+    d = [res.end[i] - res.start[i] for i in range(3)]
+    length2 = sum(v * v for v in d)
+    s = sum((position[i] - res.start[i]) * d[i] for i in range(3)) / length2
+    s = min(1.0, max(0.0, s))
+    return (res.start[0] + d[0] * s, res.start[1] + d[1] * s, res.start[2] + d[2] * s)
+
+
 @dataclass(frozen=True)
 class Reservation:
     """The airspace one vehicle may occupy: segment ``start -> end`` (equal: a point)."""
@@ -248,12 +271,15 @@ class Airspace:
         """Why segment ``start -> end`` of ``vehicle_id`` is not clear, or ``None``.
 
         ``live`` holds the positions of the other airborne vehicles; a vehicle with a
-        reservation is checked against both its reservation and its live position.
+        reservation is checked against both its reservation and its live position. Of a
+        reservation being flown only what lies ahead of the vehicle counts: it flies towards
+        the segment's end and does not come back, so the airspace behind it is free again.
         """
         for other, res in self._reservations.items():
             if other == vehicle_id:
                 continue
-            dist = _closest_segment_distance(start, end, res.start, res.end)
+            ahead = _remaining_start(res, live.get(other))
+            dist = _closest_segment_distance(start, end, ahead, res.end)
             if dist < min_separation_m - SEPARATION_EPS_M:
                 return f"{dist:.1f} m from {other}'s {res.what}"
         for other, pos in live.items():
@@ -264,20 +290,70 @@ class Airspace:
                 return f"{dist:.1f} m from {other}'s position"
         return None
 
+    def clear_fraction(
+        self,
+        vehicle_id: str,
+        start: XYZ,
+        end: XYZ,
+        min_separation_m: float,
+        live: dict[str, XYZ],
+    ) -> float | None:
+        """The largest ``f`` in [0, 1] (to ``2**-PREFIX_BISECTIONS``) for which the segment
+        from ``start`` a fraction ``f`` towards ``end`` is clear (:meth:`conflict`); ``None``
+        if ``start`` itself is not. A longer part is never clearer than a shorter one, so a
+        bisection finds it."""
+        if self.conflict(vehicle_id, start, end, min_separation_m, live) is None:
+            return 1.0
+        if self.conflict(vehicle_id, start, start, min_separation_m, live) is not None:
+            return None
+        lo, hi = 0.0, 1.0
+        for _ in range(PREFIX_BISECTIONS):
+            mid = (lo + hi) / 2.0
+            point = (
+                start[0] + (end[0] - start[0]) * mid,
+                start[1] + (end[1] - start[1]) * mid,
+                start[2] + (end[2] - start[2]) * mid,
+            )
+            if self.conflict(vehicle_id, start, point, min_separation_m, live) is None:
+                lo = mid
+            else:
+                hi = mid
+        return lo
 
-def transit_layer_amsl(
-    mission: MissionPublic, vehicle_id: str, config: DispatchConfig
-) -> tuple[float, float]:
-    """``(guard altitude, transit layer)`` AMSL of a vehicle of ``mission`` (module docstring)."""
+
+@dataclass(frozen=True)
+class Layers:
+    """The altitudes of a mission's flights, AMSL: the guard altitude (ground + camera
+    altitude) and ``count`` transit layers ``spacing`` apart above it, the lowest one spacing
+    above the guard altitude and the highest under the ceiling."""
+
+    guard_amsl_m: float
+    spacing_m: float
+    count: int
+
+    def layer_at(self, alt_amsl_m: float, tolerance_m: float) -> int | None:
+        """The layer at ``alt_amsl_m`` within ``tolerance_m``, or ``None``."""
+        if self.count < 1:
+            return None
+        k = round((alt_amsl_m - self.guard_amsl_m) / self.spacing_m)
+        if 1 <= k <= self.count and abs(self.altitude(k) - alt_amsl_m) <= tolerance_m:
+            return int(k)
+        return None
+
+    def altitude(self, layer: int) -> float:
+        """AMSL of layer ``layer`` (1 = the lowest; 0 or no room: the guard altitude)."""
+        if self.count < 1:
+            return self.guard_amsl_m
+        return self.guard_amsl_m + min(max(layer, 0), self.count) * self.spacing_m
+
+
+def mission_layers(mission: MissionPublic, config: DispatchConfig) -> Layers:
+    """The layers of ``mission`` (module docstring)."""
     ground = mission.origin.ground_alt_amsl_m
     guard = ground + mission.camera.altitude_m
     spacing = max(mission.min_separation_m, 1.0)
     room = ground + config.max_alt_m - guard
-    layers = math.floor(room / spacing + 1e-9)
-    if layers < 1:
-        return guard, guard
-    rank = mission.vehicles.index(vehicle_id) if vehicle_id in mission.vehicles else 0
-    return guard, guard + (rank % layers + 1) * spacing
+    return Layers(guard, spacing, max(math.floor(room / spacing + 1e-9), 0))
 
 
 def mission_gate(
@@ -370,6 +446,8 @@ class FlightOrder:
     footprints: _Footprints
     first: asyncio.Future[CommandResultPublic] = field(repr=False)
     record: DispatchRecord | None = field(default=None, repr=False)
+    #: the dispatch planned a direct hop at the guard altitude (:func:`planner.layers.plan_layers`)
+    hop: bool = False
 
     @property
     def guard(self) -> GeoPosition:
@@ -381,7 +459,7 @@ class _Preempted(Exception):
 
 
 class _HopRefused(Exception):
-    """The gate refused a direct hop for separation; fly by the transit layer instead."""
+    """A direct hop is not clear (airspace or the gate's separation): go by the layer."""
 
 
 class _OrderFailed(Exception):
@@ -439,6 +517,7 @@ class Pilot:
     # -- the task -----------------------------------------------------------------------
 
     _stop_requested = False
+    _waiting: tuple[int, str] | None = None
 
     async def _run(self) -> None:
         while True:
@@ -518,10 +597,11 @@ class Pilot:
         motions = self._motions(order, telemetry.position)
         if motions[0].what == "hop":
             try:
-                await self._move(order, motions[0], retry_separation=False)
+                await self._move(order, motions[0], hop=True)
                 return
             except _HopRefused:
-                # the gate keeps the guard for a vehicle still near it: go by the layer
+                # another vehicle is still near the hop, or the gate keeps the guard for one:
+                # go by the layer at once rather than wait
                 telemetry = self._telemetry()
                 assert telemetry.position is not None
                 motions = self._motions(order, telemetry.position, hop=False)
@@ -530,25 +610,19 @@ class Pilot:
 
     def _motions(self, order: FlightOrder, here: GeoPosition, *, hop: bool = True) -> list[_Motion]:
         """The gotos that take the vehicle from ``here`` along the order's path."""
-        d = self.dispatcher
-        cfg = d.config
-        path = list(order.path)
-        start = path[0]
-        rest = path[1:] if len(path) > 1 else [path[0]]
-        if _horizontal(here, start) > cfg.arrive_tolerance_m and not order.footprints.leg_is_clear(
-            here, rest[0]
-        ):
-            rest = [start, *rest]  # back onto the new path where it starts
+        cfg = self.dispatcher.config
+        rest = _route(order, here, cfg.arrive_tolerance_m)
         guard = order.guard
         at_guard_alt = abs(here.alt_amsl_m - order.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
-        if hop and len(rest) == 1:
+        if hop and order.hop and len(rest) == 1:
             direct = GeoPosition(guard.lat, guard.lon, order.guard_amsl_m)
             if at_guard_alt and self._clear(order, here, direct) is None:
                 return [_Motion(direct, "hop", final=True)]
         layer = order.layer_amsl_m
         motions: list[_Motion] = []
         if abs(here.alt_amsl_m - layer) > cfg.arrive_alt_tolerance_m:
-            motions.append(_Motion(GeoPosition(here.lat, here.lon, layer), "climb"))
+            vertical = "climb" if layer > here.alt_amsl_m else "descent"
+            motions.append(_Motion(GeoPosition(here.lat, here.lon, layer), vertical))
         motions.extend(_Motion(GeoPosition(w.lat, w.lon, layer), "leg") for w in rest)
         if abs(layer - order.guard_amsl_m) > 1e-6:
             motions.append(
@@ -572,19 +646,8 @@ class Pilot:
     ) -> None:
         cfg = self.dispatcher.config
         end = time.monotonic() + cfg.airspace_wait_s
-        logged = False
         while (why := self._clear(order, a, b)) is not None:
-            if not logged:
-                logger.info(
-                    "%s waits for airspace (%s): %s",
-                    self.vehicle_id,
-                    command,
-                    why,
-                    extra=self._extra,
-                )
-                logged = True
-                if order.record is not None and not order.first.done():
-                    order.record.waited.add(self.vehicle_id)
+            self._note_wait(order, command, why)
             await self._poll(
                 order,
                 command,
@@ -592,6 +655,23 @@ class Pilot:
                 f"airspace not clear for {cfg.airspace_wait_s:.0f} s: {why}",
                 "AirspaceBusy",
             )
+
+    def _note_wait(self, order: FlightOrder, command: str, why: str | None) -> None:
+        """Log a wait for airspace once per motion, and mark a first command that waited."""
+        key = (id(order), command)
+        if self._waiting == key:
+            return
+        self._waiting = key
+        logger.info(
+            "%s waits for airspace (%s%s): %s",
+            self.vehicle_id,
+            command,
+            "" if order.first.done() else ", first",
+            why,
+            extra=self._extra,
+        )
+        if order.record is not None and not order.first.done():
+            order.record.waited.add(self.vehicle_id)
 
     async def _take_off(self, order: FlightOrder, telemetry: Telemetry) -> None:
         d = self.dispatcher
@@ -639,52 +719,56 @@ class Pilot:
         await self._wait_for(order, up, "takeoff", f"reach {alt_rel:.0f} m after takeoff")
         d.airspace.reserve(self.vehicle_id, d.airspace.xyz(top), d.airspace.xyz(top), "position")
 
-    async def _move(
-        self, order: FlightOrder, motion: _Motion, *, retry_separation: bool = True
-    ) -> None:
+    async def _move(self, order: FlightOrder, motion: _Motion, *, hop: bool = False) -> None:
+        """Fly one motion: at once as far as the airspace is clear, the rest as it clears.
+
+        A ``hop`` that is not wholly clear at once raises :class:`_HopRefused` (the caller goes
+        by the layer instead).
+        """
         d = self.dispatcher
         cfg = d.config
-        telemetry = self._telemetry()
-        here = telemetry.position or motion.target
-        if abs(here.alt_amsl_m - motion.target.alt_amsl_m) <= cfg.arrive_alt_tolerance_m:
-            # a level move: the segment at the altitude the vehicle holds (within tolerance)
-            here = GeoPosition(here.lat, here.lon, motion.target.alt_amsl_m)
-        await self._wait_clear(order, here, motion.target, "goto")
-        d.airspace.reserve(
-            self.vehicle_id, d.airspace.xyz(here), d.airspace.xyz(motion.target), motion.what
-        )
-        target = GotoTarget(motion.target, order.yaw_deg)
+        commanded: GeoPosition | None = None
         end = time.monotonic() + cfg.airspace_wait_s
         while True:
-            outcome = await d.command(
+            here = self._here(motion)
+            goal, why = self._clear_goal(order, here, motion.target)
+            if hop and goal is not motion.target:
+                raise _HopRefused
+            if goal is not None and self._worth_commanding(here, goal, commanded, motion):
+                d.airspace.reserve(
+                    self.vehicle_id, d.airspace.xyz(here), d.airspace.xyz(goal), motion.what
+                )
+                outcome = await self._goto(order, motion, goal)
+                if outcome.ok:
+                    commanded = goal
+                    end = time.monotonic() + cfg.airspace_wait_s
+                    if not order.first.done():
+                        order.first.set_result(CommandResultPublic.from_outcome(outcome))
+                        if goal is not motion.target and order.record is not None:
+                            order.record.partial.add(self.vehicle_id)
+                    if goal is motion.target:
+                        break
+                else:
+                    separation = outcome.error_type == SafetyViolation.__name__ and (
+                        f"({SafetyRule.SEPARATION})" in (outcome.error or "")
+                    )
+                    if separation and hop:
+                        raise _HopRefused
+                    if not separation:
+                        raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
+                    # the gate keeps that spot for another vehicle's target: hold and retry
+                    point = d.airspace.xyz(commanded or here)
+                    d.airspace.reserve(self.vehicle_id, point, point, "position")
+                    why = outcome.error
+            if goal is not motion.target:
+                self._note_wait(order, f"goto {motion.what}", why)
+            await self._poll(
                 order,
                 "goto",
-                {
-                    "lat": target.position.lat,
-                    "lon": target.position.lon,
-                    "alt_amsl_m": target.position.alt_amsl_m,
-                    "yaw_deg": target.yaw_deg,
-                    "motion": motion.what,
-                    "final": motion.final,
-                },
-                lambda f: f.goto(self.vehicle_id, target),
-                gate=order.gate,
+                end,
+                f"airspace not clear for {cfg.airspace_wait_s:.0f} s: {why}",
+                "AirspaceBusy",
             )
-            if outcome.ok:
-                break
-            separation = outcome.error_type == SafetyViolation.__name__ and (
-                f"({SafetyRule.SEPARATION})" in (outcome.error or "")
-            )
-            if separation and not retry_separation:
-                raise _HopRefused
-            if not separation or time.monotonic() >= end:
-                raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
-            if order.record is not None and not order.first.done():
-                order.record.waited.add(self.vehicle_id)
-            await asyncio.sleep(max(cfg.poll_s, 0.2))
-            self._check_interrupt()
-        if not order.first.done():
-            order.first.set_result(CommandResultPublic.from_outcome(outcome))
 
         def arrived(t: Telemetry) -> bool:
             p = t.position
@@ -697,6 +781,75 @@ class Pilot:
         await self._wait_for(order, arrived, "goto", f"reach its {motion.what} target")
         point = d.airspace.xyz(motion.target)
         d.airspace.reserve(self.vehicle_id, point, point, "position")
+
+    def _here(self, motion: _Motion) -> GeoPosition:
+        """Where the vehicle is, snapped to the motion's altitude on a level move (the segment
+        at the altitude it holds within tolerance)."""
+        here = self._telemetry().position or motion.target
+        if (
+            abs(here.alt_amsl_m - motion.target.alt_amsl_m)
+            <= self.dispatcher.config.arrive_alt_tolerance_m
+        ):
+            here = GeoPosition(here.lat, here.lon, motion.target.alt_amsl_m)
+        return here
+
+    def _clear_goal(
+        self, order: FlightOrder, here: GeoPosition, target: GeoPosition
+    ) -> tuple[GeoPosition | None, str | None]:
+        """``(target, None)`` when ``here -> target`` is clear; else the farthest clear point
+        of it (``None`` if none) and why the rest is not clear."""
+        d = self.dispatcher
+        why = self._clear(order, here, target)
+        if why is None:
+            return target, None
+        f = d.airspace.clear_fraction(
+            self.vehicle_id,
+            d.airspace.xyz(here),
+            d.airspace.xyz(target),
+            order.min_separation_m,
+            d.live_positions(exclude=self.vehicle_id),
+        )
+        if f is not None and f >= 1.0:
+            return target, None
+        return (_along(here, target, f) if f else None), why
+
+    def _worth_commanding(
+        self,
+        here: GeoPosition,
+        goal: GeoPosition,
+        commanded: GeoPosition | None,
+        motion: _Motion,
+    ) -> bool:
+        """Send ``goal``? The whole motion always; a clear part only when it takes the vehicle
+        ``min_step_m`` on, and, while it flies to a clear part already sent, not before it is
+        about to stop there (no goto at every poll)."""
+        cfg = self.dispatcher.config
+        if goal is motion.target:
+            return True
+        step = max(cfg.arrive_tolerance_m, 1.0)
+        if _distance3(here, goal) < step:
+            return False
+        if commanded is None:
+            return True
+        return _distance3(here, commanded) <= 2.0 * step and _distance3(commanded, goal) >= step
+
+    async def _goto(self, order: FlightOrder, motion: _Motion, goal: GeoPosition) -> CommandOutcome:
+        target = GotoTarget(goal, order.yaw_deg)
+        return await self.dispatcher.command(
+            order,
+            "goto",
+            {
+                "lat": goal.lat,
+                "lon": goal.lon,
+                "alt_amsl_m": goal.alt_amsl_m,
+                "yaw_deg": order.yaw_deg,
+                "motion": motion.what,
+                "final": motion.final and goal is motion.target,
+                "partial": goal is not motion.target,
+            },
+            lambda f: f.goto(self.vehicle_id, target),
+            gate=order.gate,
+        )
 
     async def _wait_for(
         self, order: FlightOrder, done: Callable[[Telemetry], bool], command: str, what: str
@@ -731,6 +884,36 @@ class Pilot:
         await asyncio.sleep(self.dispatcher.config.poll_s)
 
 
+def _route(order: FlightOrder, here: GeoPosition, tolerance_m: float) -> list[GeoPosition]:
+    """The waypoints of ``order`` a vehicle at ``here`` flies to, the guard last.
+
+    The planner started the path where the vehicle was when it planned; from anywhere else
+    the vehicle goes straight to the second waypoint unless that leg would cut a footprint,
+    then back onto the path at its start (which lies on the leg it was flying).
+    """
+    path = order.path
+    rest = path[1:] if len(path) > 1 else [path[0]]
+    if _horizontal(here, path[0]) > tolerance_m and not order.footprints.leg_is_clear(
+        here, rest[0]
+    ):
+        rest = [path[0], *rest]
+    return rest
+
+
+def _along(a: GeoPosition, b: GeoPosition, f: float) -> GeoPosition:
+    """The point a fraction ``f`` of the way from ``a`` to ``b`` (short legs: linear in
+    lat/lon is exact to well under a millimetre)."""
+    return GeoPosition(
+        a.lat + (b.lat - a.lat) * f,
+        a.lon + (b.lon - a.lon) * f,
+        a.alt_amsl_m + (b.alt_amsl_m - a.alt_amsl_m) * f,
+    )
+
+
+def _distance3(a: GeoPosition, b: GeoPosition) -> float:
+    return math.hypot(_horizontal(a, b), a.alt_amsl_m - b.alt_amsl_m)
+
+
 def _horizontal(a: GeoPosition, b: GeoPosition) -> float:
     """Geodesic horizontal distance, metres (a few microseconds; no projection built)."""
     return distance_m(a.lat, a.lon, b.lat, b.lon)
@@ -749,6 +932,8 @@ class DispatchRecord:
     first_sent_s: dict[str, float] = field(default_factory=dict)
     #: vehicles whose first command waited for clear airspace (another vehicle's reservation)
     waited: set[str] = field(default_factory=set)
+    #: vehicles whose first goto went to the clear part of their first motion only
+    partial: set[str] = field(default_factory=set)
 
     @property
     def last_first_command_s(self) -> float | None:
@@ -910,34 +1095,20 @@ class Dispatcher:
                 positions.append(t.position)
         gate = mission_gate(mission, self.config, positions)
         footprints = _Footprints(mission)
+        layers = mission_layers(mission, self.config)
         loop = asyncio.get_running_loop()
         futures: dict[str, asyncio.Future[CommandResultPublic]] = {}
+        orders: list[FlightOrder] = []
         for feature in guards:
             vid = feature.properties.vehicle
-            guard_amsl, layer = transit_layer_amsl(mission, vid, self.config)
             coords = feature.geometry.coordinates
-            guard = GeoPosition(coords[1], coords[0], guard_amsl)
+            guard = GeoPosition(coords[1], coords[0], layers.guard_amsl_m)
             raw = props.paths.get(vid) or []
-            path = [GeoPosition(p[1], p[0], guard_amsl) for p in raw]
+            path = [GeoPosition(p[1], p[0], layers.guard_amsl_m) for p in raw]
             if not path or _horizontal(path[-1], guard) > 0.01:
                 path.append(guard)
             path[-1] = guard
             future: asyncio.Future[CommandResultPublic] = loop.create_future()
-            order = FlightOrder(
-                mission_id=mission.id,
-                seq=props.seq,
-                revision=props.revision,
-                vehicle_id=vid,
-                path=path,
-                yaw_deg=float(feature.properties.heading_deg),
-                guard_amsl_m=guard_amsl,
-                layer_amsl_m=layer,
-                min_separation_m=mission.min_separation_m,
-                gate=gate,
-                footprints=footprints,
-                first=future,
-                record=record,
-            )
             futures[vid] = future
             if vid not in self.fleet.specs:
                 future.set_result(
@@ -961,7 +1132,26 @@ class Dispatcher:
                     )
                 )
                 continue
-            self.pilot(vid).assign(order)
+            orders.append(
+                FlightOrder(
+                    mission_id=mission.id,
+                    seq=props.seq,
+                    revision=props.revision,
+                    vehicle_id=vid,
+                    path=path,
+                    yaw_deg=float(feature.properties.heading_deg),
+                    guard_amsl_m=layers.guard_amsl_m,
+                    layer_amsl_m=layers.guard_amsl_m,
+                    min_separation_m=mission.min_separation_m,
+                    gate=gate,
+                    footprints=footprints,
+                    first=future,
+                    record=record,
+                )
+            )
+        self._plan_layers(orders, layers)
+        for order in orders:
+            self.pilot(order.vehicle_id).assign(order)
         self.history.append(record)
         del self.history[:-100]
         if wait and futures:
@@ -997,6 +1187,49 @@ class Dispatcher:
                 mission=mission.id,
             )
         return answer
+
+    def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> None:
+        """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)
+        from where its vehicle is now."""
+        if not orders:
+            return
+        cfg = self.config
+        telemetry = self.fleet.telemetry()
+        tracks: list[npt.NDArray[np.float64]] = []
+        level: list[bool] = []
+        pinned: list[int | None] = []
+        for order in orders:
+            t = telemetry.get(order.vehicle_id)
+            here = t.position if t is not None else None
+            pinned.append(None)
+            if here is None:
+                waypoints = order.path
+                level.append(False)
+            else:
+                if t is not None and t.in_air:
+                    pinned[-1] = layers.layer_at(here.alt_amsl_m, cfg.arrive_alt_tolerance_m)
+                route = _route(order, here, cfg.arrive_tolerance_m)
+                at_guard = len(route) == 1 and _horizontal(here, route[0]) <= cfg.arrive_tolerance_m
+                waypoints = [here] if at_guard else [here, *route]
+                level.append(
+                    t is not None
+                    and t.in_air
+                    and abs(here.alt_amsl_m - layers.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
+                )
+            tracks.append(np.array([self.airspace.xyz(w)[:2] for w in waypoints], dtype=float))
+        separation = max(orders[0].min_separation_m, 1.0)
+        plan = plan_layers(tracks, level, separation, max(layers.count, 1), pinned)
+        for order, hop, layer in zip(orders, plan.hop, plan.layer, strict=True):
+            order.hop = hop
+            order.layer_amsl_m = layers.altitude(layer)
+        if plan.broken:
+            logger.info(
+                "mission %s seq %s: %d layer constraints broken (vehicles cross each other's"
+                " columns); the airspace check orders them in time",
+                orders[0].mission_id,
+                orders[0].seq,
+                plan.broken,
+            )
 
     async def hold_vehicles(
         self, vehicle_ids: Sequence[str], *, mission_id: int | None, reason: str

@@ -11,7 +11,7 @@ import pytest
 from pydantic import SecretStr
 
 from fleet.altitude import distance_m
-from service.dispatch import DispatchConfig, transit_layer_amsl
+from service.dispatch import DispatchConfig, mission_layers
 from service.frames import LocalFrame
 from service.missions import mission_public
 from service.schemas import PlanPublic
@@ -154,8 +154,8 @@ async def test_crossing_paths_fly_waypoints_in_order_and_keep_separation(
                 return all(fl.dispatcher.state(v) == "arrived" for v in orders)
 
             assert await wait_until(arrived, 60.0), {v: fl.dispatcher.state(v) for v in orders}
-            await sampler.stop()
             guard_alt = ORIGIN[2] + 30.0
+            layer_of: dict[str, float] = {}
             for vid, (path, yaw) in orders.items():
                 pos = fl.fleet.telemetry(vid)[vid].position
                 assert pos is not None
@@ -174,7 +174,7 @@ async def test_crossing_paths_fly_waypoints_in_order_and_keep_separation(
                     assert near, f"{vid} never came within 3 m of waypoint {w}"
                     assert near[-1] > last_index
                     last_index = near[0]
-                # the command log: gotos in path order, transit at the vehicle's own layer
+                # the command log: gotos in path order, transit on one layer of the mission's
                 gotos = [
                     c
                     for c in fl.dispatcher.store.commands(mission_id=mission.id, vehicle=vid)
@@ -183,15 +183,35 @@ async def test_crossing_paths_fly_waypoints_in_order_and_keep_separation(
                 import json
 
                 payloads = [json.loads(c.payload) for c in gotos]
-                _, layer = transit_layer_amsl(mission, vid, DispatchConfig())
                 legs = [p for p in payloads if p["motion"] == "leg"]
-                assert len(legs) == len(path) - 1
+                assert {p["lat"] for p in legs if not p["partial"]} == {
+                    w[1] for w in lonlat(path[1:])
+                }
+                layer = legs[0]["alt_amsl_m"]
                 assert all(abs(p["alt_amsl_m"] - layer) < 1e-6 for p in legs)
+                layer_of[vid] = layer
                 assert payloads[-1]["final"] and payloads[-1]["motion"] == "descent"
                 assert payloads[-1]["yaw_deg"] == yaw
                 assert abs(payloads[-1]["alt_amsl_m"] - guard_alt) < 1e-6
-            layers = {transit_layer_amsl(mission, v, DispatchConfig())[1] for v in orders}
-            assert len(layers) == 4 and min(np.diff(sorted(layers))) >= MIN_SEP
+            # the four paths cross: four distinct layers, one separation apart, from the lowest
+            layers = mission_layers(mission, DispatchConfig())
+            assert sorted(layer_of.values()) == [layers.altitude(k) for k in (1, 2, 3, 4)]
+            # and back, from the air: climbs at the guards under each other's legs
+            back = {
+                "d1": ([(45.0, 120.0), *east[::-1], (0.0, -10.0)], 0.0),
+                "d2": ([(30.0, 120.0), *east[::-1], (15.0, -10.0)], 0.0),
+                "d3": ([(15.0, 120.0), *west[::-1], (30.0, -10.0)], 0.0),
+                "d4": ([(0.0, 120.0), *west[::-1], (45.0, -10.0)], 0.0),
+            }
+            again = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 2, back))
+            assert again.accepted == 4, again
+            assert await wait_until(arrived, 60.0), {v: fl.dispatcher.state(v) for v in orders}
+            for vid, (path, _) in back.items():
+                pos = fl.fleet.telemetry(vid)[vid].position
+                assert pos is not None
+                g = lonlat([path[-1]])[0]
+                assert distance_m(pos.lat, pos.lon, g[1], g[0]) < 2.5
+            await sampler.stop()
             closest, a, b, k = sampler.closest_pair()
             assert len(sampler.samples) > 100
             assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"

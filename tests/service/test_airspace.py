@@ -1,0 +1,57 @@
+"""The airspace reservations: what lies behind a flying vehicle is free, clear parts of moves."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from service.dispatch import PREFIX_BISECTIONS, Airspace
+
+SEP = 10.0
+
+
+def test_a_leg_being_flown_frees_the_airspace_behind_the_vehicle() -> None:
+    """B flies east along y = 0 and is at x = 60: a climb at x = 20 is clear, at x = 80 not;
+    without B's live position the whole leg counts."""
+    air = Airspace()
+    air.reserve("b", (0.0, 0.0, 50.0), (100.0, 0.0, 50.0), "leg")
+    behind = ((20.0, 0.0, 30.0), (20.0, 0.0, 60.0))
+    ahead = ((80.0, 0.0, 30.0), (80.0, 0.0, 60.0))
+    live = {"b": (60.0, 0.0, 50.0)}
+    assert air.conflict("a", *behind, SEP, live) is None
+    why = air.conflict("a", *ahead, SEP, live)
+    assert why is not None and "b's leg" in why
+    assert air.conflict("a", *behind, SEP, {}) is not None
+
+
+def test_the_live_position_still_counts_behind_the_leg() -> None:
+    """A vehicle off its segment is avoided where it is, even if the rest of its leg is clear."""
+    air = Airspace()
+    air.reserve("b", (0.0, 0.0, 50.0), (100.0, 0.0, 50.0), "leg")
+    live = {"b": (60.0, 8.0, 50.0)}
+    why = air.conflict("a", (60.0, 12.0, 50.0), (60.0, 12.0, 50.0), SEP, live)
+    assert why is not None
+
+
+def test_clear_fraction_stops_one_separation_short_of_a_reserved_point() -> None:
+    """A 100 m leg towards a vehicle holding at x = 100: clear up to x = 90 (to the bisection's
+    resolution), never past it; fully clear is 1; a start inside the separation is None."""
+    air = Airspace()
+    air.reserve("b", (100.0, 0.0, 50.0), (100.0, 0.0, 50.0), "position")
+    f = air.clear_fraction("a", (0.0, 0.0, 50.0), (100.0, 0.0, 50.0), SEP, {})
+    assert f is not None
+    reach = 100.0 * f
+    assert reach <= 90.0
+    assert reach >= 90.0 - 100.0 * 2.0**-PREFIX_BISECTIONS
+    assert air.clear_fraction("a", (0.0, 0.0, 50.0), (0.0, 50.0, 50.0), SEP, {}) == 1.0
+    assert air.clear_fraction("a", (95.0, 0.0, 50.0), (0.0, 0.0, 50.0), SEP, {}) is None
+
+
+@pytest.mark.parametrize("other_alt", [60.0, 59.0])
+def test_layers_one_separation_apart_are_clear(other_alt: float) -> None:
+    """Crossing legs exactly one separation apart vertically are clear; 9 m apart they are not."""
+    air = Airspace()
+    air.reserve("b", (50.0, -50.0, other_alt), (50.0, 50.0, other_alt), "leg")
+    why = air.conflict("a", (0.0, 0.0, 50.0), (100.0, 0.0, 50.0), SEP, {})
+    assert (why is None) is math.isclose(other_alt, 60.0)
