@@ -800,18 +800,32 @@ class Pilot:
         of it (``None`` if none) and why the rest is not clear."""
         d = self.dispatcher
         why = self._clear(order, here, target)
-        if why is None:
-            return target, None
-        f = d.airspace.clear_fraction(
-            self.vehicle_id,
-            d.airspace.xyz(here),
-            d.airspace.xyz(target),
-            order.min_separation_m,
-            d.live_positions(exclude=self.vehicle_id),
-        )
-        if f is not None and f >= 1.0:
-            return target, None
-        return (_along(here, target, f) if f else None), why
+        f: float | None = 1.0
+        if why is not None:
+            f = d.airspace.clear_fraction(
+                self.vehicle_id,
+                d.airspace.xyz(here),
+                d.airspace.xyz(target),
+                order.min_separation_m,
+                d.live_positions(exclude=self.vehicle_id),
+            )
+        if not f:
+            return None, why
+        # the gate keeps every other vehicle's target: back off along the segment to the
+        # farthest point it accepts (a goto it refuses would only be retried)
+        length = _distance3(here, target)
+        step = max(d.config.arrive_tolerance_m, 1.0) / max(length, 1e-9)
+        claims = d.fleet.current_targets()
+        while f > 0.0:
+            goal = target if f >= 1.0 else _along(here, target, f)
+            refusal = order.gate.check_batch(
+                {self.vehicle_id: GotoTarget(goal, order.yaw_deg)}, current_targets=claims
+            ).get(self.vehicle_id)
+            if refusal is None or refusal.rule != SafetyRule.SEPARATION:
+                return goal, why  # another refusal: the goto says so and the order fails
+            why = str(refusal)
+            f -= step
+        return None, why
 
     def _worth_commanding(
         self,
@@ -868,7 +882,8 @@ class Pilot:
     async def _poll(
         self, order: FlightOrder, command: str, end: float, error: str, error_type: str
     ) -> None:
-        """One step of a wait: stop if pre-empted or lost, fail past ``end``, else sleep."""
+        """One step of a wait: stop if pre-empted or lost, fail past ``end``, else sleep (a new
+        order or a stop wakes it at once)."""
         self._check_interrupt()
         self._check_lost(order, command)
         if time.monotonic() >= end:
@@ -881,7 +896,8 @@ class Pilot:
                     error_type=error_type,
                 )
             )
-        await asyncio.sleep(self.dispatcher.config.poll_s)
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._wake.wait(), self.dispatcher.config.poll_s)
 
 
 def _route(order: FlightOrder, here: GeoPosition, tolerance_m: float) -> list[GeoPosition]:
@@ -1149,8 +1165,9 @@ class Dispatcher:
                     record=record,
                 )
             )
-        self._plan_layers(orders, layers)
-        for order in orders:
+        on_layer = self._plan_layers(orders, layers)
+        # vehicles flying on a layer re-plan first: they are moving, the others can wait
+        for order in sorted(orders, key=lambda o: o.vehicle_id not in on_layer):
             self.pilot(order.vehicle_id).assign(order)
         self.history.append(record)
         del self.history[:-100]
@@ -1188,11 +1205,11 @@ class Dispatcher:
             )
         return answer
 
-    def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> None:
+    def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
         """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)
-        from where its vehicle is now."""
+        from where its vehicle is now; the vehicles flying on a layer."""
         if not orders:
-            return
+            return set()
         cfg = self.config
         telemetry = self.fleet.telemetry()
         tracks: list[npt.NDArray[np.float64]] = []
@@ -1222,6 +1239,7 @@ class Dispatcher:
         for order, hop, layer in zip(orders, plan.hop, plan.layer, strict=True):
             order.hop = hop
             order.layer_amsl_m = layers.altitude(layer)
+        on_layer = {o.vehicle_id for o, pin in zip(orders, pinned, strict=True) if pin is not None}
         if plan.broken:
             logger.info(
                 "mission %s seq %s: %d layer constraints broken (vehicles cross each other's"
@@ -1230,6 +1248,7 @@ class Dispatcher:
                 orders[0].seq,
                 plan.broken,
             )
+        return on_layer
 
     async def hold_vehicles(
         self, vehicle_ids: Sequence[str], *, mission_id: int | None, reason: str
