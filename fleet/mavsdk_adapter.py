@@ -858,8 +858,23 @@ class MavsdkVehicle:
             t = self.telemetry()
             return t.in_air or (t.alt_rel_m is not None and t.alt_rel_m > 0.5)
 
-        await self._action_call("takeoff", lambda a, cb: a.takeoff_async(cb), end=end,
-                                confirm=airborne)
+        try:
+            await self._action_call("takeoff", lambda a, cb: a.takeoff_async(cb), end=end,
+                                    confirm=airborne)
+        except CommandError as exc:
+            # MAVSDK resends a NAV_TAKEOFF whose ACK is late; ArduCopter answers the copy
+            # FAILED ("already flying") while the first one lifts it: believe telemetry.
+            if exc.result != "FAILED" or not await self._becomes(airborne, end):
+                raise
+
+    async def _becomes(self, condition: Callable[[], bool], end: float) -> bool:
+        """Whether ``condition()`` holds before the loop time ``end`` (telemetry polled)."""
+        loop = asyncio.get_running_loop()
+        while not condition():
+            if loop.time() >= end:
+                return False
+            await asyncio.sleep(0.05)
+        return True
 
     async def goto(self, target: GotoTarget) -> None:
         """Fly to ``target`` (AMSL) and face ``target.yaw_deg``.

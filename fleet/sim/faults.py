@@ -24,6 +24,9 @@ class Faults:
         COMMAND_ACKs are sent this much later than the command is executed.
     drop_acks
         Command ids (MAV_CMD) whose ACK is never sent; the command still takes effect.
+    drop_next_ack
+        Command ids whose *next* ACK only is lost (then the id leaves the set): a sender that
+        resends gets the answer to the copy.
     refuse
         Command id -> MAV_RESULT answered instead of executing the command.
     dropped
@@ -34,6 +37,7 @@ class Faults:
     packet_loss: float = 0.0
     ack_delay_s: float = 0.0
     drop_acks: set[int] = field(default_factory=set)
+    drop_next_ack: set[int] = field(default_factory=set)
     refuse: dict[int, int] = field(default_factory=dict)
     seed: int = 0
     dropped: int = 0
@@ -59,4 +63,5 @@ class Faults:
         self.packet_loss = 0.0
         self.ack_delay_s = 0.0
         self.drop_acks = set()
+        self.drop_next_ack = set()
         self.refuse = {}

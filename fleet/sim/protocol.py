@@ -228,6 +228,9 @@ class VehicleLink(asyncio.DatagramProtocol):
     def _ack(self, msg: Any, command: int, result: int) -> None:
         if command in self.faults.drop_acks:
             return
+        if command in self.faults.drop_next_ack:
+            self.faults.drop_next_ack.discard(command)
+            return
         ack = self.mav.command_ack_encode(
             command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )

@@ -120,6 +120,22 @@ async def test_ardupilot_health_stays_false_unless_streams_are_requested(
     assert await wait_until(lambda: vehicle.telemetry().position is not None, 5.0)
 
 
+async def test_takeoff_whose_ack_is_lost_succeeds_although_the_copy_is_refused(
+    make_sim_fleet: Any, connect_vehicles: Any, wait_until: Any
+) -> None:
+    """ArduCopter: the first NAV_TAKEOFF's ACK is lost, MAVSDK resends, the copy is answered
+    FAILED ("already flying") while the vehicle climbs: the takeoff succeeds."""
+    fleet = make_sim_fleet(1, "ardupilot")
+    (vehicle,) = await connect_vehicles(fleet)
+    assert await wait_until(lambda: fleet.handles[0].vehicle.ekf_uses_gps(time.monotonic()), 15.0)
+    assert await wait_until(lambda: vehicle.telemetry().home is not None, 10.0)
+    await vehicle.arm()
+    fleet.handles[0].faults.drop_next_ack.add(22)  # MAV_CMD_NAV_TAKEOFF
+    await vehicle.takeoff(8.0)
+    assert 22 not in fleet.handles[0].faults.drop_next_ack  # the fault did fire
+    assert await wait_until(lambda: (vehicle.telemetry().alt_rel_m or 0.0) > 7.5, 20.0)
+
+
 async def test_goto_to_twelve_vehicles_goes_out_in_parallel(
     make_sim_fleet: Any, connect_vehicles: Any, wait_until: Any
 ) -> None:
