@@ -105,7 +105,8 @@ def plan_layers(
     pinned
         Per drone, the layer it is flying on now (``None``: not on a layer). A pinned drone
         keeps its layer -- a vertical move mid-air would cross the legs of the others -- and
-        the others are placed around it: below it where its track passes their column.
+        the others are placed around it: below it where its track passes their column. Of
+        two pinned drones on one layer whose tracks come close, the later one is placed anew.
     """
     if len(level) != len(tracks):
         raise PlannerInputError("level", f"has {len(level)} entries for {len(tracks)} tracks")
@@ -124,10 +125,14 @@ def plan_layers(
         return LayerPlan((), (), 0)
     lines, starts, ends = _track_geometries(tracks)
     # (n, n): distance from drone i's track to drone j's start / end / track
-    to_start = shapely.distance(lines[:, None], starts[None, :])
-    to_end = shapely.distance(lines[:, None], ends[None, :])
-    between = shapely.distance(lines[:, None], lines[None, :])
-    near_column = np.minimum(to_start, to_end) < separation_m  # i's track passes j's column
+    # GEOS answers NaN when subnormal coordinates underflow: count that as touching
+    to_start = np.nan_to_num(shapely.distance(lines[:, None], starts[None, :]), nan=0.0)
+    to_end = np.nan_to_num(shapely.distance(lines[:, None], ends[None, :]), nan=0.0)
+    between = np.nan_to_num(shapely.distance(lines[:, None], lines[None, :]), nan=0.0)
+    # i's track passes j's column: where j climbs (its start, unless it is on its layer
+    # already) or descends (its end)
+    climbs = np.array([pin is None for pin in pins])
+    near_column = (to_end < separation_m) | ((to_start < separation_m) & climbs[None, :])
     np.fill_diagonal(near_column, False)
     near_track = between < separation_m
     np.fill_diagonal(near_track, False)
@@ -151,12 +156,14 @@ def plan_layers(
     # below[j] = the transiting drones that must fly below j (j's track passes their column)
     below = {j: {i for i in transit if i != j and near_column[j, i]} for j in transit}
     layer = [0] * n
-    placed = [i for i in transit if pins[i] is not None]
-    for i in placed:
+    placed: list[int] = []
+    for i in transit:
         pin = pins[i]
-        assert pin is not None
-        layer[i] = pin
-    remaining = {i for i in transit if pins[i] is None}
+        # two drones on one layer whose tracks come close: the second is placed anew
+        if pin is not None and not any(layer[j] == pin and near_track[i, j] for j in placed):
+            layer[i] = pin
+            placed.append(i)
+    remaining = {i for i in transit if i not in placed}
     broken = 0
     while remaining:
         pick = min(remaining, key=lambda j: (len(below[j] & remaining), j))

@@ -35,9 +35,11 @@ move (3-D distance), and the test ``tests/service/test_dispatch.py`` checks it o
   For each plan the dispatcher gives every vehicle that must transit a layer from where it is
   now: a vehicle whose track passes over another's climb or descent point flies above it,
   two vehicles whose tracks come within the separation fly on different layers, and the rest
-  share the lowest layers (short climbs). A vehicle already on a layer keeps it (a vertical
-  move mid-air would cross the others' legs). Why not lower than one spacing: the planner's
-  paths only avoid footprints at the guard altitude or above. Why one spacing and not more:
+  share the lowest layers (short climbs). A vehicle in the air above the guard altitude keeps
+  the layer nearest to it (a long vertical move mid-air would cross the others' legs); of two
+  such on one layer whose tracks come close, one is placed anew. Why not lower than one
+  spacing: the planner's paths only avoid footprints at the guard altitude or above. Why one
+  spacing and not more:
   the drones of one mission fly the same area, so their barometric altitudes err alike and
   the relative vertical error is ~1 m.
 * **Direct hops.** A vehicle holding at the guard altitude whose path is one straight leg that
@@ -331,14 +333,12 @@ class Layers:
     spacing_m: float
     count: int
 
-    def layer_at(self, alt_amsl_m: float, tolerance_m: float) -> int | None:
-        """The layer at ``alt_amsl_m`` within ``tolerance_m``, or ``None``."""
+    def nearest(self, alt_amsl_m: float) -> int | None:
+        """The layer nearest to ``alt_amsl_m`` (``None`` without layers)."""
         if self.count < 1:
             return None
         k = round((alt_amsl_m - self.guard_amsl_m) / self.spacing_m)
-        if 1 <= k <= self.count and abs(self.altitude(k) - alt_amsl_m) <= tolerance_m:
-            return int(k)
-        return None
+        return int(min(max(k, 1), self.count))
 
     def altitude(self, layer: int) -> float:
         """AMSL of layer ``layer`` (1 = the lowest; 0 or no room: the guard altitude)."""
@@ -1218,21 +1218,19 @@ class Dispatcher:
         for order in orders:
             t = telemetry.get(order.vehicle_id)
             here = t.position if t is not None else None
-            pinned.append(None)
+            in_air = t is not None and t.in_air
             if here is None:
                 waypoints = order.path
                 level.append(False)
+                pinned.append(None)
             else:
-                if t is not None and t.in_air:
-                    pinned[-1] = layers.layer_at(here.alt_amsl_m, cfg.arrive_alt_tolerance_m)
                 route = _route(order, here, cfg.arrive_tolerance_m)
                 at_guard = len(route) == 1 and _horizontal(here, route[0]) <= cfg.arrive_tolerance_m
                 waypoints = [here] if at_guard else [here, *route]
-                level.append(
-                    t is not None
-                    and t.in_air
-                    and abs(here.alt_amsl_m - layers.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
-                )
+                flat = abs(here.alt_amsl_m - layers.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
+                level.append(in_air and flat)
+                # in the air above the guard altitude: on (or a few metres from) a layer
+                pinned.append(layers.nearest(here.alt_amsl_m) if in_air and not flat else None)
             tracks.append(np.array([self.airspace.xyz(w)[:2] for w in waypoints], dtype=float))
         separation = max(orders[0].min_separation_m, 1.0)
         plan = plan_layers(tracks, level, separation, max(layers.count, 1), pinned)

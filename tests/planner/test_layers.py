@@ -117,6 +117,26 @@ def test_a_pinned_drone_keeps_its_layer_and_the_others_go_below_it() -> None:
     assert plan.layer[1] < 3
 
 
+def test_two_pinned_drones_on_one_layer_with_crossing_tracks_are_split() -> None:
+    """Both on layer 2, their tracks crossing: the first keeps layer 2, the second moves."""
+    a = track((0, -40), (0, 40))
+    b = track((-40, 0), (40, 0))
+    plan = plan_layers([a, b], [False, False], SEP, 12, pinned=[2, 2])
+    assert plan.layer[0] == 2
+    assert plan.layer[1] != 2
+
+
+def test_a_pinned_drones_start_is_no_column() -> None:
+    """A drone on layer 3 does not climb where it is: a track over its start may fly below it
+    (layer 1); were it to climb there, the track would have to fly above it."""
+    on_layer = track((0, 0), (0, -60))
+    over = track((-40, 200), (-40, 3), (40, 3))
+    pinned = plan_layers([on_layer, over], [False, False], SEP, 12, pinned=[3, None])
+    assert pinned.layer == (3, 1)
+    free = plan_layers([on_layer, over], [False, False], SEP, 12)
+    assert free.layer[1] > free.layer[0]
+
+
 def test_more_transits_than_layers_share_the_top_one() -> None:
     """Five mutually close tracks and three layers: every layer in range, the top shared."""
     tracks = [track((0, k), (100, k)) for k in range(5)]
