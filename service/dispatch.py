@@ -39,9 +39,8 @@ move (3-D distance), and the test ``tests/service/test_dispatch.py`` checks it o
   the layer nearest to it (a long vertical move mid-air would cross the others' legs); of two
   such on one layer whose tracks come close, one is placed anew. Why not lower than one
   spacing: the planner's paths only avoid footprints at the guard altitude or above. Why one
-  spacing and not more:
-  the drones of one mission fly the same area, so their barometric altitudes err alike and
-  the relative vertical error is ~1 m.
+  spacing and not more: the drones of one mission fly the same area, so their barometric
+  altitudes err alike and the relative vertical error is ~1 m.
 * **Direct hops.** A vehicle holding at the guard altitude whose path is one straight leg that
   keeps the separation from every other vehicle's start, end and hop flies it at the guard
   altitude (no climb and descent): the common small move between two parade steps. If the
