@@ -613,10 +613,11 @@ class Pilot:
         rest = _route(order, here, cfg.arrive_tolerance_m)
         guard = order.guard
         at_guard_alt = abs(here.alt_amsl_m - order.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
-        if hop and order.hop and len(rest) == 1:
-            direct = GeoPosition(guard.lat, guard.lon, order.guard_amsl_m)
-            if at_guard_alt and self._clear(order, here, direct) is None:
-                return [_Motion(direct, "hop", final=True)]
+        if hop and order.hop and len(rest) == 1 and at_guard_alt:
+            # whether it is clear is the hop's own first check (_move raises _HopRefused)
+            return [
+                _Motion(GeoPosition(guard.lat, guard.lon, order.guard_amsl_m), "hop", final=True)
+            ]
         layer = order.layer_amsl_m
         motions: list[_Motion] = []
         if abs(here.alt_amsl_m - layer) > cfg.arrive_alt_tolerance_m:

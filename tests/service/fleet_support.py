@@ -102,6 +102,22 @@ async def running_app(
             yield app, client
 
 
+def with_fleet(settings: Settings, path: Path, sims: Sims) -> Settings:
+    """``settings`` with a fleet file of ``sims`` written at ``path``."""
+    return settings.model_copy(update={"fleet_file": write_fleet_file(path, sims)})
+
+
+@contextlib.asynccontextmanager
+async def fleet_app(
+    settings: Settings, path: Path, sims: Sims
+) -> AsyncIterator[tuple[httpx.AsyncClient, FleetLink]]:
+    """The app on a fleet file of ``sims`` (at ``path``), once every vehicle is ready."""
+    async with running_app(with_fleet(settings, path, sims)) as (app, client):
+        fl = link(app)
+        await wait_fleet_ready(fl, sims)
+        yield client, fl
+
+
 async def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:

@@ -18,13 +18,10 @@ from service.schemas import PlanPublic
 from service.settings import Settings
 from tests.service.fleet_support import (
     Sampler,
-    link,
-    running_app,
+    fleet_app,
     scenario_home,
     start_sims,
-    wait_fleet_ready,
     wait_until,
-    write_fleet_file,
 )
 
 OPERATOR = "op-7d1c2b9e8f4a6c3d5e0b1a2f"
@@ -123,12 +120,7 @@ async def test_crossing_paths_fly_waypoints_in_order_and_keep_separation(
     home = scenario_home(ORIGIN, 0.0, 0.0)
     sims = start_sims(4, home, spacing_m=15.0)
     try:
-        cfg = settings.model_copy(
-            update={"fleet_file": write_fleet_file(tmp_path / "f.toml", sims)}
-        )
-        async with running_app(cfg) as (app, client):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
             r = await client.post(
                 "/v1/missions", json=mission_body(["d1", "d2", "d3", "d4"]), headers=HEADERS
             )
@@ -228,12 +220,7 @@ async def test_safety_gate_refusals_are_per_vehicle_results_and_logged(
     home = scenario_home(ORIGIN, 0.0, 0.0)
     sims = start_sims(3, home, spacing_m=15.0)
     try:
-        cfg = settings.model_copy(
-            update={"fleet_file": write_fleet_file(tmp_path / "f.toml", sims)}
-        )
-        async with running_app(cfg) as (app, client):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
             r = await client.post(
                 "/v1/missions", json=mission_body(["d1", "d2", "d3"]), headers=HEADERS
             )

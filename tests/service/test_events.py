@@ -21,7 +21,7 @@ from tests.service.fleet_support import (
     scenario_home,
     start_sims,
     uvicorn_server,
-    write_fleet_file,
+    with_fleet,
 )
 
 OPERATOR = "op-7d1c2b9e8f4a6c3d5e0b1a2f"
@@ -55,9 +55,7 @@ async def test_stream_carries_plan_dispatch_and_health_events(
     results per vehicle, and the lost/back health events of a cut and restored link."""
     sims = start_sims(2, scenario_home(SCENARIO.geodetic_origin, 30.0, 15.0))
     try:
-        cfg = settings.model_copy(
-            update={"fleet_file": write_fleet_file(tmp_path / "f.toml", sims)}
-        )
+        cfg = with_fleet(settings, tmp_path / "f.toml", sims)
         async with uvicorn_server(cfg) as where:
             import httpx
 
@@ -167,16 +165,11 @@ async def test_a_failed_replan_holds_the_vehicles_and_is_an_event(
     hold command), a planner_error event says why, and the service keeps answering."""
     from planner.errors import PlannerError
     from service.planning import PlanningState
-    from tests.service.fleet_support import link, running_app, wait_fleet_ready, wait_until
+    from tests.service.fleet_support import fleet_app, wait_until
 
     sims = start_sims(2, scenario_home(SCENARIO.geodetic_origin, 30.0, 15.0))
     try:
-        cfg = settings.model_copy(
-            update={"fleet_file": write_fleet_file(tmp_path / "f.toml", sims)}
-        )
-        async with running_app(cfg) as (app, client):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
             headers = {"Authorization": f"Bearer {OPERATOR}"}
             body = scenario_mission_body(
                 SCENARIO, vehicles=["d1", "d2"], robots=2, candidates=128, auto_dispatch=True

@@ -12,13 +12,11 @@ from planner.scenarios import report_city
 from service.scenario_geojson import scenario_mission_body, scenario_route_bodies
 from service.settings import Settings
 from tests.service.fleet_support import (
-    link,
+    fleet_app,
     running_app,
     scenario_home,
     start_sims,
-    wait_fleet_ready,
     wait_until,
-    write_fleet_file,
 )
 
 OPERATOR = "op-7d1c2b9e8f4a6c3d5e0b1a2f"
@@ -42,12 +40,7 @@ async def test_fleet_view_and_commands(tmp_path: Path, settings: Settings) -> No
     an unknown vehicle is a 404; a takeoff above the ceiling is refused as a value."""
     sims = start_sims(2, scenario_home(ORIGIN, 0.0, 0.0))
     try:
-        cfg = settings.model_copy(
-            update={"fleet_file": write_fleet_file(tmp_path / "f.toml", sims)}
-        )
-        async with running_app(cfg) as (app, client):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
             r = await client.get("/v1/fleet", headers=OB)
             assert r.status_code == 200
             body = r.json()
@@ -139,12 +132,7 @@ async def test_a_vehicle_commanded_by_hand_stays_out_of_plans_until_resumed(
     scenario = report_city()
     sims = start_sims(3, scenario_home(scenario.geodetic_origin, 30.0, 15.0), spacing_m=15.0)
     try:
-        cfg = settings.model_copy(
-            update={"fleet_file": write_fleet_file(tmp_path / "f.toml", sims)}
-        )
-        async with running_app(cfg) as (app, client):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
             body = scenario_mission_body(
                 scenario,
                 vehicles=["d1", "d2", "d3"],

@@ -20,14 +20,12 @@ from service.scenario_geojson import scenario_mission_body, scenario_route_bodie
 from service.settings import Settings
 from tests.service.fleet_support import (
     Sampler,
-    link,
-    running_app,
+    fleet_app,
     scenario_home,
     start_sims,
     uvicorn_server,
-    wait_fleet_ready,
     wait_until,
-    write_fleet_file,
+    with_fleet,
 )
 
 OPERATOR = "op-7d1c2b9e8f4a6c3d5e0b1a2f"
@@ -63,12 +61,7 @@ async def test_report_parade_with_six_vehicles_and_one_lost(
     # homes on the southern ring road, 15 m apart, 3 PX4 then 3 ArduPilot
     sims = start_sims(6, scenario_home(SCENARIO.geodetic_origin, 30.0, 15.0), spacing_m=15.0)
     try:
-        cfg = settings.model_copy(
-            update={"fleet_file": write_fleet_file(tmp_path / "fleet.toml", sims)}
-        )
-        async with running_app(cfg) as (app, client):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
+        async with fleet_app(settings, tmp_path / "fleet.toml", sims) as (client, fl):
             events: list[Event] = []
             sub = fl.bus.subscribe(maxsize=10_000)
             body = scenario_mission_body(
@@ -176,9 +169,7 @@ async def test_through_real_uvicorn_dispatch_fleet_and_event_stream(
     the plan and dispatch events on the WebSocket."""
     sims = start_sims(2, scenario_home(SCENARIO.geodetic_origin, 30.0, 15.0), spacing_m=15.0)
     try:
-        cfg = settings.model_copy(
-            update={"fleet_file": write_fleet_file(tmp_path / "fleet.toml", sims)}
-        )
+        cfg = with_fleet(settings, tmp_path / "fleet.toml", sims)
         async with (
             uvicorn_server(cfg) as where,
             httpx.AsyncClient(base_url=f"http://{where}", timeout=60.0) as client,
