@@ -11,7 +11,9 @@ Measured per route update of the 37-step parade:
   the moment the dispatcher sends the *last* vehicle's first command of the new plan (its
   goto, written to the command log just before the fleet sends it), i.e. until all 12
   vehicles have been commanded; later gotos of the same order (the next waypoints) wait for
-  the vehicle to reach the previous one and are flight time, not service latency;
+  the vehicle to reach the previous one and are flight time, not service latency; a step whose
+  vehicles are not all commanded within ``SENT_WAIT_S`` counts as that long (and fails the
+  targets);
 * the **planner's own step time** (the plan's ``compute_ms``) beside it, so the service's
   overhead shows;
 * **route updates per second** with dispatch off: a second mission (auto-dispatch off) fed
@@ -57,6 +59,8 @@ VEHICLES = 12
 CANDIDATES = 2048
 TARGET_MEDIAN_MS = 150.0
 TARGET_P95_MS = 300.0
+#: How long a step waits for every vehicle's first command before it counts as incomplete.
+SENT_WAIT_S = 10.0
 _FAST_SIM: dict[str, float] = {**FAST_OVERRIDES, "auto_disarm_s": 120.0}
 _OPERATOR = "bench-operator-7d1c2b9e8f4a6c3d"
 
@@ -191,7 +195,7 @@ async def _parade(
                 if rec.mission_id == mission
             )
 
-        if await _wait(sent, 10.0):
+        if await _wait(sent, SENT_WAIT_S):
             record = next(
                 rec for rec in dispatcher.history if rec.mission_id == mission and rec.seq == seq
             )
@@ -208,7 +212,10 @@ async def _parade(
             firsts = sorted((t - start) * 1000.0 for t in record.first_sent_s.values())
             spread.append(firsts)
         else:
+            # a vehicle never commanded counts, as the wait's length (a lower bound): leaving
+            # it out would flatter the percentiles with the worst steps removed
             incomplete += 1
+            latencies.append(SENT_WAIT_S * 1000.0)
         if await _wait(settled, 5.0):
             formation.append((time.monotonic() - start) * 1000.0)
         else:
@@ -254,7 +261,9 @@ async def _parade(
         "quick": quick,
     }
     result["meets_targets"] = bool(
-        result["e2e_median_ms"] <= TARGET_MEDIAN_MS and result["e2e_p95_ms"] <= TARGET_P95_MS
+        result["e2e_median_ms"] <= TARGET_MEDIAN_MS
+        and result["e2e_p95_ms"] <= TARGET_P95_MS
+        and incomplete == 0
     )
     return result
 
@@ -304,7 +313,10 @@ def _print(result: dict[str, Any]) -> None:
     )
     print(f"  route updates/s, dispatch off: {result['updates_per_s_dispatch_off']:.1f}")
     if result["incomplete_dispatches"]:
-        print(f"  dispatches not complete within 10 s: {result['incomplete_dispatches']}")
+        print(
+            f"  dispatches not complete within {SENT_WAIT_S:.0f} s (counted as"
+            f" {SENT_WAIT_S:.0f} s): {result['incomplete_dispatches']}"
+        )
     print(f"  targets met: {result['meets_targets']}")
 
 
