@@ -34,17 +34,22 @@ move (3-D distance), and the test ``tests/service/test_dispatch.py`` checks it o
   *above* the guard altitude, so a transiting vehicle never meets one holding at its guard.
   For each plan the dispatcher gives every vehicle that must transit a layer from where it is
   now: a vehicle whose track passes over another's climb or descent point flies above it,
-  two vehicles whose tracks come within the separation fly on different layers, and the rest
-  share the lowest layers (short climbs). A vehicle in the air above the guard altitude keeps
-  the layer nearest to it (a long vertical move mid-air would cross the others' legs); of two
-  such on one layer whose tracks come close, one is placed anew. Why not lower than one
+  two vehicles one of whose tracks passes the other's start or end fly on different layers,
+  and the rest share the lowest layers (short climbs). Tracks that merely cross share a layer:
+  the reservations below make the two take turns at the crossing, a wait of a fraction of a
+  second where one more layer would cost a climb and a descent of one spacing each (vertical
+  speed is a fraction of horizontal speed). A vehicle in the air above the guard altitude
+  keeps the layer nearest to it (a long vertical move mid-air would cross the others' legs);
+  of two such on one layer whose tracks are entangled, one moves to the nearest layer that
+  fits. Why not lower than one
   spacing: the planner's paths only avoid footprints at the guard altitude or above. Why one
   spacing and not more: the drones of one mission fly the same area, so their barometric
   altitudes err alike and the relative vertical error is ~1 m.
-* **Direct hops.** A vehicle holding at the guard altitude whose path is one straight leg that
-  keeps the separation from every other vehicle's start, end and hop flies it at the guard
-  altitude (no climb and descent): the common small move between two parade steps. If the
-  hop is not clear when it starts (airspace or the gate), the vehicle goes by a layer at once.
+* **Direct hops.** A vehicle holding at the guard altitude whose path keeps the separation
+  from every other vehicle's start, end and hop flies it at the guard altitude (no climb and
+  descent): the common move between two parade steps. The path avoids the footprints at the
+  guard altitude already. If the hop's first leg is not clear when it starts (airspace or the
+  gate), the vehicle goes by a layer at once; a later leg waits for its airspace.
 * **Airspace reservations** (:class:`Airspace`). Every motion -- a climb, a leg, a descent,
   a hop, the takeoff -- is a 3-D segment; a pilot reserves the part of it that is at least
   ``min_separation_m`` from every other vehicle's reservation (the rest of the segment it is
@@ -217,6 +222,18 @@ def _closest_segment_distance(p1: XYZ, q1: XYZ, p2: XYZ, q2: XYZ) -> float:
     return math.dist(c1, c2)
 
 
+def _approach(start: XYZ, end: XYZ, p: XYZ, q: XYZ, min_separation_m: float) -> float | None:
+    """How close segment ``start -> end`` comes to segment ``p q`` if that breaks the
+    separation, else ``None``. Closer than the separation already at ``start`` is allowed when
+    the segment gets no closer (the distance along it is convex: least at ``start``)."""
+    dist = _closest_segment_distance(start, end, p, q)
+    if dist >= min_separation_m - SEPARATION_EPS_M:
+        return None
+    if dist >= _closest_segment_distance(start, start, p, q) - SEPARATION_EPS_M:
+        return None
+    return dist
+
+
 def _remaining_start(res: Reservation, position: XYZ | None) -> XYZ:
     """Where the rest of ``res`` starts for a vehicle at ``position``: the point of the
     segment nearest to it (the segment's start without a position)."""
@@ -275,19 +292,23 @@ class Airspace:
         reservation is checked against both its reservation and its live position. Of a
         reservation being flown only what lies ahead of the vehicle counts: it flies towards
         the segment's end and does not come back, so the airspace behind it is free again.
+
+        A vehicle that is already closer than the separation to another (two targets exactly
+        one separation apart, held within the position tolerance) may still move if the move
+        takes it no closer: otherwise each would wait for the other to leave, for ever.
         """
         for other, res in self._reservations.items():
             if other == vehicle_id:
                 continue
             ahead = _remaining_start(res, live.get(other))
-            dist = _closest_segment_distance(start, end, ahead, res.end)
-            if dist < min_separation_m - SEPARATION_EPS_M:
+            dist = _approach(start, end, ahead, res.end, min_separation_m)
+            if dist is not None:
                 return f"{dist:.1f} m from {other}'s {res.what}"
         for other, pos in live.items():
             if other == vehicle_id:
                 continue
-            dist = _closest_segment_distance(start, end, pos, pos)
-            if dist < min_separation_m - SEPARATION_EPS_M:
+            dist = _approach(start, end, pos, pos, min_separation_m)
+            if dist is not None:
                 return f"{dist:.1f} m from {other}'s position"
         return None
 
@@ -298,15 +319,13 @@ class Airspace:
         end: XYZ,
         min_separation_m: float,
         live: dict[str, XYZ],
-    ) -> float | None:
+    ) -> float:
         """The largest ``f`` in [0, 1] (to ``2**-PREFIX_BISECTIONS``) for which the segment
-        from ``start`` a fraction ``f`` towards ``end`` is clear (:meth:`conflict`); ``None``
-        if ``start`` itself is not. A longer part is never clearer than a shorter one, so a
-        bisection finds it."""
+        from ``start`` a fraction ``f`` towards ``end`` is clear (:meth:`conflict`; 0: not
+        even a step). A longer part is never clearer than a shorter one (the distance from a
+        point moving on a line to a segment is convex), so a bisection finds it."""
         if self.conflict(vehicle_id, start, end, min_separation_m, live) is None:
             return 1.0
-        if self.conflict(vehicle_id, start, start, min_separation_m, live) is not None:
-            return None
         lo, hi = 0.0, 1.0
         for _ in range(PREFIX_BISECTIONS):
             mid = (lo + hi) / 2.0
@@ -597,13 +616,15 @@ class Pilot:
         if motions[0].what == "hop":
             try:
                 await self._move(order, motions[0], hop=True)
-                return
             except _HopRefused:
                 # another vehicle is still near the hop, or the gate keeps the guard for one:
                 # go by the layer at once rather than wait
                 telemetry = self._telemetry()
                 assert telemetry.position is not None
                 motions = self._motions(order, telemetry.position, hop=False)
+            else:
+                # on its way at the guard altitude: the other legs of the hop wait if need be
+                motions = motions[1:]
         for motion in motions:
             await self._move(order, motion)
 
@@ -613,11 +634,11 @@ class Pilot:
         rest = _route(order, here, cfg.arrive_tolerance_m)
         guard = order.guard
         at_guard_alt = abs(here.alt_amsl_m - order.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
-        if hop and order.hop and len(rest) == 1 and at_guard_alt:
+        if hop and order.hop and at_guard_alt:
             # whether it is clear is the hop's own first check (_move raises _HopRefused)
-            return [
-                _Motion(GeoPosition(guard.lat, guard.lon, order.guard_amsl_m), "hop", final=True)
-            ]
+            hops = [_Motion(GeoPosition(w.lat, w.lon, order.guard_amsl_m), "hop") for w in rest]
+            hops[-1].final = True
+            return hops
         layer = order.layer_amsl_m
         motions: list[_Motion] = []
         if abs(here.alt_amsl_m - layer) > cfg.arrive_alt_tolerance_m:
@@ -800,7 +821,7 @@ class Pilot:
         of it (``None`` if none) and why the rest is not clear."""
         d = self.dispatcher
         why = self._clear(order, here, target)
-        f: float | None = 1.0
+        f = 1.0
         if why is not None:
             f = d.airspace.clear_fraction(
                 self.vehicle_id,

@@ -30,13 +30,14 @@ def test_the_live_position_still_counts_behind_the_leg() -> None:
     air = Airspace()
     air.reserve("b", (0.0, 0.0, 50.0), (100.0, 0.0, 50.0), "leg")
     live = {"b": (60.0, 8.0, 50.0)}
-    why = air.conflict("a", (60.0, 12.0, 50.0), (60.0, 12.0, 50.0), SEP, live)
+    why = air.conflict("a", (60.0, 30.0, 50.0), (60.0, 12.0, 50.0), SEP, live)
     assert why is not None
 
 
 def test_clear_fraction_stops_one_separation_short_of_a_reserved_point() -> None:
     """A 100 m leg towards a vehicle holding at x = 100: clear up to x = 90 (to the bisection's
-    resolution), never past it; fully clear is 1; a start inside the separation is None."""
+    resolution), never past it; fully clear is 1; from inside the separation, a move closer
+    is not clear at all (0)."""
     air = Airspace()
     air.reserve("b", (100.0, 0.0, 50.0), (100.0, 0.0, 50.0), "position")
     f = air.clear_fraction("a", (0.0, 0.0, 50.0), (100.0, 0.0, 50.0), SEP, {})
@@ -45,7 +46,25 @@ def test_clear_fraction_stops_one_separation_short_of_a_reserved_point() -> None
     assert reach <= 90.0
     assert reach >= 90.0 - 100.0 * 2.0**-PREFIX_BISECTIONS
     assert air.clear_fraction("a", (0.0, 0.0, 50.0), (0.0, 50.0, 50.0), SEP, {}) == 1.0
-    assert air.clear_fraction("a", (95.0, 0.0, 50.0), (0.0, 0.0, 50.0), SEP, {}) is None
+    assert air.clear_fraction("a", (95.0, 0.0, 50.0), (99.0, 0.0, 50.0), SEP, {}) == 0.0
+
+
+def test_two_vehicles_closer_than_the_separation_may_move_apart_but_not_closer() -> None:
+    """Two vehicles 9.99 m apart (targets one separation apart, held within the tolerance):
+    each may move away from the other, or descend, but not towards it -- they would otherwise
+    each wait for the other for ever. The same holds against a reserved point."""
+    air = Airspace()
+    b = (10.0, 0.0, 50.0)
+    a = (0.01, 0.0, 50.0)
+    live = {"b": b}
+    assert air.conflict("a", a, (-40.0, 0.0, 50.0), SEP, live) is None
+    assert air.conflict("a", a, (0.01, 0.0, 0.0), SEP, live) is None
+    assert air.conflict("a", a, (0.01, 30.0, 50.0), SEP, live) is None
+    assert air.conflict("a", a, (5.0, 0.0, 50.0), SEP, live) is not None
+    assert air.conflict("a", a, (0.01, 30.0, 50.0), SEP, {}) is None
+    air.reserve("b", b, b, "position")
+    assert air.conflict("a", a, (0.01, 0.0, 0.0), SEP, {}) is None
+    assert air.conflict("a", a, (20.0, 1.0, 50.0), SEP, {}) is not None
 
 
 @pytest.mark.parametrize("other_alt", [60.0, 59.0])
