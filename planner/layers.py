@@ -1,7 +1,7 @@
 r"""Transit layers for one formation change: who flies level, who climbs, and how high.
 
-When a plan moves the drones, each one either **hops** -- flies its single straight leg at the
-guard altitude -- or **transits**: climbs at its position to a layer, flies its path there and
+When a plan moves the drones, each one either **hops** -- flies its path at the guard
+altitude -- or **transits**: climbs at its position to a layer, flies its path there and
 descends at its guard. Two drones on layers at least one separation apart never meet on their
 legs, so the question is only the vertical moves: a drone climbing or descending crosses every
 lower layer at that spot. This module chooses, for one formation change, the hops and a layer
@@ -11,16 +11,22 @@ per transiting drone so that, as far as the geometry allows,
   holds, climbs or descends at the guard altitude) and from every other hop;
 * a drone whose horizontal track passes within ``separation_m`` of another's climb or descent
   point flies on a *higher* layer (then the columns stay below its leg);
-* two drones whose tracks come within ``separation_m`` of each other fly on different layers;
-* layers are as low as possible: short climbs, and most drones of a parade step on the first.
+* two drones one of whose tracks passes within ``separation_m`` of the other's start or end
+  fly on different layers (on one layer, one would block the other where it holds or turns
+  vertical); two tracks that merely cross may share a layer -- the drones take turns at the
+  crossing (the caller's airspace check), which costs far less time than the climb and
+  descent of one more layer;
+* layers are as low as possible: short climbs, and most drones of a parade step on the first;
+* a drone in the air on a layer keeps it; one that must leave it takes the nearest that fits.
 
 Rule (deterministic): hops are accepted shortest first. The transiting drones are placed one
 at a time from the bottom, Kahn's order on "must be above" (ties by index); a cycle (two drones
 each passing the other's column) is broken at the drone with the fewest unplaced drones below
 it, and counted in :attr:`LayerPlan.broken`. Each drone then takes the lowest layer above every
-placed drone it must be above and different from every placed drone its track comes near;
-past ``layers`` it shares the top one. The caller still checks the airspace before each move
-(what this plans is the *nominal* geometry; timing decides the rest).
+placed drone it must be above and different from every placed drone it is entangled with
+(the nearest such layer for a drone leaving its own); past ``layers`` it shares the top one.
+The caller still checks the airspace before each move (what this plans is the *nominal*
+geometry; timing decides the rest).
 
 Tracks are ENU metres: the drone's position now, then its path waypoints, its guard last.
 """
@@ -46,7 +52,7 @@ class LayerPlan:
     Attributes
     ----------
     hop
-        Per drone: it flies level at the guard altitude (a single leg, or no move at all).
+        Per drone: it flies level at the guard altitude (its path, or no move at all).
     layer
         Per drone: its layer, 1 = the lowest (one separation above the guard altitude). A hop
         gets a layer too, above every transit layer, for when its hop turns out not clear.
@@ -106,7 +112,8 @@ def plan_layers(
         Per drone, the layer it is flying on now (``None``: not on a layer). A pinned drone
         keeps its layer -- a vertical move mid-air would cross the legs of the others -- and
         the others are placed around it: below it where its track passes their column. Of
-        two pinned drones on one layer whose tracks come close, the later one is placed anew.
+        two pinned drones on one layer whose tracks are entangled (one passes the other's
+        start or end), the later one is placed anew, on the nearest layer that fits.
     """
     if len(level) != len(tracks):
         raise PlannerInputError("level", f"has {len(level)} entries for {len(tracks)} tracks")
@@ -129,20 +136,28 @@ def plan_layers(
     to_start = np.nan_to_num(shapely.distance(lines[:, None], starts[None, :]), nan=0.0)
     to_end = np.nan_to_num(shapely.distance(lines[:, None], ends[None, :]), nan=0.0)
     between = np.nan_to_num(shapely.distance(lines[:, None], lines[None, :]), nan=0.0)
-    # i's track passes j's column: where j climbs (its start, unless it is on its layer
-    # already) or descends (its end)
-    climbs = np.array([pin is None for pin in pins])
-    near_column = (to_end < separation_m) | ((to_start < separation_m) & climbs[None, :])
-    np.fill_diagonal(near_column, False)
     near_track = between < separation_m
     np.fill_diagonal(near_track, False)
+    # one track passes the other's start or end: on one layer they would block each other
+    # where one of them holds; two tracks that only cross take turns at the crossing
+    entangled = (to_start < separation_m) | (to_end < separation_m)
+    entangled |= entangled.T
+    np.fill_diagonal(entangled, False)
+
+    # two pinned drones on one layer whose tracks are entangled: the later is placed anew
+    kept: dict[int, int] = {}
+    for i, pin in enumerate(pins):
+        if pin is not None and not any(k == pin and entangled[i, j] for j, k in kept.items()):
+            kept[i] = pin
+    # i's track passes j's column: where j moves vertically at its start (it climbs, or is
+    # placed on another layer than its own) or descends (its end)
+    climbs = np.array([pins[i] is None or i not in kept for i in range(n)])
+    near_column = (to_end < separation_m) | ((to_start < separation_m) & climbs[None, :])
+    np.fill_diagonal(near_column, False)
 
     hop = [False] * n
     lengths = [float(lines[i].length) for i in range(n)]
-    candidates = sorted(
-        (i for i in range(n) if level[i] and len(tracks[i]) <= 2), key=lambda i: (lengths[i], i)
-    )
-    for i in candidates:
+    for i in sorted((i for i in range(n) if level[i]), key=lambda i: (lengths[i], i)):
         if len(tracks[i]) == 1:
             hop[i] = True  # it stays: the others' hops keep clear of its start (= end)
             continue
@@ -156,13 +171,9 @@ def plan_layers(
     # below[j] = the transiting drones that must fly below j (j's track passes their column)
     below = {j: {i for i in transit if i != j and near_column[j, i]} for j in transit}
     layer = [0] * n
-    placed: list[int] = []
-    for i in transit:
-        pin = pins[i]
-        # two drones on one layer whose tracks come close: the second is placed anew
-        if pin is not None and not any(layer[j] == pin and near_track[i, j] for j in placed):
-            layer[i] = pin
-            placed.append(i)
+    for i, k in kept.items():
+        layer[i] = k
+    placed = list(kept)
     remaining = {i for i in transit if i not in placed}
     broken = 0
     while remaining:
@@ -170,15 +181,15 @@ def plan_layers(
         broken += len(below[pick] & remaining)
         remaining.discard(pick)
         floor = max((layer[i] for i in below[pick] if i in placed), default=0)
-        ceiling = min(
-            (layer[j] for j in placed if pins[j] is not None and pick in below[j]),
-            default=layers + 1,
-        )
-        taken = {layer[i] for i in placed if near_track[pick, i]}
+        ceiling = min((k for j, k in kept.items() if pick in below[j]), default=layers + 1)
+        taken = {layer[i] for i in placed if entangled[pick, i]}
         free = [k for k in range(floor + 1, layers + 1) if k not in taken]
         fits = [k for k in free if k < ceiling]
         if fits:
-            k = fits[0]
+            # a drone in the air leaves its layer for the nearest one that fits: a short
+            # vertical move crosses few of the others' layers
+            pin = pins[pick]
+            k = fits[0] if pin is None else min(fits, key=lambda k: (abs(k - pin), k))
         else:
             broken += 1 if ceiling <= layers else 0
             k = free[0] if free else layers

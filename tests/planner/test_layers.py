@@ -57,12 +57,22 @@ def test_far_apart_level_moves_are_hops_and_far_transits_share_the_lowest_layer(
         track((0, 200), (0, 230), (30, 230)),
         track((300, 200), (300, 230), (330, 230)),
     ]
-    plan = plan_layers(tracks, [True, True, True, False], SEP, 12)
+    plan = plan_layers(tracks, [True, True, False, False], SEP, 12)
     assert plan.hop == (True, True, False, False)
     assert plan.layer[2] == plan.layer[3] == 1
     assert min(plan.layer[0], plan.layer[1]) > 1  # a hop's fallback layer is above transits
     assert plan.layer[0] != plan.layer[1]
     assert plan.broken == 0
+
+
+def test_a_level_path_of_several_legs_clear_of_the_others_hops() -> None:
+    """A level drone whose path turns around a footprint flies it at the guard altitude when
+    it keeps clear of the others' spots: no climb and descent for a path of three legs."""
+    tracks = [track((0, 0), (0, 30), (40, 30), (40, 0)), track((20, 12))]
+    plan = plan_layers(tracks, [True, True], SEP, 12)
+    assert plan.hop == (True, True)
+    blocked = plan_layers([tracks[0], track((20, 26))], [True, True], SEP, 12)
+    assert blocked.hop == (False, True)
 
 
 def test_a_hop_passing_another_drones_spot_goes_by_a_layer() -> None:
@@ -99,6 +109,20 @@ def test_tracks_that_come_close_get_distinct_layers() -> None:
     assert far.layer == (1, 1)
 
 
+def test_tracks_that_only_cross_share_a_layer_and_one_passing_an_end_does_not() -> None:
+    """Two tracks crossing midway share layer 1 (the drones take turns at the crossing);
+    moved so that one passes the other's end, they fly on different layers."""
+    crossing = plan_layers(
+        [track((-50, 0), (50, 0)), track((0, -50), (0, 50))], [False, False], SEP, 12
+    )
+    assert crossing.layer == (1, 1)
+    assert crossing.broken == 0
+    at_end = plan_layers(
+        [track((-50, 0), (50, 0)), track((0, -50), (0, 4))], [False, False], SEP, 12
+    )
+    assert at_end.layer[0] > at_end.layer[1]
+
+
 def test_a_cycle_is_counted_as_broken() -> None:
     """Each track passes the other's end column: one constraint cannot hold."""
     a = track((0, 0), (50, 0), (50, 40))
@@ -117,13 +141,28 @@ def test_a_pinned_drone_keeps_its_layer_and_the_others_go_below_it() -> None:
     assert plan.layer[1] < 3
 
 
-def test_two_pinned_drones_on_one_layer_with_crossing_tracks_are_split() -> None:
-    """Both on layer 2, their tracks crossing: the first keeps layer 2, the second moves."""
+def test_two_pinned_drones_on_one_layer_are_split_only_when_entangled() -> None:
+    """Both on layer 2: tracks that only cross keep it (they take turns at the crossing); when
+    one ends by the other's track, the first keeps layer 2 and the second moves."""
     a = track((0, -40), (0, 40))
     b = track((-40, 0), (40, 0))
-    plan = plan_layers([a, b], [False, False], SEP, 12, pinned=[2, 2])
-    assert plan.layer[0] == 2
-    assert plan.layer[1] != 2
+    crossing = plan_layers([a, b], [False, False], SEP, 12, pinned=[2, 2])
+    assert crossing.layer == (2, 2)
+    ends_on_a = track((-40, 0), (-4, 0))
+    split = plan_layers([a, ends_on_a], [False, False], SEP, 12, pinned=[2, 2])
+    assert split.layer[0] == 2
+    assert split.layer[1] != 2
+
+
+def test_a_pinned_drone_placed_anew_takes_the_nearest_layer_that_fits() -> None:
+    """Two drones on layer 6, the first passing the second's spot: the second moves to layer 5
+    (below the first, whose track passes where it moves down; a short vertical move), not
+    down to layer 1."""
+    a = track((0, 0), (0, 80))
+    b = track((3, 40), (60, 40))
+    plan = plan_layers([a, b], [False, False], SEP, 12, pinned=[6, 6])
+    assert plan.layer == (6, 5)
+    assert plan.broken == 0
 
 
 def test_a_pinned_drones_start_is_no_column() -> None:
@@ -174,8 +213,9 @@ points = st.tuples(st.floats(-150, 150), st.floats(-150, 150))
 def test_invariants_hold_on_random_formation_changes(
     raw: list[list[tuple[float, float]]], data: st.DataObject
 ) -> None:
-    """Hops keep clear of every other start, end and hop; close transits never share a layer
-    while layers suffice; with nothing broken, every track over a column flies above it."""
+    """Hops keep clear of every other start, end and hop; transits one of which passes the
+    other's start or end never share a layer while layers suffice; with nothing broken, every
+    track over a column flies above it."""
     tracks = [np.array(t, dtype=float) for t in raw]
     level = data.draw(st.lists(st.booleans(), min_size=len(tracks), max_size=len(tracks)))
     layers = 12
@@ -185,7 +225,7 @@ def test_invariants_hold_on_random_formation_changes(
     for i in range(n):
         if not plan.hop[i]:
             continue
-        assert level[i] and len(tracks[i]) <= 2
+        assert level[i]
         if len(tracks[i]) == 1:
             continue
         for j in range(n):
@@ -201,7 +241,13 @@ def test_invariants_hold_on_random_formation_changes(
         for j in transit:
             if i >= j:
                 continue
-            if track_track_distance(tracks[i], tracks[j]) < SEP - margin:
+            entangled = min(
+                track_point_distance(tracks[i], tracks[j][0]),
+                track_point_distance(tracks[i], tracks[j][-1]),
+                track_point_distance(tracks[j], tracks[i][0]),
+                track_point_distance(tracks[j], tracks[i][-1]),
+            )
+            if entangled < SEP - margin:
                 assert plan.layer[i] != plan.layer[j]
     if plan.broken == 0:
         for a in transit:
