@@ -10,7 +10,10 @@ per transiting drone so that, as far as the geometry allows,
 * a hop passes at least ``separation_m`` from every other drone's start and end (where it
   holds, climbs or descends at the guard altitude) and from every other hop;
 * a drone whose horizontal track passes within ``separation_m`` of another's climb or descent
-  point flies on a *higher* layer (then the columns stay below its leg);
+  point flies on a *higher* layer (then the columns stay below its leg) -- unless the other
+  descends from a layer it was flying on already: climbing above a drone that is high up
+  would cross every layer below it, so the track may pass under it and the two take turns
+  at its descent;
 * two drones one of whose tracks passes within ``separation_m`` of the other's start or end
   fly on different layers (on one layer, one would block the other where it holds or turns
   vertical); two tracks that merely cross may share a layer -- the drones take turns at the
@@ -87,6 +90,12 @@ def _track_geometries(
     )
 
 
+def _touching_if_undefined(distances: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """GEOS answers NaN or inf when tiny coordinates underflow (a leg 1e-238 m long): count
+    that as touching, the safe side."""
+    return np.where(np.isfinite(distances), distances, 0.0)
+
+
 def plan_layers(
     tracks: Sequence[npt.NDArray[np.float64]],
     level: Sequence[bool],
@@ -132,10 +141,10 @@ def plan_layers(
         return LayerPlan((), (), 0)
     lines, starts, ends = _track_geometries(tracks)
     # (n, n): distance from drone i's track to drone j's start / end / track
-    # GEOS answers NaN when subnormal coordinates underflow: count that as touching
-    to_start = np.nan_to_num(shapely.distance(lines[:, None], starts[None, :]), nan=0.0)
-    to_end = np.nan_to_num(shapely.distance(lines[:, None], ends[None, :]), nan=0.0)
-    between = np.nan_to_num(shapely.distance(lines[:, None], lines[None, :]), nan=0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        to_start = _touching_if_undefined(shapely.distance(lines[:, None], starts[None, :]))
+        to_end = _touching_if_undefined(shapely.distance(lines[:, None], ends[None, :]))
+        between = _touching_if_undefined(shapely.distance(lines[:, None], lines[None, :]))
     near_track = between < separation_m
     np.fill_diagonal(near_track, False)
     # one track passes the other's start or end: on one layer they would block each other
@@ -144,16 +153,29 @@ def plan_layers(
     entangled |= entangled.T
     np.fill_diagonal(entangled, False)
 
-    # two pinned drones on one layer whose tracks are entangled: the later is placed anew
+    # two pinned drones on one layer whose tracks are entangled: the later is placed anew;
+    # so is one on the lowest layer whose track passes where another climbs (that one would
+    # have to fly below it, and there is no layer below)
+    low = np.array([pin is None for pin in pins])
     kept: dict[int, int] = {}
     for i, pin in enumerate(pins):
-        if pin is not None and not any(k == pin and entangled[i, j] for j, k in kept.items()):
+        if pin is None or (pin == 1 and bool((low & (to_start[i] < separation_m)).any())):
+            continue
+        if not any(k == pin and entangled[i, j] for j, k in kept.items()):
             kept[i] = pin
     # i's track passes j's column: where j moves vertically at its start (it climbs, or is
     # placed on another layer than its own) or descends (its end)
     climbs = np.array([pins[i] is None or i not in kept for i in range(n)])
     near_column = (to_end < separation_m) | ((to_start < separation_m) & climbs[None, :])
     np.fill_diagonal(near_column, False)
+    # i must fly above j where it passes j's column -- except j's descent from a layer it
+    # was flying on already: above that, i would climb through every layer below it, the
+    # others' legs, to avoid a column j occupies for the last seconds of its flight; below
+    # it (on another layer, they are entangled) the two take turns there
+    must_be_above = ((to_end < separation_m) & low[None, :]) | (
+        (to_start < separation_m) & climbs[None, :]
+    )
+    np.fill_diagonal(must_be_above, False)
 
     hop = [False] * n
     lengths = [float(lines[i].length) for i in range(n)]
@@ -169,7 +191,7 @@ def plan_layers(
 
     transit = [i for i in range(n) if not hop[i]]
     # below[j] = the transiting drones that must fly below j (j's track passes their column)
-    below = {j: {i for i in transit if i != j and near_column[j, i]} for j in transit}
+    below = {j: {i for i in transit if i != j and must_be_above[j, i]} for j in transit}
     layer = [0] * n
     for i, k in kept.items():
         layer[i] = k

@@ -33,15 +33,17 @@ move (3-D distance), and the test ``tests/service/test_dispatch.py`` checks it o
   1 m)``, ``L`` as many as fit under ``max_alt_m`` (:class:`Layers`). The lowest is one spacing
   *above* the guard altitude, so a transiting vehicle never meets one holding at its guard.
   For each plan the dispatcher gives every vehicle that must transit a layer from where it is
-  now: a vehicle whose track passes over another's climb or descent point flies above it,
-  two vehicles one of whose tracks passes the other's start or end fly on different layers,
-  and the rest share the lowest layers (short climbs). Tracks that merely cross share a layer:
-  the reservations below make the two take turns at the crossing, a wait of a fraction of a
-  second where one more layer would cost a climb and a descent of one spacing each (vertical
-  speed is a fraction of horizontal speed). A vehicle in the air above the guard altitude
-  keeps the layer nearest to it (a long vertical move mid-air would cross the others' legs);
-  of two such on one layer whose tracks are entangled, one moves to the nearest layer that
-  fits. Why not lower than one
+  now: a vehicle whose track passes over another's climb or descent point flies above it
+  (except over the descent of one already high up on a layer: it passes below and the two
+  take turns there, rather than climb through every layer below that one); two vehicles one
+  of whose tracks passes the other's start or end fly on different layers; the rest share
+  the lowest layers (short climbs). Tracks that merely cross share a layer: the reservations
+  below make the two take turns at the crossing, a wait of a fraction of a second where one
+  more layer would cost a climb and a descent of one spacing each (vertical speed is a
+  fraction of horizontal speed). A vehicle in the air above the guard altitude keeps the
+  layer nearest to it (a long vertical move mid-air would cross the others' legs); of two
+  such on one layer whose tracks are entangled, one moves to the nearest layer that fits, as
+  does one on the lowest layer whose track passes another's climb. Why not lower than one
   spacing: the planner's paths only avoid footprints at the guard altitude or above. Why one
   spacing and not more: the drones of one mission fly the same area, so their barometric
   altitudes err alike and the relative vertical error is ~1 m.

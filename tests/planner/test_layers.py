@@ -165,6 +165,30 @@ def test_a_pinned_drone_placed_anew_takes_the_nearest_layer_that_fits() -> None:
     assert plan.broken == 0
 
 
+def test_a_drone_on_the_lowest_layer_passing_a_climb_moves_up() -> None:
+    """A drone on layer 1 whose leg passes where a grounded drone climbs: it cannot keep
+    layer 1 (the climber would need a layer below it), so it moves up to 2 and the climber
+    takes 1."""
+    on_1 = track((-50, 6), (50, 6))
+    climber = track((0, 0), (0, -60), (20, -60))
+    plan = plan_layers([on_1, climber], [False, False], SEP, 12, pinned=[1, None])
+    assert plan.layer == (2, 1)
+    assert plan.broken == 0
+
+
+def test_a_track_past_the_descent_of_a_drone_high_up_may_fly_below_it() -> None:
+    """A drone on layer 8 will descend where a level drone's track passes: the level drone
+    takes a low layer (not layer 9, a climb through all eight), a different one from the
+    pinned drone's; were the other on the ground, the track would fly above it."""
+    high = track((0, 100), (0, 0))
+    passing = track((-50, 3), (-40, 3), (60, 3))
+    plan = plan_layers([high, passing], [False, False], SEP, 12, pinned=[8, None])
+    assert plan.layer == (8, 1)
+    assert plan.broken == 0
+    grounded = plan_layers([high, passing], [False, False], SEP, 12)
+    assert grounded.layer[1] > grounded.layer[0]
+
+
 def test_a_pinned_drones_start_is_no_column() -> None:
     """A drone on layer 3 does not climb where it is: a track over its start may fly below it
     (layer 1); were it to climb there, the track would have to fly above it."""
@@ -181,6 +205,14 @@ def test_more_transits_than_layers_share_the_top_one() -> None:
     tracks = [track((0, k), (100, k)) for k in range(5)]
     plan = plan_layers(tracks, [False] * 5, SEP, 3)
     assert sorted(plan.layer) == [1, 2, 3, 3, 3]
+
+
+def test_a_leg_too_short_for_geos_counts_as_touching() -> None:
+    """GEOS answers inf for the distance from a 1e-238 m leg (its length underflows): that
+    is counted as touching, so the leg is no hop past another drone's spot."""
+    tiny = track((0, 0), (0, 7.7e-238))
+    plan = plan_layers([tiny, track((0, 0))], [True, False], SEP, 12)
+    assert plan.hop == (False, False)
 
 
 @pytest.mark.parametrize(
