@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -172,8 +173,6 @@ async def test_crossing_paths_fly_waypoints_in_order_and_keep_separation(
                     for c in fl.dispatcher.store.commands(mission_id=mission.id, vehicle=vid)
                     if c.command == "goto" and c.result == "ok"
                 ]
-                import json
-
                 payloads = [json.loads(c.payload) for c in gotos]
                 legs = [p for p in payloads if p["motion"] == "leg"]
                 assert {p["lat"] for p in legs if not p["partial"]} == {
@@ -270,5 +269,60 @@ async def test_safety_gate_refusals_are_per_vehicle_results_and_logged(
                 assert pos is not None
                 g = lonlat([(north, -20.0)])[0]
                 assert distance_m(pos.lat, pos.lon, g[1], g[0]) < 3.0
+    finally:
+        sims.stop()
+
+
+async def test_a_level_path_clear_of_the_others_is_flown_at_the_guard_altitude(
+    tmp_path: Path, settings: Settings
+) -> None:
+    """From its guard, d1 goes round the block by two waypoints while d2 stays: every goto of
+    that order is a hop at the guard altitude (no climb, no descent), the waypoints in order,
+    and d1 never rises above the guard altitude on the way."""
+    home = scenario_home(ORIGIN, 0.0, 0.0)
+    sims = start_sims(2, home, spacing_m=15.0)
+    try:
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
+            assert r.status_code == 201, r.text
+            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            up = {
+                "d1": ([(0.0, 0.0), (0.0, -20.0)], 0.0),
+                "d2": ([(15.0, 0.0), (15.0, -20.0)], 0.0),
+            }
+            assert (
+                await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, up))
+            ).accepted == 2
+
+            def arrived() -> bool:
+                return all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2"))
+
+            assert await wait_until(arrived, 40.0)
+            before = len(fl.dispatcher.store.commands(mission_id=mission.id, vehicle="d1"))
+            around = [(0.0, -20.0), (-25.0, 35.0), (-25.0, 85.0), (-10.0, 100.0)]
+            move = {"d1": (around, 90.0), "d2": ([(15.0, -20.0)], 0.0)}
+            sampler = Sampler(sims).start()
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 2, move))
+            assert answer.accepted == 2, answer
+            assert await wait_until(arrived, 40.0)
+            await sampler.stop()
+            guard_alt = ORIGIN[2] + 30.0
+            gotos = [
+                json.loads(c.payload)
+                for c in fl.dispatcher.store.commands(mission_id=mission.id, vehicle="d1")[before:]
+                if c.command == "goto" and c.result == "ok"
+            ]
+            assert {p["motion"] for p in gotos} == {"hop"}, gotos
+            assert all(abs(p["alt_amsl_m"] - guard_alt) < 1e-6 for p in gotos)
+            assert [p["lat"] for p in gotos if not p["partial"]] == [
+                w[1] for w in lonlat(around[1:])
+            ]
+            assert gotos[-1]["final"] and gotos[-1]["yaw_deg"] == 90.0
+            highest = max(s["d1"][0].alt_amsl_m for s in sampler.samples)
+            assert highest < guard_alt + 2.0, highest
+            pos = fl.fleet.telemetry("d1")["d1"].position
+            assert pos is not None
+            g = lonlat([around[-1]])[0]
+            assert distance_m(pos.lat, pos.lon, g[1], g[0]) < 2.5
     finally:
         sims.stop()
