@@ -20,7 +20,10 @@ per transiting drone so that, as far as the geometry allows,
   crossing (the caller's airspace check), which costs far less time than the climb and
   descent of one more layer;
 * layers are as low as possible: short climbs, and most drones of a parade step on the first;
-* a drone in the air on a layer keeps it; one that must leave it takes the nearest that fits.
+* a drone in the air on a layer keeps it; one that must leave it takes the nearest that fits
+  (it must leave it when another drone's layer is taken by it, or when its track passes
+  where a drone climbs from below for which no layer is left under it: then it moves above
+  that one rather than the climber rising through its layer beside its leg).
 
 Rule (deterministic): hops are accepted shortest first. The transiting drones are placed one
 at a time from the bottom, Kahn's order on "must be above" (ties by index); a cycle (two drones
@@ -153,34 +156,83 @@ def plan_layers(
     entangled |= entangled.T
     np.fill_diagonal(entangled, False)
 
-    # two pinned drones on one layer whose tracks are entangled: the later is placed anew;
-    # so is one on the lowest layer whose track passes where another climbs (that one would
-    # have to fly below it, and there is no layer below)
+    geometry = _Geometry(
+        sizes=tuple(len(t) for t in tracks),
+        lengths=tuple(float(line.length) for line in lines),
+        to_start=to_start,
+        to_end=to_end,
+        near_track=near_track,
+        entangled=entangled,
+        separation_m=separation_m,
+    )
+    # a pinned drone whose track passes where a drone climbs from below leaves that one room
+    # only under it; where there is none (layer 1, or the layers under it taken), the pinned
+    # drone is the one placed anew -- above the climber -- and the plan made again
+    unpinned: frozenset[int] = frozenset()
+    while True:
+        plan = _stack(geometry, level, layers, pins, unpinned)
+        if not plan.cramped:
+            return LayerPlan(plan.hop, plan.layer, plan.broken)
+        unpinned |= plan.cramped
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """What :func:`plan_layers` measured of the tracks (``(n, n)`` arrays: from drone i's
+    track to drone j's start / end; tracks within the separation; entangled pairs)."""
+
+    sizes: tuple[int, ...]
+    lengths: tuple[float, ...]
+    to_start: npt.NDArray[np.float64]
+    to_end: npt.NDArray[np.float64]
+    near_track: npt.NDArray[np.bool_]
+    entangled: npt.NDArray[np.bool_]
+    separation_m: float
+
+
+@dataclass(frozen=True)
+class _Stacking:
+    hop: tuple[bool, ...]
+    layer: tuple[int, ...]
+    broken: int
+    #: pinned drones whose layer left a climber under them no room
+    cramped: frozenset[int]
+
+
+def _stack(
+    g: _Geometry,
+    level: Sequence[bool],
+    layers: int,
+    pins: Sequence[int | None],
+    unpinned: frozenset[int],
+) -> _Stacking:
+    """One pass of :func:`plan_layers` with the drones ``unpinned`` placed anew."""
+    n = len(g.sizes)
+    sep = g.separation_m
+    to_start, to_end, near_track, entangled = g.to_start, g.to_end, g.near_track, g.entangled
     low = np.array([pin is None for pin in pins])
+    # two pinned drones on one layer whose tracks are entangled: the later is placed anew
     kept: dict[int, int] = {}
     for i, pin in enumerate(pins):
-        if pin is None or (pin == 1 and bool((low & (to_start[i] < separation_m)).any())):
+        if pin is None or i in unpinned:
             continue
         if not any(k == pin and entangled[i, j] for j, k in kept.items()):
             kept[i] = pin
     # i's track passes j's column: where j moves vertically at its start (it climbs, or is
     # placed on another layer than its own) or descends (its end)
     climbs = np.array([pins[i] is None or i not in kept for i in range(n)])
-    near_column = (to_end < separation_m) | ((to_start < separation_m) & climbs[None, :])
+    near_column = (to_end < sep) | ((to_start < sep) & climbs[None, :])
     np.fill_diagonal(near_column, False)
     # i must fly above j where it passes j's column -- except j's descent from a layer it
     # was flying on already: above that, i would climb through every layer below it, the
     # others' legs, to avoid a column j occupies for the last seconds of its flight; below
     # it (on another layer, they are entangled) the two take turns there
-    must_be_above = ((to_end < separation_m) & low[None, :]) | (
-        (to_start < separation_m) & climbs[None, :]
-    )
+    must_be_above = ((to_end < sep) & low[None, :]) | ((to_start < sep) & climbs[None, :])
     np.fill_diagonal(must_be_above, False)
 
     hop = [False] * n
-    lengths = [float(lines[i].length) for i in range(n)]
-    for i in sorted((i for i in range(n) if level[i]), key=lambda i: (lengths[i], i)):
-        if len(tracks[i]) == 1:
+    for i in sorted((i for i in range(n) if level[i]), key=lambda i: (g.lengths[i], i)):
+        if g.sizes[i] == 1:
             hop[i] = True  # it stays: the others' hops keep clear of its start (= end)
             continue
         if near_column[i].any():
@@ -198,12 +250,14 @@ def plan_layers(
     placed = list(kept)
     remaining = {i for i in transit if i not in placed}
     broken = 0
+    cramped: set[int] = set()
     while remaining:
         pick = min(remaining, key=lambda j: (len(below[j] & remaining), j))
         broken += len(below[pick] & remaining)
         remaining.discard(pick)
         floor = max((layer[i] for i in below[pick] if i in placed), default=0)
-        ceiling = min((k for j, k in kept.items() if pick in below[j]), default=layers + 1)
+        over = {j: k for j, k in kept.items() if pick in below[j]}
+        ceiling = min(over.values(), default=layers + 1)
         taken = {layer[i] for i in placed if entangled[pick, i]}
         free = [k for k in range(floor + 1, layers + 1) if k not in taken]
         fits = [k for k in free if k < ceiling]
@@ -213,7 +267,10 @@ def plan_layers(
             pin = pins[pick]
             k = fits[0] if pin is None else min(fits, key=lambda k: (abs(k - pin), k))
         else:
-            broken += 1 if ceiling <= layers else 0
+            if ceiling <= layers:
+                broken += 1
+                if low[pick]:
+                    cramped |= {j for j, k in over.items() if k <= (free[0] if free else layers)}
             k = free[0] if free else layers
         layer[pick] = k
         placed.append(pick)
@@ -223,4 +280,4 @@ def plan_layers(
         if hop[i]:
             spare += 1
             layer[i] = min(spare, layers)
-    return LayerPlan(tuple(hop), tuple(layer), broken)
+    return _Stacking(tuple(hop), tuple(layer), broken, frozenset(cramped))

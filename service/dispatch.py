@@ -43,7 +43,8 @@ move (3-D distance), and the test ``tests/service/test_dispatch.py`` checks it o
   fraction of horizontal speed). A vehicle in the air above the guard altitude keeps the
   layer nearest to it (a long vertical move mid-air would cross the others' legs); of two
   such on one layer whose tracks are entangled, one moves to the nearest layer that fits, as
-  does one on the lowest layer whose track passes another's climb. Why not lower than one
+  does one whose track passes another's climb when no layer is left for the climber under
+  it. Why not lower than one
   spacing: the planner's paths only avoid footprints at the guard altitude or above. Why one
   spacing and not more: the drones of one mission fly the same area, so their barometric
   altitudes err alike and the relative vertical error is ~1 m.

@@ -176,6 +176,18 @@ def test_a_drone_on_the_lowest_layer_passing_a_climb_moves_up() -> None:
     assert plan.broken == 0
 
 
+def test_a_pinned_drone_that_leaves_a_climber_no_room_below_moves_above_it() -> None:
+    """P on layer 2 passes where C climbs; C must be above R (it passes R's climb), which takes
+    layer 1: no layer is left for C under P. P is placed anew above C instead of C climbing
+    through P's layer beside its leg: R 1, C 2, P 3, nothing broken."""
+    r = track((10, -52), (10, -120))
+    c = track((0, 0), (0, -60), (60, -60))
+    p = track((-50, 6), (50, 6))
+    plan = plan_layers([r, c, p], [False, False, False], SEP, 12, pinned=[None, None, 2])
+    assert plan.layer == (1, 2, 3)
+    assert plan.broken == 0
+
+
 def test_a_track_past_the_descent_of_a_drone_high_up_may_fly_below_it() -> None:
     """A drone on layer 8 will descend where a level drone's track passes: the level drone
     takes a low layer (not layer 9, a climb through all eight), a different one from the
