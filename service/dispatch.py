@@ -190,6 +190,12 @@ class DispatchConfig:
         if not self.min_alt_m < self.max_alt_m:
             raise ValueError("min_alt_m must be below max_alt_m")
 
+    @property
+    def min_step_m(self) -> float:
+        """The shortest part of a move worth a goto of its own, and the step by which a goal
+        the gate refuses is backed off (the arrival tolerance, at least 1 m)."""
+        return max(self.arrive_tolerance_m, 1.0)
+
 
 # -- geometry -------------------------------------------------------------------------------
 
@@ -838,7 +844,7 @@ class Pilot:
         # the gate keeps every other vehicle's target: back off along the segment to the
         # farthest point it accepts (a goto it refuses would only be retried)
         length = _distance3(here, target)
-        step = max(d.config.arrive_tolerance_m, 1.0) / max(length, 1e-9)
+        step = d.config.min_step_m / max(length, 1e-9)
         claims = d.fleet.current_targets()
         while f > 0.0:
             goal = target if f >= 1.0 else _along(here, target, f)
@@ -859,12 +865,11 @@ class Pilot:
         motion: _Motion,
     ) -> bool:
         """Send ``goal``? The whole motion always; a clear part only when it takes the vehicle
-        ``min_step_m`` on, and, while it flies to a clear part already sent, not before it is
-        about to stop there (no goto at every poll)."""
-        cfg = self.dispatcher.config
+        :attr:`DispatchConfig.min_step_m` on, and, while it flies to a clear part already
+        sent, not before it is about to stop there (no goto at every poll)."""
         if goal is motion.target:
             return True
-        step = max(cfg.arrive_tolerance_m, 1.0)
+        step = self.dispatcher.config.min_step_m
         if _distance3(here, goal) < step:
             return False
         if commanded is None:
