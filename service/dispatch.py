@@ -81,6 +81,15 @@ the live position :class:`service.fleet_link.FleetDirectory` reports). If the st
 from where the vehicle
 is to the new path's second waypoint would cut a footprint (grown by half the clearance), the
 pilot first flies back to the new path's start, which lies on the leg it was flying.
+
+A vehicle re-planned in the middle of a climb or descent (its reservation is that vertical
+segment) counts, for the layers, as where that move ends: on the layer it climbs or descends
+to, or at the guard altitude, from where it may hop. Its pilot ends that move first -- the
+rest of it is airspace the vehicle holds already, so the goto goes at once -- when it hops
+from the guard altitude it descends to, or when its first motion cannot start at once (a climb
+or leg through the others' legs would otherwise leave it waiting between two layers). A goto
+that does not go out (the gate refused it) puts the vehicle's previous reservation back: it
+still flies its previous goto.
 """
 
 from __future__ import annotations
@@ -92,7 +101,7 @@ import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -286,6 +295,13 @@ class Airspace:
 
     def release(self, vehicle_id: str) -> None:
         self._reservations.pop(vehicle_id, None)
+
+    def restore(self, vehicle_id: str, reservation: Reservation | None) -> None:
+        """Put back what :meth:`reservation` answered before a goto that did not go out."""
+        if reservation is None:
+            self.release(vehicle_id)
+        else:
+            self._reservations[vehicle_id] = reservation
 
     def conflict(
         self,
@@ -485,8 +501,8 @@ class _Preempted(Exception):
     """A newer order arrived."""
 
 
-class _HopRefused(Exception):
-    """A direct hop is not clear (airspace or the gate's separation): go by the layer."""
+class _NotClear(Exception):
+    """A motion that had to be clear at once is not (airspace or the gate's separation)."""
 
 
 class _OrderFailed(Exception):
@@ -622,10 +638,13 @@ class Pilot:
             telemetry = self._telemetry()
         assert telemetry.position is not None
         motions = self._motions(order, telemetry.position)
-        if motions[0].what == "hop":
+        settle = self._settle(telemetry.position)
+        if settle is not None and motions[0].what != "hop":
+            motions = await self._start_or_settle(order, motions, settle)
+        if motions and motions[0].what == "hop":
             try:
-                await self._move(order, motions[0], hop=True)
-            except _HopRefused:
+                await self._move(order, motions[0], clear="all")
+            except _NotClear:
                 # another vehicle is still near the hop, or the gate keeps the guard for one:
                 # go by the layer at once rather than wait
                 telemetry = self._telemetry()
@@ -637,6 +656,44 @@ class Pilot:
         for motion in motions:
             await self._move(order, motion)
 
+    def _settle(self, here: GeoPosition) -> _Motion | None:
+        """The rest of the climb or descent the vehicle is in the middle of (its airspace is
+        reserved already), or ``None``."""
+        end = self.dispatcher.vertical_destination(self.vehicle_id, here)
+        if end is None:
+            return None
+        what = "climb" if end > here.alt_amsl_m else "descent"
+        return _Motion(GeoPosition(here.lat, here.lon, end), what)
+
+    async def _start_or_settle(
+        self, order: FlightOrder, motions: list[_Motion], settle: _Motion
+    ) -> list[_Motion]:
+        """Fly the first motion of a vehicle re-planned mid-climb or mid-descent, or end that
+        vertical move first; the motions left to fly.
+
+        The vehicle ends its vertical move when its first motion cannot start at once (it
+        would hold where it is, between layers, across the others' legs) or when it hops from
+        the guard altitude it is descending to; the rest of that move is its own airspace, so
+        it goes at once. If even that is refused (the gate keeps its old spot for another
+        vehicle's new target), it waits for its first motion as usual.
+        """
+        tolerance = self.dispatcher.config.arrive_alt_tolerance_m
+        hops_below = order.hop and abs(settle.target.alt_amsl_m - order.guard_amsl_m) <= tolerance
+        if not hops_below:
+            try:
+                await self._move(order, motions[0], clear="start")
+            except _NotClear:
+                pass
+            else:
+                return motions[1:]
+        try:
+            await self._move(order, settle, clear="start")
+        except _NotClear:
+            return motions
+        here = self._telemetry().position
+        assert here is not None
+        return self._motions(order, here)
+
     def _motions(self, order: FlightOrder, here: GeoPosition, *, hop: bool = True) -> list[_Motion]:
         """The gotos that take the vehicle from ``here`` along the order's path."""
         cfg = self.dispatcher.config
@@ -644,7 +701,7 @@ class Pilot:
         guard = order.guard
         at_guard_alt = abs(here.alt_amsl_m - order.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
         if hop and order.hop and at_guard_alt:
-            # whether it is clear is the hop's own first check (_move raises _HopRefused)
+            # whether it is clear is the hop's own first check (_move(clear="all"))
             hops = [_Motion(GeoPosition(w.lat, w.lon, order.guard_amsl_m), "hop") for w in rest]
             hops[-1].final = True
             return hops
@@ -749,11 +806,14 @@ class Pilot:
         await self._wait_for(order, up, "takeoff", f"reach {alt_rel:.0f} m after takeoff")
         d.airspace.reserve(self.vehicle_id, d.airspace.xyz(top), d.airspace.xyz(top), "position")
 
-    async def _move(self, order: FlightOrder, motion: _Motion, *, hop: bool = False) -> None:
+    async def _move(
+        self, order: FlightOrder, motion: _Motion, *, clear: Literal["all", "start"] | None = None
+    ) -> None:
         """Fly one motion: at once as far as the airspace is clear, the rest as it clears.
 
-        A ``hop`` that is not wholly clear at once raises :class:`_HopRefused` (the caller goes
-        by the layer instead).
+        ``clear="all"`` (a hop): unless the whole motion is clear at once, raise
+        :class:`_NotClear` (the caller goes by the layer instead). ``clear="start"``: unless
+        at least a step of it can be commanded at once, raise :class:`_NotClear`.
         """
         d = self.dispatcher
         cfg = d.config
@@ -762,9 +822,14 @@ class Pilot:
         while True:
             here = self._here(motion)
             goal, why = self._clear_goal(order, here, motion.target)
-            if hop and goal is not motion.target:
-                raise _HopRefused
-            if goal is not None and self._worth_commanding(here, goal, commanded, motion):
+            worth = goal is not None and self._worth_commanding(here, goal, commanded, motion)
+            if clear == "all" and goal is not motion.target:
+                raise _NotClear
+            if clear == "start" and commanded is None and not worth:
+                raise _NotClear
+            if worth:
+                assert goal is not None
+                flying = d.airspace.reservation(self.vehicle_id)
                 d.airspace.reserve(
                     self.vehicle_id, d.airspace.xyz(here), d.airspace.xyz(goal), motion.what
                 )
@@ -779,16 +844,16 @@ class Pilot:
                     if goal is motion.target:
                         break
                 else:
+                    # the goto did not go out: the vehicle flies what it flew before
+                    d.airspace.restore(self.vehicle_id, flying)
                     separation = outcome.error_type == SafetyViolation.__name__ and (
                         f"({SafetyRule.SEPARATION})" in (outcome.error or "")
                     )
-                    if separation and hop:
-                        raise _HopRefused
+                    if separation and (clear == "all" or (clear == "start" and commanded is None)):
+                        raise _NotClear
                     if not separation:
                         raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
-                    # the gate keeps that spot for another vehicle's target: hold and retry
-                    point = d.airspace.xyz(commanded or here)
-                    d.airspace.reserve(self.vehicle_id, point, point, "position")
+                    # the gate keeps that spot for another vehicle's target: retry
                     why = outcome.error
             if goal is not motion.target:
                 self._note_wait(order, f"goto {motion.what}", why)
@@ -1061,6 +1126,20 @@ class Dispatcher:
             self._live = (now, snapshot)
         return {v: p for v, p in self._live[1].items() if v != exclude}
 
+    def vertical_destination(self, vehicle_id: str, here: GeoPosition) -> float | None:
+        """The altitude AMSL a vehicle at ``here`` is climbing or descending to: the end of
+        its vertical reservation (a takeoff, climb or descent: level within the arrival
+        tolerance, which a descent at the guard starts from), if it is not there yet."""
+        res = self.airspace.reservation(vehicle_id)
+        cfg = self.config
+        if res is None or math.dist(res.start[:2], res.end[:2]) > cfg.arrive_tolerance_m:
+            return None
+        if abs(res.start[2] - res.end[2]) <= cfg.arrive_alt_tolerance_m:
+            return None
+        if abs(here.alt_amsl_m - res.end[2]) <= cfg.arrive_alt_tolerance_m:
+            return None
+        return res.end[2]
+
     # -- commands -----------------------------------------------------------------------
 
     async def command(
@@ -1256,10 +1335,13 @@ class Dispatcher:
                 route = _route(order, here, cfg.arrive_tolerance_m)
                 at_guard = len(route) == 1 and _horizontal(here, route[0]) <= cfg.arrive_tolerance_m
                 waypoints = [here] if at_guard else [here, *route]
-                flat = abs(here.alt_amsl_m - layers.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
+                # mid-climb or mid-descent, it is where that move ends (Pilot._start_or_settle)
+                end = self.vertical_destination(order.vehicle_id, here) if in_air else None
+                alt = here.alt_amsl_m if end is None else end
+                flat = abs(alt - layers.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
                 level.append(in_air and flat)
                 # in the air above the guard altitude: on (or a few metres from) a layer
-                pinned.append(layers.nearest(here.alt_amsl_m) if in_air and not flat else None)
+                pinned.append(layers.nearest(alt) if in_air and not flat else None)
             tracks.append(np.array([self.airspace.xyz(w)[:2] for w in waypoints], dtype=float))
         separation = max(orders[0].min_separation_m, 1.0)
         plan = plan_layers(tracks, level, separation, max(layers.count, 1), pinned)

@@ -74,3 +74,21 @@ def test_layers_one_separation_apart_are_clear(other_alt: float) -> None:
     air.reserve("b", (50.0, -50.0, other_alt), (50.0, 50.0, other_alt), "leg")
     why = air.conflict("a", (0.0, 0.0, 50.0), (100.0, 0.0, 50.0), SEP, {})
     assert (why is None) is math.isclose(other_alt, 60.0)
+
+
+def test_restore_puts_back_the_move_a_refused_goto_did_not_replace() -> None:
+    """A pilot reserves its next move before the goto; the gate refuses it: the vehicle still
+    flies its previous move, so that is what the others must keep clear of again."""
+    air = Airspace()
+    leg = ((0.0, 0.0, 50.0), (100.0, 0.0, 50.0))
+    air.reserve("b", *leg, "leg")
+    flying = air.reservation("b")
+    air.reserve("b", (0.0, 0.0, 50.0), (0.0, 100.0, 50.0), "leg")
+    crossing = ((50.0, -20.0, 50.0), (50.0, 20.0, 50.0))
+    assert air.conflict("a", *crossing, SEP, {}) is None
+    air.restore("b", flying)
+    assert air.reservation("b") == flying
+    why = air.conflict("a", *crossing, SEP, {})
+    assert why is not None and "b's leg" in why
+    air.restore("b", None)
+    assert air.reservation("b") is None

@@ -326,3 +326,64 @@ async def test_a_level_path_clear_of_the_others_is_flown_at_the_guard_altitude(
             assert distance_m(pos.lat, pos.lon, g[1], g[0]) < 2.5
     finally:
         sims.stop()
+
+
+async def test_a_vehicle_replanned_mid_descent_ends_the_descent_and_hops(
+    tmp_path: Path, settings: Settings
+) -> None:
+    """d1 is re-planned while it descends at its guard to the guard altitude, to a guard a
+    hop away: its first goto of the new order ends that descent where it is (airspace it has
+    already), then it hops at the guard altitude -- it does not climb back to a layer."""
+    home = scenario_home(ORIGIN, 0.0, 0.0)
+    sims = start_sims(1, home)
+    try:
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+            r = await client.post("/v1/missions", json=mission_body(["d1"]), headers=HEADERS)
+            assert r.status_code == 201, r.text
+            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            guard_alt = ORIGIN[2] + 30.0
+            first = {"d1": ([(0.0, 0.0), (0.0, -20.0)], 0.0)}
+            assert (
+                await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
+            ).accepted == 1
+            g1 = lonlat([(0.0, -20.0)])[0]
+
+            def descending_at_guard() -> bool:
+                pos = fl.fleet.telemetry("d1")["d1"].position
+                return (
+                    pos is not None
+                    and distance_m(pos.lat, pos.lon, g1[1], g1[0]) < 2.0
+                    and guard_alt + 4.0 < pos.alt_amsl_m < guard_alt + 8.0
+                )
+
+            assert await wait_until(descending_at_guard, 40.0, poll_s=0.005)
+            before = len(fl.dispatcher.store.commands(mission_id=mission.id, vehicle="d1"))
+            start_alt = sims.fleet.handles[0].vehicle.position().alt_amsl_m
+            sampler = Sampler(sims).start()
+            move = {"d1": ([(0.0, -20.0), (0.0, -45.0)], 90.0)}
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 2, move))
+            assert answer.accepted == 1, answer
+
+            def arrived() -> bool:
+                return fl.dispatcher.state("d1") == "arrived"
+
+            assert await wait_until(arrived, 40.0)
+            await sampler.stop()
+            gotos = [
+                json.loads(c.payload)
+                for c in fl.dispatcher.store.commands(mission_id=mission.id, vehicle="d1")[before:]
+                if c.command == "goto" and c.result == "ok"
+            ]
+            assert gotos[0]["motion"] == "descent", gotos
+            assert abs(gotos[0]["alt_amsl_m"] - guard_alt) < 1e-6
+            assert distance_m(gotos[0]["lat"], gotos[0]["lon"], g1[1], g1[0]) < 2.0
+            assert {p["motion"] for p in gotos[1:]} == {"hop"}, gotos
+            highest = max(s["d1"][0].alt_amsl_m for s in sampler.samples)
+            assert highest < start_alt + 1.0, (highest, start_alt)
+            pos = fl.fleet.telemetry("d1")["d1"].position
+            assert pos is not None
+            g2 = lonlat([(0.0, -45.0)])[0]
+            assert distance_m(pos.lat, pos.lon, g2[1], g2[0]) < 2.5
+            assert abs(pos.alt_amsl_m - guard_alt) < 1.5
+    finally:
+        sims.stop()
