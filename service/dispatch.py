@@ -671,25 +671,27 @@ class Pilot:
         """Fly the first motion of a vehicle re-planned mid-climb or mid-descent, or end that
         vertical move first; the motions left to fly.
 
-        The vehicle ends its vertical move when its first motion cannot start at once (it
-        would hold where it is, between layers, across the others' legs) or when it hops from
-        the guard altitude it is descending to; the rest of that move is its own airspace, so
-        it goes at once. If even that is refused (the gate keeps its old spot for another
-        vehicle's new target), it waits for its first motion as usual.
+        The vehicle ends its vertical move when it hops from the guard altitude it is
+        descending to (the layers counted it there), or when its first motion cannot start at
+        once (it would hold where it is, between layers, across the others' legs); the rest of
+        that move is its own airspace, so it goes at once. In the second case, if even that is
+        refused (the gate keeps the spot for another vehicle's target), it waits for its first
+        motion as usual.
         """
         tolerance = self.dispatcher.config.arrive_alt_tolerance_m
-        hops_below = order.hop and abs(settle.target.alt_amsl_m - order.guard_amsl_m) <= tolerance
-        if not hops_below:
+        if order.hop and abs(settle.target.alt_amsl_m - order.guard_amsl_m) <= tolerance:
+            await self._move(order, settle)
+        else:
             try:
                 await self._move(order, motions[0], clear="start")
             except _NotClear:
                 pass
             else:
                 return motions[1:]
-        try:
-            await self._move(order, settle, clear="start")
-        except _NotClear:
-            return motions
+            try:
+                await self._move(order, settle, clear="start")
+            except _NotClear:
+                return motions
         here = self._telemetry().position
         assert here is not None
         return self._motions(order, here)
