@@ -28,6 +28,7 @@ test: $(STAMP) chromium
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check planner fleet service tests benchmarks
+	$(VENV)/bin/ruff format --check planner fleet service tests benchmarks
 	$(VENV)/bin/mypy
 
 bench: $(STAMP)

@@ -249,9 +249,7 @@ async def _parade(
         "planner_p95_ms": _percentile(compute, 0.95),
         "incomplete_dispatches": incomplete,
         "steps_still_flying_at_next_update": unsettled,
-        "formation_complete_median_ms": statistics.median(formation)
-        if formation
-        else float("nan"),
+        "formation_complete_median_ms": statistics.median(formation) if formation else float("nan"),
         "route_answer_median_ms": statistics.median(answered) if answered else float("nan"),
         "dispatch_start_median_ms": statistics.median(started) if started else float("nan"),
         "first_commands_ms": spread,

@@ -16,6 +16,7 @@ and, with ``--milp SECONDS``, min coverage / MILP optimum for the default and pl
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -67,13 +68,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         t_c = _median_ms(lambda: l1_cvxpy(A, s, graph, opts), max(1, args.repeat // 2))  # noqa: B023
         t_n = float("nan")
         if not args.no_naive:
-            t_n = _median_ms(
-                lambda: l1_cvxpy(
-                    inst.A, s, full, L1Options(scale_alpha=False),  # noqa: B023
-                    recompile_each_iteration=True,
-                ),
-                1,
+            naive = functools.partial(
+                l1_cvxpy,
+                inst.A,
+                s,
+                full,
+                L1Options(scale_alpha=False),
+                recompile_each_iteration=True,
             )
+            t_n = _median_ms(naive, 1)
         runs = [solve(inst.A, s, guards=inst.guards) for _ in range(args.repeat)]
         t_s = 1e3 * statistics.median(r.seconds for r in runs)
         t_ls = 1e3 * statistics.median(r.seconds_local_search for r in runs)
@@ -85,8 +88,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         line = " ".join(f"{v:9.1f}" if isinstance(v, float) else f"{v:9d}" for v in row)
         if args.milp:
             exact = solve(inst.A, s, "milp", guards=inst.guards, time_limit_s=args.milp)
-            plain = solve(inst.A, s, "l1", guards=inst.guards,
-                          l1_options=L1Options(scale_alpha=False))
+            plain = solve(
+                inst.A, s, "l1", guards=inst.guards, l1_options=L1Options(scale_alpha=False)
+            )
             opt = exact.min_coverage
             line += f"  {runs[0].min_coverage / opt:11.4f} {plain.min_coverage / opt:9.4f}"
             line += "" if exact.proven_optimal else " (MILP not proven)"

@@ -91,8 +91,13 @@ _RETRYABLE = {
     ActionResult.NO_SYSTEM,
 }
 _MAV_RESULT_NAMES = {
-    0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-    5: "IN_PROGRESS", 6: "CANCELLED",
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
 }
 # Messages an ArduPilot must be asked for (id -> rate multiplier of ``stream_rate_hz``).
 _ARDUPILOT_MESSAGES = {
@@ -133,8 +138,14 @@ def _split_url(url: str) -> tuple[str, str, int]:
     """``(kind, host, port)`` of a MAVSDK URL; kind is udpin, udpout, tcpout or tcpin."""
     parts = urlsplit(url)
     scheme = parts.scheme.lower()
-    kinds = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcpout",
-             "tcpout": "tcpout", "tcpin": "tcpin"}
+    kinds = {
+        "udp": "udpin",
+        "udpin": "udpin",
+        "udpout": "udpout",
+        "tcp": "tcpout",
+        "tcpout": "tcpout",
+        "tcpin": "tcpin",
+    }
     if scheme not in kinds:
         raise ValueError(f"unsupported URL scheme {scheme!r} (udpin/udpout/tcpout/tcpin)")
     try:
@@ -172,7 +183,8 @@ def probe_heartbeat(url: str, timeout_s: float, expected_sysid: int | None = Non
     parser = mavlink2.MAVLink(None)
     parser.robust_parsing = True
     hello = mav.heartbeat_encode(MAV_TYPE_GCS, autopilots.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(
-        mav)
+        mav
+    )
     other: ProbeResult | None = None
     other_seen = 0.0
     sock: socket.socket
@@ -220,8 +232,9 @@ def probe_heartbeat(url: str, timeout_s: float, expected_sysid: int | None = Non
                     continue
                 if msg.autopilot == autopilots.MAV_AUTOPILOT_INVALID or msg.type == MAV_TYPE_GCS:
                     continue
-                found = ProbeResult(msg.get_srcSystem(), msg.get_srcComponent(), msg.autopilot,
-                                    msg.type)
+                found = ProbeResult(
+                    msg.get_srcSystem(), msg.get_srcComponent(), msg.autopilot, msg.type
+                )
                 if expected_sysid is None or found.sysid == expected_sysid:
                     return found
                 if other is None:
@@ -249,10 +262,12 @@ class MavsdkHub:
         if max_vehicles < 1:
             raise ValueError(f"max_vehicles must be >= 1, got {max_vehicles}")
         self.max_vehicles = max_vehicles
-        self._executor = ThreadPoolExecutor(max_workers=2 * max_vehicles + 4,
-                                            thread_name_prefix="mavsdk")
+        self._executor = ThreadPoolExecutor(
+            max_workers=2 * max_vehicles + 4, thread_name_prefix="mavsdk"
+        )
         config = mavsdk.Configuration.create_with_component_type(
-            mavsdk.ComponentType.GROUND_STATION)
+            mavsdk.ComponentType.GROUND_STATION
+        )
         self.mavsdk = mavsdk.Mavsdk(config)
         self._claims: dict[int, str] = {}
         self._lock = threading.Lock()
@@ -318,12 +333,14 @@ def _resolve(fut: asyncio.Future[T], value: T) -> None:
         fut.set_result(value)
 
 
-def _threadsafe_setter(loop: asyncio.AbstractEventLoop, fut: asyncio.Future[T]
-                       ) -> Callable[[T], None]:
+def _threadsafe_setter(
+    loop: asyncio.AbstractEventLoop, fut: asyncio.Future[T]
+) -> Callable[[T], None]:
     def setter(value: T) -> None:
         # Called on MAVSDK's callback thread, possibly after we gave up and the loop closed.
         with contextlib.suppress(RuntimeError):
             loop.call_soon_threadsafe(_resolve, fut, value)
+
     return setter
 
 
@@ -469,36 +486,51 @@ class MavsdkVehicle:
             raise DuplicateSystemId(probe.sysid, (owner, vid))
         if self.spec.sysid is not None and probe.sysid != self.spec.sysid:
             raise ConnectionFailed(
-                vid, url, f"wrong system id: expected {self.spec.sysid}, got {probe.sysid}")
+                vid, url, f"wrong system id: expected {self.spec.sysid}, got {probe.sysid}"
+            )
         self._hub.claim(probe.sysid, vid)
         self._sysid, self._compid = probe.sysid, probe.compid
         self._flavour = autopilots.flavour_for_heartbeat(probe.mav_autopilot)
         if serial:
             self._flavour = autopilots.flavour_for(self.spec.autopilot)
         if self.spec.autopilot not in (Autopilot.UNKNOWN, self._flavour.autopilot):
-            log.warning("%s: fleet file says %s, heartbeat says %s; using the heartbeat", vid,
-                        self.spec.autopilot.value, self._flavour.autopilot.value, extra=self._extra)
+            log.warning(
+                "%s: fleet file says %s, heartbeat says %s; using the heartbeat",
+                vid,
+                self.spec.autopilot.value,
+                self._flavour.autopilot.value,
+                extra=self._extra,
+            )
         try:
             async with asyncio.timeout_at(end):
                 await self._attach(url)
         except TimeoutError as exc:
             await self._detach()
-            raise ConnectionFailed(vid, url, f"MAVSDK did not deliver system {probe.sysid} "
-                                             f"within {timeout_s:.1f} s") from exc
+            raise ConnectionFailed(
+                vid, url, f"MAVSDK did not deliver system {probe.sysid} within {timeout_s:.1f} s"
+            ) from exc
         except BaseException:
             await self._detach()
             raise
         await self._after_attach(end)
-        log.info("%s: connected to %s (sysid %d, %s)", vid, url, probe.sysid,
-                 self._flavour.autopilot.value, extra=self._extra)
+        log.info(
+            "%s: connected to %s (sysid %d, %s)",
+            vid,
+            url,
+            probe.sysid,
+            self._flavour.autopilot.value,
+            extra=self._extra,
+        )
 
     async def _attach(self, url: str) -> None:
         """Hand the URL to MAVSDK, wait for the system and its first heartbeat, subscribe."""
         vid = self.vehicle_id
         try:
             self._connection = await self._hub.run(
-                self._hub.mavsdk.add_any_connection_with_handle_and_forwarding, url,
-                mavsdk.ForwardingOption.OFF)
+                self._hub.mavsdk.add_any_connection_with_handle_and_forwarding,
+                url,
+                mavsdk.ForwardingOption.OFF,
+            )
         except Exception as exc:  # mavsdk raises its own ConnectionError
             raise ConnectionFailed(vid, url, f"MAVSDK refused the URL: {exc}") from exc
         system = None
@@ -517,7 +549,8 @@ class MavsdkVehicle:
         # follow with the next one through the subscription below.
         self._heartbeat = _Heartbeat(time.monotonic(), None, None)
         self._action, self._telemetry, self._direct = await self._hub.run(
-            lambda: (Action(system), Telemetry(system), MavlinkDirect(system)))
+            lambda: (Action(system), Telemetry(system), MavlinkDirect(system))
+        )
         self._subscribe()
 
     async def _after_attach(self, end: float) -> None:
@@ -535,8 +568,9 @@ class MavsdkVehicle:
             try:
                 await self._command_long("request_home", 512, [242.0], min(3.0, remaining))
             except (CommandError, CommandTimeout, VehicleLost) as exc:
-                log.info("%s: home position not requested: %s", self.vehicle_id, exc,
-                         extra=self._extra)
+                log.info(
+                    "%s: home position not requested: %s", self.vehicle_id, exc, extra=self._extra
+                )
 
     def _subscribe(self) -> None:
         """Subscribe to HEARTBEAT (liveness and mode)."""
@@ -557,11 +591,16 @@ class MavsdkVehicle:
             return
         now = time.monotonic()
         previous = self._heartbeat
-        self._heartbeat = _Heartbeat(now, int(fields.get("custom_mode", 0)),
-                                     int(fields.get("base_mode", 0)))
+        self._heartbeat = _Heartbeat(
+            now, int(fields.get("custom_mode", 0)), int(fields.get("base_mode", 0))
+        )
         if previous is not None and now - previous.at_s > self.lost_after_s:
-            log.warning("%s: heartbeats back after %.1f s", self.vehicle_id, now - previous.at_s,
-                        extra=self._extra)
+            log.warning(
+                "%s: heartbeats back after %.1f s",
+                self.vehicle_id,
+                now - previous.at_s,
+                extra=self._extra,
+            )
             if self._flavour.needs_stream_requests and self._loop is not None:
                 # A silent gap may be a reboot, after which ArduPilot streams nothing again.
                 with contextlib.suppress(RuntimeError):
@@ -579,22 +618,38 @@ class MavsdkVehicle:
             return
         rate = self.stream_rate_hz
         for stream_id in _ARDUPILOT_DATA_STREAMS:
-            fields = {"target_system": self._sysid, "target_component": self._compid,
-                      "req_stream_id": stream_id, "req_message_rate": max(1, round(rate)),
-                      "start_stop": 1}
-            message = MavlinkMessage("REQUEST_DATA_STREAM", GCS_SYSTEM_ID, 190, self._sysid,
-                                     self._compid, json.dumps(fields))
+            fields = {
+                "target_system": self._sysid,
+                "target_component": self._compid,
+                "req_stream_id": stream_id,
+                "req_message_rate": max(1, round(rate)),
+                "start_stop": 1,
+            }
+            message = MavlinkMessage(
+                "REQUEST_DATA_STREAM",
+                GCS_SYSTEM_ID,
+                190,
+                self._sysid,
+                self._compid,
+                json.dumps(fields),
+            )
             with contextlib.suppress(Exception):
                 direct.send_message(message)
 
         async def one(msg_id: int, factor: float) -> None:
             interval_us = 1e6 / max(0.1, rate * factor)
             try:
-                await self._command_long("set_message_interval", 511,
-                                         [float(msg_id), interval_us], timeout_s)
+                await self._command_long(
+                    "set_message_interval", 511, [float(msg_id), interval_us], timeout_s
+                )
             except (CommandError, CommandTimeout, VehicleLost) as exc:
-                log.warning("%s: message %d not streamed: %s", self.vehicle_id, msg_id, exc,
-                            extra=self._extra)
+                log.warning(
+                    "%s: message %d not streamed: %s",
+                    self.vehicle_id,
+                    msg_id,
+                    exc,
+                    extra=self._extra,
+                )
 
         await asyncio.gather(*(one(m, f) for m, f in _ARDUPILOT_MESSAGES.items()))
 
@@ -658,9 +713,16 @@ class MavsdkVehicle:
         tel = self._telemetry
         if tel is None:
             return {}
-        getters = {"position": tel.position, "home": tel.home, "armed": tel.armed,
-                   "in_air": tel.in_air, "velocity": tel.velocity_ned, "heading": tel.heading,
-                   "gps": tel.gps_info, "battery": tel.battery}
+        getters = {
+            "position": tel.position,
+            "home": tel.home,
+            "armed": tel.armed,
+            "in_air": tel.in_air,
+            "velocity": tel.velocity_ned,
+            "heading": tel.heading,
+            "gps": tel.gps_info,
+            "battery": tel.battery,
+        }
         values: dict[str, Any] = {}
         for key, getter in getters.items():
             try:
@@ -758,10 +820,20 @@ class MavsdkVehicle:
             if result == ActionResult.SUCCESS or (confirm is not None and confirm()):
                 return
             if result not in _RETRYABLE:
-                raise CommandError(self.vehicle_id, command, result.name,
-                                   f"attempt {attempts}, flavour {self.autopilot.value}")
-            log.info("%s: %s attempt %d: %s", self.vehicle_id, command, attempts, result.name,
-                     extra=self._extra)
+                raise CommandError(
+                    self.vehicle_id,
+                    command,
+                    result.name,
+                    f"attempt {attempts}, flavour {self.autopilot.value}",
+                )
+            log.info(
+                "%s: %s attempt %d: %s",
+                self.vehicle_id,
+                command,
+                attempts,
+                result.name,
+                extra=self._extra,
+            )
             self._check_alive(command)
         if confirm is not None and confirm():
             return
@@ -769,8 +841,13 @@ class MavsdkVehicle:
         raise CommandTimeout(self.vehicle_id, command, deadline_s, attempts)
 
     async def _command_long(
-        self, command: str, mav_cmd: int, params: list[float], timeout_s: float | None = None,
-        *, end: float | None = None,
+        self,
+        command: str,
+        mav_cmd: int,
+        params: list[float],
+        timeout_s: float | None = None,
+        *,
+        end: float | None = None,
     ) -> None:
         """A COMMAND_LONG through MavlinkDirect (for what the Action plugin lacks)."""
         self._check_alive(command)
@@ -779,12 +856,16 @@ class MavsdkVehicle:
         if end is None:
             end = loop.time() + timeout
         values = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
-        fields: dict[str, float | int] = {"target_system": self._sysid or 0,
-                                          "target_component": self._compid, "command": mav_cmd,
-                                          "confirmation": 0}
+        fields: dict[str, float | int] = {
+            "target_system": self._sysid or 0,
+            "target_component": self._compid,
+            "command": mav_cmd,
+            "confirmation": 0,
+        }
         fields.update({f"param{i + 1}": value for i, value in enumerate(values)})
-        message = MavlinkMessage("COMMAND_LONG", GCS_SYSTEM_ID, 190, self._sysid, self._compid,
-                                 json.dumps(fields))
+        message = MavlinkMessage(
+            "COMMAND_LONG", GCS_SYSTEM_ID, 190, self._sysid, self._compid, json.dumps(fields)
+        )
         attempts = 0
         while attempts < self.attempts:
             remaining = end - loop.time()
@@ -797,7 +878,8 @@ class MavsdkVehicle:
             if direct is None:
                 raise ConnectionFailed(self.vehicle_id, self.spec.url, f"{command}: closed")
             direct.send_command_async(
-                message, lambda res, ack, _ud, setter=setter: setter((res, ack)))
+                message, lambda res, ack, _ud, setter=setter: setter((res, ack))
+            )
             try:
                 res, ack = await asyncio.wait_for(fut, remaining)
             except TimeoutError:
@@ -806,8 +888,9 @@ class MavsdkVehicle:
                 mav_result = int(json.loads(ack.fields_json).get("result", -1))
                 if mav_result == 0:
                     return
-                raise CommandError(self.vehicle_id, command,
-                                   _MAV_RESULT_NAMES.get(mav_result, str(mav_result)))
+                raise CommandError(
+                    self.vehicle_id, command, _MAV_RESULT_NAMES.get(mav_result, str(mav_result))
+                )
             self._check_alive(command)
         self._check_alive(command)
         raise CommandTimeout(self.vehicle_id, command, timeout, attempts)
@@ -822,8 +905,9 @@ class MavsdkVehicle:
         self._arm_acked = (time.monotonic(), True)
 
     async def disarm(self) -> None:
-        await self._action_call("disarm", lambda a, cb: a.disarm_async(cb),
-                                confirm=lambda: not self._armed())
+        await self._action_call(
+            "disarm", lambda a, cb: a.disarm_async(cb), confirm=lambda: not self._armed()
+        )
         self._arm_acked = (time.monotonic(), False)
 
     async def takeoff(self, alt_rel_m: float) -> None:
@@ -849,8 +933,9 @@ class MavsdkVehicle:
         try:
             await asyncio.wait_for(self._hub.run(set_altitude), max(0.1, end - loop.time()))
         except ActionError as exc:
-            raise CommandError(self.vehicle_id, "takeoff", exc.result.name,
-                               "setting the takeoff altitude") from exc
+            raise CommandError(
+                self.vehicle_id, "takeoff", exc.result.name, "setting the takeoff altitude"
+            ) from exc
         except TimeoutError as exc:
             raise CommandTimeout(self.vehicle_id, "takeoff", self.command_timeout_s, 1) from exc
 
@@ -859,8 +944,9 @@ class MavsdkVehicle:
             return t.in_air or (t.alt_rel_m is not None and t.alt_rel_m > 0.5)
 
         try:
-            await self._action_call("takeoff", lambda a, cb: a.takeoff_async(cb), end=end,
-                                    confirm=airborne)
+            await self._action_call(
+                "takeoff", lambda a, cb: a.takeoff_async(cb), end=end, confirm=airborne
+            )
         except CommandError as exc:
             # MAVSDK resends a NAV_TAKEOFF whose ACK is late; ArduCopter answers the copy
             # FAILED ("already flying") while the first one lifts it: believe telemetry.
@@ -891,8 +977,12 @@ class MavsdkVehicle:
         """
         self._check_alive("goto")
         if not self._armed():
-            raise CommandError(self.vehicle_id, "goto", "NOT_ARMED",
-                               "a disarmed vehicle would ignore or refuse DO_REPOSITION")
+            raise CommandError(
+                self.vehicle_id,
+                "goto",
+                "NOT_ARMED",
+                "a disarmed vehicle would ignore or refuse DO_REPOSITION",
+            )
         loop = asyncio.get_running_loop()
         end = loop.time() + self.command_timeout_s
         pos = target.position
@@ -901,21 +991,30 @@ class MavsdkVehicle:
             await self._action_call(
                 "goto",
                 lambda a, cb: a.goto_location_async(pos.lat, pos.lon, pos.alt_amsl_m, yaw, cb),
-                end=end)
+                end=end,
+            )
         except CommandError as exc:
-            if exc.result != ActionResult.UNSUPPORTED.name or \
-                    not self._flavour.guided_position_target:
+            if (
+                exc.result != ActionResult.UNSUPPORTED.name
+                or not self._flavour.guided_position_target
+            ):
                 raise
             # An ArduPilot without COMMAND_INT DO_REPOSITION (older firmware): MAVSDK has
             # switched to GUIDED already, so a position target does the same, yaw included.
-            log.info("%s: DO_REPOSITION unsupported, using SET_POSITION_TARGET_GLOBAL_INT",
-                     self.vehicle_id, extra=self._extra)
+            log.info(
+                "%s: DO_REPOSITION unsupported, using SET_POSITION_TARGET_GLOBAL_INT",
+                self.vehicle_id,
+                extra=self._extra,
+            )
             await self._goto_by_position_target(target, end)
             return
         if not self._flavour.reposition_honours_yaw:
             if not self._flavour.supports_condition_yaw:
-                log.warning("%s: no way to set the yaw on this autopilot", self.vehicle_id,
-                            extra=self._extra)
+                log.warning(
+                    "%s: no way to set the yaw on this autopilot",
+                    self.vehicle_id,
+                    extra=self._extra,
+                )
                 return
             # CONDITION_YAW: param1 angle (deg), param2 rate (0 = default), param3 direction
             # (0 = shortest), param4 0 = absolute.
@@ -930,15 +1029,31 @@ class MavsdkVehicle:
         start = self.telemetry().position
         start_dist = math.inf if start is None else _distance_m(start, pos)
         fields = {
-            "time_boot_ms": 0, "target_system": self._sysid, "target_component": self._compid,
+            "time_boot_ms": 0,
+            "target_system": self._sysid,
+            "target_component": self._compid,
             "coordinate_frame": 5,  # MAV_FRAME_GLOBAL_INT: altitude AMSL
             "type_mask": 0x9F8,  # use position and yaw; ignore velocity, accel, yaw rate
-            "lat_int": round(pos.lat * 1e7), "lon_int": round(pos.lon * 1e7),
-            "alt": pos.alt_amsl_m, "vx": 0, "vy": 0, "vz": 0, "afx": 0, "afy": 0, "afz": 0,
-            "yaw": math.radians(((target.yaw_deg + 180.0) % 360.0) - 180.0), "yaw_rate": 0,
+            "lat_int": round(pos.lat * 1e7),
+            "lon_int": round(pos.lon * 1e7),
+            "alt": pos.alt_amsl_m,
+            "vx": 0,
+            "vy": 0,
+            "vz": 0,
+            "afx": 0,
+            "afy": 0,
+            "afz": 0,
+            "yaw": math.radians(((target.yaw_deg + 180.0) % 360.0) - 180.0),
+            "yaw_rate": 0,
         }
-        message = MavlinkMessage("SET_POSITION_TARGET_GLOBAL_INT", GCS_SYSTEM_ID, 190,
-                                 self._sysid, self._compid, json.dumps(fields))
+        message = MavlinkMessage(
+            "SET_POSITION_TARGET_GLOBAL_INT",
+            GCS_SYSTEM_ID,
+            190,
+            self._sysid,
+            self._compid,
+            json.dumps(fields),
+        )
 
         def taken() -> bool:
             tel = self.telemetry()

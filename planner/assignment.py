@@ -78,9 +78,7 @@ def _check_cost(cost: npt.ArrayLike) -> npt.NDArray[np.float64]:
     if c.ndim != 2:
         raise PlannerInputError("cost", f"must be a 2D (drones, guards) matrix, got {c.shape}")
     if c.shape[0] > c.shape[1]:
-        raise PlannerInputError(
-            "cost", f"more drones ({c.shape[0]}) than guards ({c.shape[1]})"
-        )
+        raise PlannerInputError("cost", f"more drones ({c.shape[0]}) than guards ({c.shape[1]})")
     if np.isnan(c).any() or (c < 0).any():
         raise PlannerInputError("cost", "must be >= 0 (inf for unreachable), no NaN")
     return c

@@ -343,4 +343,3 @@ def l1_highs(
         separation_rows=model.rows_added,
         seconds=time.perf_counter() - start,
     )
-

@@ -128,8 +128,14 @@ def milp_highs(
         np.zeros(0),
     )
     h.addCols(
-        1, np.array([-1.0]), np.array([-inf]), np.array([inf]), 0,
-        np.zeros(1, dtype=np.int32), np.zeros(0, dtype=np.int32), np.zeros(0),
+        1,
+        np.array([-1.0]),
+        np.array([-inf]),
+        np.array([inf]),
+        0,
+        np.zeros(1, dtype=np.int32),
+        np.zeros(0, dtype=np.int32),
+        np.zeros(0),
     )
     h.changeColsIntegrality(
         k, np.arange(k, dtype=np.int32), np.full(k, highspy.HighsVarType.kInteger)
@@ -148,8 +154,13 @@ def milp_highs(
         value[s0 + cols.size] = 1.0
     h.addRows(m, np.full(m, -inf), np.zeros(m), int(index.size), starts, index, value)
     h.addRows(
-        1, np.array([-inf]), np.array([float(robots)]), k,
-        np.zeros(1, dtype=np.int32), np.arange(k, dtype=np.int32), np.ones(k),
+        1,
+        np.array([-inf]),
+        np.array([float(robots)]),
+        k,
+        np.zeros(1, dtype=np.int32),
+        np.arange(k, dtype=np.int32),
+        np.ones(k),
     )
     cliques = maximal_cliques(graph)
     if cliques:
@@ -202,8 +213,14 @@ def max_separated_set(
     inf = highspy.kHighsInf
     h = new_highs(time_limit_s)
     h.addCols(
-        k, -np.ones(k), np.zeros(k), np.ones(k), 0,
-        np.zeros(k, dtype=np.int32), np.zeros(0, dtype=np.int32), np.zeros(0),
+        k,
+        -np.ones(k),
+        np.zeros(k),
+        np.ones(k),
+        0,
+        np.zeros(k, dtype=np.int32),
+        np.zeros(0, dtype=np.int32),
+        np.zeros(0),
     )
     h.changeColsIntegrality(
         k, np.arange(k, dtype=np.int32), np.full(k, highspy.HighsVarType.kInteger)

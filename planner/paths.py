@@ -159,15 +159,27 @@ class FlightGraph:
         if len(self._edge_a):
             A, B, tol = self._edge_a, self._edge_b, self._tol
             d = bn - an
-            s1 = _sgn(d[:, None, 0] * (A[None, :, 1] - an[:, None, 1])
-                      - d[:, None, 1] * (A[None, :, 0] - an[:, None, 0]), tol)
-            s2 = _sgn(d[:, None, 0] * (B[None, :, 1] - an[:, None, 1])
-                      - d[:, None, 1] * (B[None, :, 0] - an[:, None, 0]), tol)
+            s1 = _sgn(
+                d[:, None, 0] * (A[None, :, 1] - an[:, None, 1])
+                - d[:, None, 1] * (A[None, :, 0] - an[:, None, 0]),
+                tol,
+            )
+            s2 = _sgn(
+                d[:, None, 0] * (B[None, :, 1] - an[:, None, 1])
+                - d[:, None, 1] * (B[None, :, 0] - an[:, None, 0]),
+                tol,
+            )
             e = B - A
-            s3 = _sgn(e[None, :, 0] * (an[:, None, 1] - A[None, :, 1])
-                      - e[None, :, 1] * (an[:, None, 0] - A[None, :, 0]), tol)
-            s4 = _sgn(e[None, :, 0] * (bn[:, None, 1] - A[None, :, 1])
-                      - e[None, :, 1] * (bn[:, None, 0] - A[None, :, 0]), tol)
+            s3 = _sgn(
+                e[None, :, 0] * (an[:, None, 1] - A[None, :, 1])
+                - e[None, :, 1] * (an[:, None, 0] - A[None, :, 0]),
+                tol,
+            )
+            s4 = _sgn(
+                e[None, :, 0] * (bn[:, None, 1] - A[None, :, 1])
+                - e[None, :, 1] * (bn[:, None, 0] - A[None, :, 0]),
+                tol,
+            )
             p12, p34 = s1 * s2, s3 * s4
             proper = ((p12 == -1) & (p34 == -1)).any(axis=1)
             contact = ((p12 <= 0) & (p34 <= 0)).any(axis=1)

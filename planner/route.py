@@ -174,8 +174,9 @@ class RouteGrid:
     def at(self, arc_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """``(k, 2)`` positions at arc lengths ``arc_m`` (``(k,)``, clipped to the route)."""
         s = np.clip(np.atleast_1d(np.asarray(arc_m, dtype=np.float64)), 0.0, self.length_m)
-        seg = np.clip(np.searchsorted(self._vertex_arc, s, side="right") - 1, 0,
-                      len(self.vertices) - 2)
+        seg = np.clip(
+            np.searchsorted(self._vertex_arc, s, side="right") - 1, 0, len(self.vertices) - 2
+        )
         a = self.vertices[seg]
         d = self.vertices[seg + 1] - a
         length = self._vertex_arc[seg + 1] - self._vertex_arc[seg]

@@ -212,9 +212,7 @@ class Scene:
             raise PlannerInputError("clearance_m", f"must be finite and >= 0, got {clearance_m}")
         return _inflate(self, c)
 
-    def free_region(
-        self, clearance_m: float = 0.0
-    ) -> shapely.geometry.base.BaseGeometry:
+    def free_region(self, clearance_m: float = 0.0) -> shapely.geometry.base.BaseGeometry:
         """Bounds (within the geofence) minus the footprints inflated by ``clearance_m``."""
         region = self.bounds_polygon
         if self.geofence_polygon is not None:

@@ -96,9 +96,7 @@ class ConflictGraph:
             raise PlannerInputError("pairs", "indices out of range")
         rows = np.concatenate([p[:, 0], p[:, 1]])
         cols = np.concatenate([p[:, 1], p[:, 0]])
-        adj = csr_matrix(
-            (np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(self.n, self.n)
-        )
+        adj = csr_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(self.n, self.n))
         adj.sort_indices()
         object.__setattr__(self, "pairs", p)
         object.__setattr__(self, "indptr", adj.indptr.astype(np.int64))

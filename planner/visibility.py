@@ -78,7 +78,6 @@ TILE_GUARDS = 128
 POINT_BLOCKS = 8
 
 
-
 def validate_points(points: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
     """Return ``points`` as a finite ``(k, 2)`` float array or raise naming ``name``."""
     try:
@@ -151,9 +150,7 @@ def line_of_sight(
     if max_distance_m is not None:
         md = float(max_distance_m)
         if math.isnan(md) or md < 0:
-            raise PlannerInputError(
-                "max_distance_m", f"must be >= 0 or None, got {max_distance_m}"
-            )
+            raise PlannerInputError("max_distance_m", f"must be >= 0 or None, got {max_distance_m}")
     if m == 0 or n == 0 or not scene.buildings:
         out = np.ones((m, n), dtype=bool)
         if max_distance_m is not None:
@@ -181,7 +178,11 @@ class _GuardSet:
         A = segs[:, 0] - self.origin
         B = segs[:, 1] - self.origin
         self.scale = max(
-            1.0, extent, (x1 - x0) / 2, (y1 - y0) / 2, float(np.abs(G).max()),
+            1.0,
+            extent,
+            (x1 - x0) / 2,
+            (y1 - y0) / 2,
+            float(np.abs(G).max()),
             float(np.abs(A).max()),
         )
         tol = self.tol = TOL_REL * self.scale * self.scale
@@ -292,7 +293,6 @@ class _GuardSet:
         if within is not None:
             vis &= within
         return np.ascontiguousarray(vis.T)
-
 
     def _tile_blocks(
         self, P: npt.NDArray[np.float64], maxd: float
@@ -544,9 +544,7 @@ class SightCache:
     ) -> None:
         self.scene = scene
         if max_distance_m is not None and not float(max_distance_m) >= 0:
-            raise PlannerInputError(
-                "max_distance_m", f"must be >= 0 or None, got {max_distance_m}"
-            )
+            raise PlannerInputError("max_distance_m", f"must be >= 0 or None, got {max_distance_m}")
         self.max_distance_m = None if max_distance_m is None else float(max_distance_m)
         gds = validate_points(guards, "guards").copy()
         gds.setflags(write=False)

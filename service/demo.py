@@ -113,9 +113,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--steps", type=int, default=None, help="play only the first N steps of the parade"
     )
     parser.add_argument("--robots", type=int, default=None, help="guards S (default: vehicles)")
-    parser.add_argument(
-        "--candidates", type=int, default=1024, help="candidate positions n (1024)"
-    )
+    parser.add_argument("--candidates", type=int, default=1024, help="candidate positions n (1024)")
     parser.add_argument("--host", default="127.0.0.1", help="listen address (127.0.0.1)")
     parser.add_argument(
         "--port", type=int, default=8000, help="first port to try (8000; 0 = any free port)"
@@ -500,8 +498,10 @@ class Demo:
             _say(f"paradeguard demo: mission refused ({r.status_code}): {r.text}")
             return False
         self.mission_id = int(r.json()["id"])
-        _say(f"mission {self.mission_id} created: {self.robots} guards, {self.args.candidates} "
-             "candidates, auto-dispatch")
+        _say(
+            f"mission {self.mission_id} created: {self.robots} guards, {self.args.candidates} "
+            "candidates, auto-dispatch"
+        )
         return True
 
     async def _play(self, client: Any) -> int:
@@ -660,4 +660,3 @@ def run(args: argparse.Namespace) -> int:
         return asyncio.run(Demo(args, scenario).run())
     except KeyboardInterrupt:  # a signal before the handlers were installed
         return 130
-

@@ -28,25 +28,51 @@ def parse_home(text: str) -> GeoPosition:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicles", type=int, default=6, help="number of vehicles (1-254)")
-    parser.add_argument("--autopilot", choices=("px4", "ardupilot", "mixed"), default="px4",
-                        help="flavour; mixed = PX4 first half, ArduPilot second half")
-    parser.add_argument("--home", type=parse_home, default=GeoPosition(47.397742, 8.545594, 488.0),
-                        help="LAT,LON[,ALT] of the first vehicle; the others stand in a row east")
-    parser.add_argument("--base-port", type=int, default=14600,
-                        help="UDP port of the first vehicle (then +1 each); 0 = any free port")
+    parser.add_argument(
+        "--autopilot",
+        choices=("px4", "ardupilot", "mixed"),
+        default="px4",
+        help="flavour; mixed = PX4 first half, ArduPilot second half",
+    )
+    parser.add_argument(
+        "--home",
+        type=parse_home,
+        default=GeoPosition(47.397742, 8.545594, 488.0),
+        help="LAT,LON[,ALT] of the first vehicle; the others stand in a row east",
+    )
+    parser.add_argument(
+        "--base-port",
+        type=int,
+        default=14600,
+        help="UDP port of the first vehicle (then +1 each); 0 = any free port",
+    )
     parser.add_argument("--first-sysid", type=int, default=1, help="system id of the first vehicle")
     parser.add_argument("--spacing", type=float, default=5.0, help="metres between vehicles")
     parser.add_argument("--speed", type=float, default=12.0, help="max horizontal speed, m/s")
-    parser.add_argument("--startup-scale", type=float, default=1.0,
-                        help="scale ArduPilot's GPS/EKF start-up delays (10/20/40 s); 0 = none")
-    parser.add_argument("--duration", type=float, default=math.inf,
-                        help="stop after this many seconds (default: until Ctrl-C)")
+    parser.add_argument(
+        "--startup-scale",
+        type=float,
+        default=1.0,
+        help="scale ArduPilot's GPS/EKF start-up delays (10/20/40 s); 0 = none",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=math.inf,
+        help="stop after this many seconds (default: until Ctrl-C)",
+    )
 
 
 def _configs(args: argparse.Namespace) -> list:  # type: ignore[type-arg]
     overrides: dict[str, float] = {"max_speed_m_s": args.speed}
-    configs = fleet_configs(args.vehicles, args.autopilot, args.home,
-                            first_sysid=args.first_sysid, spacing_m=args.spacing, **overrides)
+    configs = fleet_configs(
+        args.vehicles,
+        args.autopilot,
+        args.home,
+        first_sysid=args.first_sysid,
+        spacing_m=args.spacing,
+        **overrides,
+    )
     for cfg in configs:
         for name in ("gps_fix_delay_s", "ekf_origin_delay_s", "ekf_gps_delay_s"):
             setattr(cfg, name, (getattr(cfg, name) or 0.0) * args.startup_scale)

@@ -63,8 +63,14 @@ MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
 
 STREAMABLE = (
-    MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_ATTITUDE, MSG_GLOBAL_POSITION_INT, MSG_BATTERY_STATUS,
-    MSG_EKF_STATUS_REPORT, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE,
+    MSG_SYS_STATUS,
+    MSG_GPS_RAW_INT,
+    MSG_ATTITUDE,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_BATTERY_STATUS,
+    MSG_EKF_STATUS_REPORT,
+    MSG_HOME_POSITION,
+    MSG_EXTENDED_SYS_STATE,
 )
 # Rates (Hz) a PX4 sends from power-on, and what "default rate" means for SET_MESSAGE_INTERVAL.
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -167,8 +173,9 @@ class VehicleLink(asyncio.DatagramProtocol):
                 _Param("SYSID_THISMAV", float(v.sysid), True),
                 _Param("PILOT_TKOFF_ALT", cfg.takeoff_alt_m * 100, False),
                 _Param("RTL_ALT", cfg.rtl_alt_m * 100, False, setter("rtl_alt_m", 0.01)),
-                _Param("WPNAV_SPEED", cfg.max_speed_m_s * 100, False,
-                       setter("max_speed_m_s", 0.01)),
+                _Param(
+                    "WPNAV_SPEED", cfg.max_speed_m_s * 100, False, setter("max_speed_m_s", 0.01)
+                ),
                 _Param("DISARM_DELAY", cfg.auto_disarm_s, True, setter("auto_disarm_s")),
             ]
         return {p.name: p for p in params}
@@ -269,14 +276,23 @@ class VehicleLink(asyncio.DatagramProtocol):
         elif kind == "PARAM_SET":
             self._param_set(msg)
         elif kind == "MISSION_REQUEST_LIST":
-            self._send(self.mav.mission_count_encode(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
+            self._send(
+                self.mav.mission_count_encode(
+                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+                )
+            )
         elif kind == "MISSION_CLEAR_ALL":
-            self._send(self.mav.mission_ack_encode(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
+            self._send(
+                self.mav.mission_ack_encode(
+                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+                )
+            )
         elif kind == "PING" and msg.target_system == 0:
-            self._send(self.mav.ping_encode(
-                msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
+            self._send(
+                self.mav.ping_encode(
+                    msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self._send(self.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
 
@@ -316,8 +332,12 @@ class VehicleLink(asyncio.DatagramProtocol):
                 lon = None if msg.y == INT32_MAX else msg.y / 1e7
                 alt, frame = _finite(msg.z), int(msg.frame)
             else:
-                lat, lon, alt, frame = _finite(msg.param5), _finite(msg.param6), _finite(
-                    msg.param7), 0
+                lat, lon, alt, frame = (
+                    _finite(msg.param5),
+                    _finite(msg.param6),
+                    _finite(msg.param7),
+                    0,
+                )
             return v.cmd_reposition(lat, lon, alt, _finite(p4), frame, via_command_int=via_int)
         if cmd == CMD_CONDITION_YAW:
             return v.cmd_condition_yaw(p1, p3, relative=p4 > 0.5)
@@ -396,8 +416,9 @@ class VehicleLink(asyncio.DatagramProtocol):
 
     def _send_param(self, param: _Param, index: int) -> None:
         value, kind = self._encode_param(param)
-        self._send(self.mav.param_value_encode(
-            param.name.encode(), value, kind, len(self.params), index))
+        self._send(
+            self.mav.param_value_encode(param.name.encode(), value, kind, len(self.params), index)
+        )
 
     def _param_read(self, msg: Any) -> None:
         names = list(self.params)
@@ -482,16 +503,31 @@ class VehicleLink(asyncio.DatagramProtocol):
             if not v.ekf_origin(now):
                 lat_i = lon_i = 0  # ArduCopter before the EKF origin
             return self.mav.global_position_int_encode(
-                self._time_boot_ms(now), lat_i, lon_i, int(pos.alt_amsl_m * 1000),
-                int((v.up_m - v.home_enu[2]) * 1000), int(vn * 100), int(ve * 100),
-                int(-vu * 100), round(v.heading_deg * 100) % 36000)
+                self._time_boot_ms(now),
+                lat_i,
+                lon_i,
+                int(pos.alt_amsl_m * 1000),
+                int((v.up_m - v.home_enu[2]) * 1000),
+                int(vn * 100),
+                int(ve * 100),
+                int(-vu * 100),
+                round(v.heading_deg * 100) % 36000,
+            )
         if msg_id == MSG_GPS_RAW_INT:
             fix = 3 if v.gps_fix(now) else (1 if v.config.has_gps else 0)
             cog = int(math.degrees(math.atan2(ve, vn)) % 360 * 100)
             return self.mav.gps_raw_int_encode(
-                int(now * 1e6), fix, lat_i if fix == 3 else 0, lon_i if fix == 3 else 0,
-                int(pos.alt_amsl_m * 1000), 80, 120, int(math.hypot(ve, vn) * 100), cog,
-                14 if fix == 3 else 0)
+                int(now * 1e6),
+                fix,
+                lat_i if fix == 3 else 0,
+                lon_i if fix == 3 else 0,
+                int(pos.alt_amsl_m * 1000),
+                80,
+                120,
+                int(math.hypot(ve, vn) * 100),
+                cog,
+                14 if fix == 3 else 0,
+            )
         if msg_id == MSG_ATTITUDE:
             yaw = math.radians((v.heading_deg + 180.0) % 360.0 - 180.0)
             return self.mav.attitude_encode(self._time_boot_ms(now), 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
@@ -502,20 +538,42 @@ class VehicleLink(asyncio.DatagramProtocol):
                 health |= _SENSOR_PREARM
             present = _SENSORS | _SENSOR_PREARM
             return self.mav.sys_status_encode(
-                present, present, health, 200, self._voltage_mv(), 1200 if v.armed else 50,
-                int(v.battery_percent), 0, 0, 0, 0, 0, 0)
+                present,
+                present,
+                health,
+                200,
+                self._voltage_mv(),
+                1200 if v.armed else 50,
+                int(v.battery_percent),
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
         if msg_id == MSG_BATTERY_STATUS:
             cells = [self._voltage_mv() // 4] * 4 + [65535] * 6
             return self.mav.battery_status_encode(
-                0, 0, 0, 32767, cells, 1200 if v.armed else 50, -1, -1, int(v.battery_percent))
+                0, 0, 0, 32767, cells, 1200 if v.armed else 50, -1, -1, int(v.battery_percent)
+            )
         if msg_id == MSG_HOME_POSITION:
             if not v.ekf_origin(now):
                 return None
             home = v.home_position()
             return self.mav.home_position_encode(
-                round(home.lat * 1e7), round(home.lon * 1e7),
-                int(home.alt_amsl_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
-                int(now * 1e6))
+                round(home.lat * 1e7),
+                round(home.lon * 1e7),
+                int(home.alt_amsl_m * 1000),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                int(now * 1e6),
+            )
         if msg_id == MSG_EXTENDED_SYS_STATE:
             return self.mav.extended_sys_state_encode(0, v.landed_state())
         if msg_id == MSG_EKF_STATUS_REPORT:
@@ -541,7 +599,8 @@ class VehicleLink(asyncio.DatagramProtocol):
             version = (4 << 24) | (7 << 16) | (0 << 8) | 0
         uid = 0x5A17_0000_0000 + v.sysid
         return self.mav.autopilot_version_encode(
-            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
+            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18
+        )
 
 
 def _finite(value: float) -> float | None:

@@ -84,8 +84,14 @@ def _factory(link: VehicleLink) -> Callable[[], VehicleLink]:
 class SimFleet:
     """Simulated vehicles on loopback UDP ports, stepped by one ticker on an asyncio loop."""
 
-    def __init__(self, configs: Sequence[SimConfig], *, base_port: int = 0,
-                 physics_hz: float = 20.0, host: str = "127.0.0.1") -> None:
+    def __init__(
+        self,
+        configs: Sequence[SimConfig],
+        *,
+        base_port: int = 0,
+        physics_hz: float = 20.0,
+        host: str = "127.0.0.1",
+    ) -> None:
         if not configs:
             raise ValueError("configs must not be empty")
         sysids = [c.sysid for c in configs]
@@ -253,7 +259,12 @@ def fleet_configs(
             kind = Autopilot(autopilot)
         east = i * spacing_m
         lon = home.lon + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(home.lat))))
-        configs.append(SimConfig(
-            sysid=first_sysid + i, autopilot=kind,
-            home=GeoPosition(home.lat, lon, home.alt_amsl_m), **overrides))  # type: ignore[arg-type]
+        configs.append(
+            SimConfig(
+                sysid=first_sysid + i,
+                autopilot=kind,
+                home=GeoPosition(home.lat, lon, home.alt_amsl_m),
+                **overrides,  # type: ignore[arg-type]
+            )
+        )
     return configs

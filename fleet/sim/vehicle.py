@@ -88,8 +88,13 @@ class SimConfig:
             raise ValueError(f"sysid must be in [1, 254], got {self.sysid}")
         if self.autopilot is Autopilot.UNKNOWN:
             raise ValueError("autopilot must be px4 or ardupilot")
-        for name in ("max_speed_m_s", "climb_rate_m_s", "descent_rate_m_s", "yaw_rate_deg_s",
-                     "heartbeat_hz"):
+        for name in (
+            "max_speed_m_s",
+            "climb_rate_m_s",
+            "descent_rate_m_s",
+            "yaw_rate_deg_s",
+            "heartbeat_hz",
+        ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         ardu = self.autopilot is Autopilot.ARDUPILOT
@@ -415,7 +420,11 @@ class SimVehicle:
         return Outcome(ACCEPTED)
 
     def position_target(
-        self, lat: float | None, lon: float | None, alt: float | None, frame: int,
+        self,
+        lat: float | None,
+        lon: float | None,
+        alt: float | None,
+        frame: int,
         yaw_rad: float | None,
     ) -> bool:
         """SET_POSITION_TARGET_GLOBAL_INT (ArduCopter): applied only in GUIDED and armed."""
@@ -447,8 +456,11 @@ class SimVehicle:
                 self.armed_idle_since_s = now_s
             elif now_s - self.armed_idle_since_s >= cfg.auto_disarm_s:
                 self._disarm()
-        drain = cfg.battery_drain_pct_s_flying if self.in_air else (
-            cfg.battery_drain_pct_s_armed if self.armed else 0.0)
+        drain = (
+            cfg.battery_drain_pct_s_flying
+            if self.in_air
+            else (cfg.battery_drain_pct_s_armed if self.armed else 0.0)
+        )
         self.battery_percent = max(0.0, self.battery_percent - drain * dt)
 
         if self.nav is Nav.GROUND:
@@ -496,8 +508,10 @@ class SimVehicle:
 
     def _nav_transitions(self, dist_h: float, dist_v: float) -> None:
         ground = self.home_enu[2]
-        if self.nav in (Nav.LAND, Nav.RTL) and self.up_m <= ground + 0.05 and (
-            self.nav is Nav.LAND or dist_h < 0.5
+        if (
+            self.nav in (Nav.LAND, Nav.RTL)
+            and self.up_m <= ground + 0.05
+            and (self.nav is Nav.LAND or dist_h < 0.5)
         ):
             self.up_m = ground
             self._disarm()  # the mode stays RTL / LAND until changed

@@ -26,9 +26,7 @@ router = APIRouter(prefix="/v1/missions", tags=["dispatch"], responses=AUTH_RESP
         409: {"model": ErrorBody, "description": "the mission has no plan yet"},
     },
 )
-async def dispatch_mission(
-    _: OperatorDep, mission: MissionDep, request: Request
-) -> DispatchPublic:
+async def dispatch_mission(_: OperatorDep, mission: MissionDep, request: Request) -> DispatchPublic:
     """Send the latest plan: a result per vehicle (its first command: takeoff or goto).
 
     Vehicles of the mission that an operator took under manual control (any per-vehicle

@@ -53,12 +53,17 @@ MakeSimFleet = Callable[..., SimFleet]
 def make_sim_fleet() -> Iterator[MakeSimFleet]:
     runners: list[SimFleetThread] = []
 
-    def make(count: int = 6, autopilot: str = "mixed", *, configs: list[SimConfig] | None = None,
-             first_sysid: int = 1, **overrides: float) -> SimFleet:
+    def make(
+        count: int = 6,
+        autopilot: str = "mixed",
+        *,
+        configs: list[SimConfig] | None = None,
+        first_sysid: int = 1,
+        **overrides: float,
+    ) -> SimFleet:
         if configs is None:
             settings = {**FAST_SIM, **overrides}
-            configs = fleet_configs(count, autopilot, SIM_HOME, first_sysid=first_sysid,
-                                    **settings)
+            configs = fleet_configs(count, autopilot, SIM_HOME, first_sysid=first_sysid, **settings)
         runner = SimFleetThread(configs)
         runners.append(runner)
         return runner.start()
@@ -87,8 +92,9 @@ ConnectVehicles = Callable[..., Awaitable[list[MavsdkVehicle]]]
 async def connect_vehicles(mavsdk_hub: MavsdkHub) -> AsyncIterator[ConnectVehicles]:
     made: list[MavsdkVehicle] = []
 
-    async def connect(fleet: SimFleet, hub: MavsdkHub | None = None, *,
-                      timeout_s: float = 15.0, **options: Any) -> list[MavsdkVehicle]:
+    async def connect(
+        fleet: SimFleet, hub: MavsdkHub | None = None, *, timeout_s: float = 15.0, **options: Any
+    ) -> list[MavsdkVehicle]:
         hub = hub or mavsdk_hub
         vehicles = [
             hub.vehicle(VehicleSpec(f"d{h.sysid}", h.url, sysid=h.sysid), **options)
@@ -135,12 +141,14 @@ class MavlinkClient:
                 data = self.sock.recv(4096)
             except (TimeoutError, ConnectionRefusedError):
                 continue
-            out.extend(m for m in self.parser.parse_buffer(data) or []
-                       if m.get_type() != "BAD_DATA")
+            out.extend(
+                m for m in self.parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"
+            )
         return out
 
-    def wait_for(self, kind: str, timeout_s: float,
-                 where: Callable[[Any], bool] = lambda m: True) -> Any | None:
+    def wait_for(
+        self, kind: str, timeout_s: float, where: Callable[[Any], bool] = lambda m: True
+    ) -> Any | None:
         """The first ``kind`` message satisfying ``where`` within ``timeout_s``, else None."""
         end = time.monotonic() + timeout_s
         next_hello = 0.0
@@ -164,8 +172,9 @@ class MavlinkClient:
         self.send(self.mav.command_long_encode(target, 1, command, 0, *p))
         return self.wait_for("COMMAND_ACK", 2.0, lambda m: m.command == command)
 
-    def command_int(self, target: int, command: int, frame: int, params: list[float],
-                    x: int, y: int, z: float) -> Any | None:
+    def command_int(
+        self, target: int, command: int, frame: int, params: list[float], x: int, y: int, z: float
+    ) -> Any | None:
         p = [*params, 0, 0, 0, 0][:4]
         self.send(self.mav.command_int_encode(target, 1, frame, command, 0, 0, *p, x, y, z))
         return self.wait_for("COMMAND_ACK", 2.0, lambda m: m.command == command)
@@ -188,8 +197,7 @@ def mavlink_client() -> Iterator[Callable[[int], MavlinkClient]]:
         client.close()
 
 
-async def _wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.1
-                      ) -> bool:
+async def _wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.1) -> bool:
     """Poll ``predicate`` until true or ``timeout_s``; returns its last value."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:

@@ -183,9 +183,7 @@ async def test_land_and_return_to_launch_drop_the_target_claims(
         # the goto targets are released; a vehicle still airborne is claimed at its live position
         assert all(targets[v].position not in claims.get(v, ()) for v in ("d1", "d2", "d4"))
         assert await wait_until(
-            lambda: all(
-                (fleet.telemetry(v)[v].alt_rel_m or 0.0) < 1.0 for v in ("d1", "d4")
-            ),
+            lambda: all((fleet.telemetry(v)[v].alt_rel_m or 0.0) < 1.0 for v in ("d1", "d4")),
             30.0,
         ), {v: fleet.telemetry(v)[v].alt_rel_m for v in ("d1", "d4")}
         assert "rtl" in fleet.telemetry("d2")["d2"].flight_mode.lower()

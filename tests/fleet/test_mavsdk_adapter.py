@@ -43,17 +43,24 @@ def angle_diff(a: float, b: float) -> float:
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
-async def fly_up(vehicles: list[MavsdkVehicle], fleet: SimFleet, wait_until: Any,
-                 alt_m: float = 10.0) -> None:
+async def fly_up(
+    vehicles: list[MavsdkVehicle], fleet: SimFleet, wait_until: Any, alt_m: float = 10.0
+) -> None:
     """Arm and take off once every simulated EKF is ready; wait until all are up."""
     assert await wait_until(
-        lambda: all(h.vehicle.ekf_uses_gps(time.monotonic()) for h in fleet.handles), 15.0)
-    assert await wait_until(lambda: all(v.telemetry().position is not None
-                                        and v.telemetry().home is not None for v in vehicles), 10)
+        lambda: all(h.vehicle.ekf_uses_gps(time.monotonic()) for h in fleet.handles), 15.0
+    )
+    assert await wait_until(
+        lambda: all(
+            v.telemetry().position is not None and v.telemetry().home is not None for v in vehicles
+        ),
+        10,
+    )
     await asyncio.gather(*(v.arm() for v in vehicles))
     await asyncio.gather(*(v.takeoff(alt_m) for v in vehicles))
     assert await wait_until(
-        lambda: all((v.telemetry().alt_rel_m or 0.0) > alt_m - 0.5 for v in vehicles), 20.0)
+        lambda: all((v.telemetry().alt_rel_m or 0.0) > alt_m - 0.5 for v in vehicles), 20.0
+    )
 
 
 async def test_mixed_fleet_arms_takes_off_and_reaches_distinct_targets_with_yaw(
@@ -145,8 +152,10 @@ async def test_goto_to_twelve_vehicles_goes_out_in_parallel(
     await fly_up(vehicles, fleet, wait_until)
     for handle in fleet.handles:
         handle.faults.ack_delay_s = 1.0
-    targets = [GotoTarget(offset(v.telemetry().home, 10.0 * i, 30.0, 15.0), 90.0)
-               for i, v in enumerate(vehicles)]
+    targets = [
+        GotoTarget(offset(v.telemetry().home, 10.0 * i, 30.0, 15.0), 90.0)
+        for i, v in enumerate(vehicles)
+    ]
     start = time.monotonic()
     await asyncio.gather(*(v.goto(t) for v, t in zip(vehicles, targets, strict=True)))
     elapsed = time.monotonic() - start
@@ -165,7 +174,8 @@ async def test_packet_loss_20_percent_commands_succeed_or_time_out_within_deadli
     for handle in fleet.handles:
         handle.set_packet_loss(0.2)
     assert await wait_until(
-        lambda: all(h.vehicle.ekf_uses_gps(time.monotonic()) for h in fleet.handles), 15.0)
+        lambda: all(h.vehicle.ekf_uses_gps(time.monotonic()) for h in fleet.handles), 15.0
+    )
     assert await wait_until(lambda: all(v.telemetry().position is not None for v in vehicles), 10)
 
     outcomes: list[str] = []
@@ -202,11 +212,23 @@ async def test_refused_commands_raise_command_error(
     """Arming/takeoff without GPS, PreArm, a refused ACK, gotos not flying: CommandErrors."""
     configs = [
         SimConfig(sysid=1, autopilot=Autopilot.PX4, home=sim_home, has_gps=False),
-        SimConfig(sysid=2, autopilot=Autopilot.ARDUPILOT, home=sim_home, gps_fix_delay_s=0.2,
-                  ekf_origin_delay_s=0.3, ekf_gps_delay_s=60.0),
+        SimConfig(
+            sysid=2,
+            autopilot=Autopilot.ARDUPILOT,
+            home=sim_home,
+            gps_fix_delay_s=0.2,
+            ekf_origin_delay_s=0.3,
+            ekf_gps_delay_s=60.0,
+        ),
         SimConfig(sysid=3, autopilot=Autopilot.PX4, home=sim_home),
-        SimConfig(sysid=4, autopilot=Autopilot.ARDUPILOT, home=sim_home, gps_fix_delay_s=0.0,
-                  ekf_origin_delay_s=0.0, ekf_gps_delay_s=0.0),
+        SimConfig(
+            sysid=4,
+            autopilot=Autopilot.ARDUPILOT,
+            home=sim_home,
+            gps_fix_delay_s=0.0,
+            ekf_origin_delay_s=0.0,
+            ekf_gps_delay_s=0.0,
+        ),
     ]
     fleet = make_sim_fleet(configs=configs)
     no_gps, ekf_not_ready, healthy, grounded = await connect_vehicles(fleet)
@@ -248,12 +270,15 @@ def _free_udp_port() -> int:
         return int(sock.getsockname()[1])
 
 
-@pytest.mark.parametrize("url", [
-    "udpout://127.0.0.1:{port}",
-    "tcpout://127.0.0.1:{port}",
-    "serial:///dev/does-not-exist:57600",
-    "udpout://127.0.0.1",
-])
+@pytest.mark.parametrize(
+    "url",
+    [
+        "udpout://127.0.0.1:{port}",
+        "tcpout://127.0.0.1:{port}",
+        "serial:///dev/does-not-exist:57600",
+        "udpout://127.0.0.1",
+    ],
+)
 async def test_unreachable_or_bad_url_raises_connection_failed(
     mavsdk_hub: MavsdkHub, url: str
 ) -> None:
@@ -285,8 +310,10 @@ async def test_duplicate_system_id_is_refused(
     make_sim_fleet: Any, mavsdk_hub: MavsdkHub, sim_home: GeoPosition
 ) -> None:
     """A second vehicle announcing a sysid already in the hub raises DuplicateSystemId."""
-    configs = [SimConfig(sysid=7, autopilot=Autopilot.PX4, home=sim_home),
-               SimConfig(sysid=7, autopilot=Autopilot.ARDUPILOT, home=sim_home)]
+    configs = [
+        SimConfig(sysid=7, autopilot=Autopilot.PX4, home=sim_home),
+        SimConfig(sysid=7, autopilot=Autopilot.ARDUPILOT, home=sim_home),
+    ]
     fleet = make_sim_fleet(configs=configs)
     first = mavsdk_hub.vehicle(VehicleSpec("a", fleet[0].url, sysid=7))
     second = mavsdk_hub.vehicle(VehicleSpec("b", fleet[1].url))  # no expected id: still caught
@@ -307,9 +334,7 @@ async def test_duplicate_system_id_is_refused(
         await second.close()
 
 
-async def test_wrong_expected_system_id_fails(
-    make_sim_fleet: Any, mavsdk_hub: MavsdkHub
-) -> None:
+async def test_wrong_expected_system_id_fails(make_sim_fleet: Any, mavsdk_hub: MavsdkHub) -> None:
     """A URL whose vehicle is not the expected sysid is refused before MAVSDK sees it."""
     fleet = make_sim_fleet(1, "px4", first_sysid=9)
     vehicle = mavsdk_hub.vehicle(VehicleSpec("x", fleet[0].url, sysid=3))
@@ -367,9 +392,12 @@ async def test_ardupilot_without_reposition_falls_back_to_position_target(
 
     def there() -> bool:
         tel = vehicle.telemetry()
-        return (tel.position is not None and tel.heading_deg is not None
-                and distance_m(tel.position, target.position) < 2.0
-                and angle_diff(tel.heading_deg, 250.0) < 3.0)
+        return (
+            tel.position is not None
+            and tel.heading_deg is not None
+            and distance_m(tel.position, target.position) < 2.0
+            and angle_diff(tel.heading_deg, 250.0) < 3.0
+        )
 
     assert await wait_until(there, 15.0), vehicle.telemetry()
 
@@ -401,7 +429,8 @@ async def test_land_and_return_to_launch(
         await v.goto(GotoTarget(offset(v.telemetry().home, 30.0, 30.0, 12.0), 0.0))
     assert await wait_until(
         lambda: all(distance_m(v.telemetry().position, v.telemetry().home) > 30 for v in vehicles),
-        10.0)
+        10.0,
+    )
     await vehicles[0].return_to_launch()
     await vehicles[1].land()
     assert await wait_until(lambda: not any(v.telemetry().armed for v in vehicles), 20.0)
@@ -416,14 +445,17 @@ async def test_low_battery_shows_in_telemetry_and_refuses_arming(
     """A draining battery is reported in percent; at the critical level arming is refused."""
     fleet = make_sim_fleet(2, "mixed")
     vehicles = await connect_vehicles(fleet)
-    assert await wait_until(lambda: all(v.telemetry().battery_percent == 100.0
-                                        for v in vehicles), 10.0)
+    assert await wait_until(
+        lambda: all(v.telemetry().battery_percent == 100.0 for v in vehicles), 10.0
+    )
     for handle in fleet.handles:
         handle.set_battery(8.0)
-    assert await wait_until(lambda: all(v.telemetry().battery_percent == 8.0
-                                        for v in vehicles), 10.0)
     assert await wait_until(
-        lambda: all(h.vehicle.ekf_uses_gps(time.monotonic()) for h in fleet.handles), 10.0)
+        lambda: all(v.telemetry().battery_percent == 8.0 for v in vehicles), 10.0
+    )
+    assert await wait_until(
+        lambda: all(h.vehicle.ekf_uses_gps(time.monotonic()) for h in fleet.handles), 10.0
+    )
     for vehicle in vehicles:
         with pytest.raises(CommandError):
             await vehicle.arm()
@@ -479,8 +511,7 @@ async def test_closing_leaves_no_threads_or_ports(sim_home: GeoPosition, wait_un
     runner.stop()
 
     def ours() -> list[str]:
-        return [t.name for t in threading.enumerate()
-                if t.name.startswith(("mavsdk", "sim-fleet"))]
+        return [t.name for t in threading.enumerate() if t.name.startswith(("mavsdk", "sim-fleet"))]
 
     assert await wait_until(lambda: not ours(), 5.0), ours()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:

@@ -26,15 +26,18 @@ GUIDED = ap.COPTER_MODE_NUMBERS["guided"]
 
 def slow_ardupilot(home: GeoPosition, **kw: Any) -> SimConfig:
     """ArduPilot flavour with start-up delays long enough to observe each stage."""
-    settings: dict[str, Any] = {"gps_fix_delay_s": 0.0, "ekf_origin_delay_s": 60.0,
-                                "ekf_gps_delay_s": 60.0, "heartbeat_hz": 4.0}
+    settings: dict[str, Any] = {
+        "gps_fix_delay_s": 0.0,
+        "ekf_origin_delay_s": 60.0,
+        "ekf_gps_delay_s": 60.0,
+        "heartbeat_hz": 4.0,
+    }
     settings.update(kw)
     return SimConfig(sysid=1, autopilot=Autopilot.ARDUPILOT, home=home, **settings)
 
 
 # ---- wire behaviour ------------------------------------------------------------------------
-def test_px4_heartbeat_and_streams_from_power_on(make_sim_fleet: Any, mavlink_client: Any
-                                                 ) -> None:
+def test_px4_heartbeat_and_streams_from_power_on(make_sim_fleet: Any, mavlink_client: Any) -> None:
     """PX4 flavour: autopilot 12, quadrotor, Hold encoded as AUTO/LOITER, streams unasked."""
     fleet = make_sim_fleet(1, "px4", first_sysid=5)
     client = mavlink_client(fleet[0].port)
@@ -46,8 +49,14 @@ def test_px4_heartbeat_and_streams_from_power_on(make_sim_fleet: Any, mavlink_cl
     assert (hb.autopilot, hb.type) == (ap.MAV_AUTOPILOT_PX4, 2)
     assert hb.base_mode & 1 and not hb.base_mode & 128  # custom mode enabled, disarmed
     assert ap.px4_decode_custom_mode(hb.custom_mode) == (ap.PX4_MAIN_AUTO, ap.PX4_SUB_AUTO_LOITER)
-    for kind in ("SYS_STATUS", "GPS_RAW_INT", "GLOBAL_POSITION_INT", "ATTITUDE",
-                 "EXTENDED_SYS_STATE", "BATTERY_STATUS"):
+    for kind in (
+        "SYS_STATUS",
+        "GPS_RAW_INT",
+        "GLOBAL_POSITION_INT",
+        "ATTITUDE",
+        "EXTENDED_SYS_STATE",
+        "BATTERY_STATUS",
+    ):
         assert kind in kinds, kind
     assert kinds["GPS_RAW_INT"].fix_type == 3
     assert kinds["GLOBAL_POSITION_INT"].lat == round(fleet[0].config.home.lat * 1e7)
@@ -76,8 +85,9 @@ def test_ardupilot_sends_only_heartbeat_until_streams_are_requested(
     assert fleet[0].link.rates_hz[1] == pytest.approx(10.0)
 
 
-def test_ardupilot_start_up_refusals(make_sim_fleet: Any, mavlink_client: Any,
-                                     sim_home: GeoPosition) -> None:
+def test_ardupilot_start_up_refusals(
+    make_sim_fleet: Any, mavlink_client: Any, sim_home: GeoPosition
+) -> None:
     """Before the EKF is ready: GUIDED and arming fail, NAV_TAKEOFF outside GUIDED fails."""
     fleet = make_sim_fleet(configs=[slow_ardupilot(sim_home)])
     client = mavlink_client(fleet[0].port)
@@ -91,12 +101,22 @@ def test_ardupilot_start_up_refusals(make_sim_fleet: Any, mavlink_client: Any,
     assert ack.result == FAILED  # STABILIZE, disarmed
 
 
-def test_ardupilot_takeoff_goto_rules(make_sim_fleet: Any, mavlink_client: Any,
-                                      sim_home: GeoPosition) -> None:
+def test_ardupilot_takeoff_goto_rules(
+    make_sim_fleet: Any, mavlink_client: Any, sim_home: GeoPosition
+) -> None:
     """GUIDED+armed takeoff; COMMAND_LONG reposition unsupported; frames; yaw via CONDITION_YAW."""
-    fleet = make_sim_fleet(configs=[slow_ardupilot(
-        sim_home, ekf_origin_delay_s=0.0, ekf_gps_delay_s=0.0, climb_rate_m_s=20.0,
-        max_speed_m_s=50.0, yaw_rate_deg_s=720.0)])
+    fleet = make_sim_fleet(
+        configs=[
+            slow_ardupilot(
+                sim_home,
+                ekf_origin_delay_s=0.0,
+                ekf_gps_delay_s=0.0,
+                climb_rate_m_s=20.0,
+                max_speed_m_s=50.0,
+                yaw_rate_deg_s=720.0,
+            )
+        ]
+    )
     v = fleet[0].vehicle
     client = mavlink_client(fleet[0].port)
     assert client.command_long(1, MAV_CMD_SET_MODE, 1, GUIDED).result == ACCEPTED
@@ -119,15 +139,18 @@ def test_ardupilot_takeoff_goto_rules(make_sim_fleet: Any, mavlink_client: Any,
     assert v.yaw_target_deg is None and v.yaw_follows_track  # DO_REPOSITION's yaw is ignored
     assert client.command_long(1, MAV_CMD_CONDITION_YAW, 270, 0, 0, 0).result == ACCEPTED
     deadline = time.monotonic() + 8.0
-    while (abs(v.north_m - 100.0) > 0.1 or abs(v.up_m - 20.0) > 0.1) and \
-            time.monotonic() < deadline:
+    while (
+        abs(v.north_m - 100.0) > 0.1 or abs(v.up_m - 20.0) > 0.1
+    ) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert v.north_m == pytest.approx(100.0, abs=0.1) and v.up_m == pytest.approx(20.0, abs=0.1)
     assert v.heading_deg == pytest.approx(270.0, abs=0.5)
     # AMSL frame: z is above mean sea level.
     amsl = sim_home.alt_amsl_m + 30.0
-    assert client.command_int(1, MAV_CMD_REPOSITION, 0, [-1, 1, 0, 0], lat, lon, amsl
-                              ).result == ACCEPTED
+    assert (
+        client.command_int(1, MAV_CMD_REPOSITION, 0, [-1, 1, 0, 0], lat, lon, amsl).result
+        == ACCEPTED
+    )
     assert v.target_enu[2] == pytest.approx(30.0)
 
 
@@ -135,8 +158,13 @@ def test_position_target_only_in_guided_and_never_acked(
     make_sim_fleet: Any, mavlink_client: Any, sim_home: GeoPosition
 ) -> None:
     """SET_POSITION_TARGET_GLOBAL_INT: dropped silently outside GUIDED, applied in it, no ACK."""
-    fleet = make_sim_fleet(configs=[slow_ardupilot(
-        sim_home, ekf_origin_delay_s=0.0, ekf_gps_delay_s=0.0, climb_rate_m_s=30.0)])
+    fleet = make_sim_fleet(
+        configs=[
+            slow_ardupilot(
+                sim_home, ekf_origin_delay_s=0.0, ekf_gps_delay_s=0.0, climb_rate_m_s=30.0
+            )
+        ]
+    )
     v = fleet[0].vehicle
     client = mavlink_client(fleet[0].port)
     assert client.command_long(1, MAV_CMD_SET_MODE, 1, GUIDED).result == ACCEPTED
@@ -145,12 +173,31 @@ def test_position_target_only_in_guided_and_never_acked(
     target = v.enu_to_geo(40.0, 0.0, 0.0)
 
     def setpoint() -> None:
-        client.send(client.mav.set_position_target_global_int_encode(
-            0, 1, 1, 6, 0b0000_1011_1111_1000, round(target.lat * 1e7), round(target.lon * 1e7),
-            12.0, 0, 0, 0, 0, 0, 0, math.radians(45.0), 0))
+        client.send(
+            client.mav.set_position_target_global_int_encode(
+                0,
+                1,
+                1,
+                6,
+                0b0000_1011_1111_1000,
+                round(target.lat * 1e7),
+                round(target.lon * 1e7),
+                12.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                math.radians(45.0),
+                0,
+            )
+        )
 
-    assert client.command_long(1, MAV_CMD_SET_MODE, 1, ap.COPTER_MODE_NUMBERS["loiter"]
-                               ).result == ACCEPTED
+    assert (
+        client.command_long(1, MAV_CMD_SET_MODE, 1, ap.COPTER_MODE_NUMBERS["loiter"]).result
+        == ACCEPTED
+    )
     setpoint()
     assert client.wait_for("COMMAND_ACK", 0.5) is None
     assert v.target_enu is None or v.target_enu[0] == pytest.approx(v.east_m)  # ignored
@@ -165,8 +212,9 @@ def test_px4_reposition_needs_flight_and_takes_amsl_and_yaw(
     make_sim_fleet: Any, mavlink_client: Any
 ) -> None:
     """PX4: goto ignored on the ground; z is AMSL whatever the frame; yaw (radians) honoured."""
-    fleet = make_sim_fleet(1, "px4", gps_fix_delay_s=0.0, ekf_origin_delay_s=0.0,
-                           ekf_gps_delay_s=0.0)
+    fleet = make_sim_fleet(
+        1, "px4", gps_fix_delay_s=0.0, ekf_origin_delay_s=0.0, ekf_gps_delay_s=0.0
+    )
     v = fleet[0].vehicle
     client = mavlink_client(fleet[0].port)
     home = fleet[0].config.home
@@ -176,11 +224,16 @@ def test_px4_reposition_needs_flight_and_takes_amsl_and_yaw(
     assert v.target_enu is None and v.nav is Nav.GROUND
     assert client.command_long(1, MAV_CMD_TAKEOFF).result == DENIED  # disarmed
     assert client.command_long(1, MAV_CMD_ARM, 1).result == ACCEPTED
-    assert client.command_long(1, MAV_CMD_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
-                               math.nan).result == ACCEPTED
+    assert (
+        client.command_long(
+            1, MAV_CMD_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan
+        ).result
+        == ACCEPTED
+    )
     assert v.target_enu is not None and v.target_enu[2] == pytest.approx(v.config.takeoff_alt_m)
-    ack = client.command_int(1, MAV_CMD_REPOSITION, 6, [-1, 1, 0, math.radians(200)], lat, lon,
-                             home.alt_amsl_m + 25.0)
+    ack = client.command_int(
+        1, MAV_CMD_REPOSITION, 6, [-1, 1, 0, math.radians(200)], lat, lon, home.alt_amsl_m + 25.0
+    )
     assert ack.result == ACCEPTED
     assert v.target_enu[2] == pytest.approx(25.0)  # frame 6 (relative) ignored: AMSL
     assert v.yaw_target_deg == pytest.approx(200.0)
@@ -214,8 +267,7 @@ def test_parameters_and_empty_mission(make_sim_fleet: Any, mavlink_client: Any) 
     assert version is not None and version.result == ACCEPTED
 
 
-def test_faults_link_cut_refusal_delay_and_reboot(make_sim_fleet: Any, mavlink_client: Any
-                                                  ) -> None:
+def test_faults_link_cut_refusal_delay_and_reboot(make_sim_fleet: Any, mavlink_client: Any) -> None:
     """Link cut silences the vehicle; refused/delayed ACKs; a reboot goes silent and resets."""
     fleet = make_sim_fleet(1, "ardupilot", ekf_origin_delay_s=0.0, ekf_gps_delay_s=0.0)
     handle = fleet[0]
@@ -305,25 +357,36 @@ def test_battery_drains_in_flight_and_low_battery_refuses_arming(sim_home: GeoPo
     before = v.battery_percent
     v.step(2.0, 200.0)
     assert v.battery_percent == pytest.approx(before - 2.0)
-    ground = SimVehicle(SimConfig(sysid=2, autopilot=Autopilot.PX4, home=sim_home,
-                                  battery_percent=5.0), boot_s=0.0)
+    ground = SimVehicle(
+        SimConfig(sysid=2, autopilot=Autopilot.PX4, home=sim_home, battery_percent=5.0), boot_s=0.0
+    )
     outcome = ground.cmd_arm(True, False, 1.0)
     assert outcome.result == DENIED and "Battery" in outcome.text
 
 
 def test_auto_disarm_land_and_rtl(sim_home: GeoPosition) -> None:
     """Armed without takeoff disarms itself; LAND disarms on touchdown; RTL comes home."""
-    v = SimVehicle(SimConfig(sysid=1, autopilot=Autopilot.ARDUPILOT, home=sim_home,
-                             gps_fix_delay_s=0, ekf_origin_delay_s=0, ekf_gps_delay_s=0,
-                             auto_disarm_s=10.0), boot_s=0.0)
+    v = SimVehicle(
+        SimConfig(
+            sysid=1,
+            autopilot=Autopilot.ARDUPILOT,
+            home=sim_home,
+            gps_fix_delay_s=0,
+            ekf_origin_delay_s=0,
+            ekf_gps_delay_s=0,
+            auto_disarm_s=10.0,
+        ),
+        boot_s=0.0,
+    )
     assert v.cmd_arm(True, False, 1.0).result == ACCEPTED
     v.step(0.1, 5.0)
     assert v.armed
     v.step(0.1, 11.5)
     assert not v.armed
 
-    p = flying_px4(sim_home, climb_rate_m_s=10.0, descent_rate_m_s=10.0, max_speed_m_s=20.0,
-                   rtl_alt_m=15.0)
+    p = flying_px4(
+        sim_home, climb_rate_m_s=10.0, descent_rate_m_s=10.0, max_speed_m_s=20.0, rtl_alt_m=15.0
+    )
     far = p.enu_to_geo(100.0, 0.0, 0.0)
     p.cmd_reposition(far.lat, far.lon, sim_home.alt_amsl_m + 5.0, None, 0, True)
     t = 300.0
@@ -350,10 +413,16 @@ def test_auto_disarm_land_and_rtl(sim_home: GeoPosition) -> None:
     assert not q.armed and q.up_m == pytest.approx(0.0) and q.mode_name == "land"
 
 
-@pytest.mark.parametrize(("field", "value"), [
-    ("sysid", 0), ("sysid", 255), ("max_speed_m_s", 0.0), ("heartbeat_hz", -1.0),
-    ("battery_percent", 120.0),
-])
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("sysid", 0),
+        ("sysid", 255),
+        ("max_speed_m_s", 0.0),
+        ("heartbeat_hz", -1.0),
+        ("battery_percent", 120.0),
+    ],
+)
 def test_sim_config_rejects_bad_values(sim_home: GeoPosition, field: str, value: float) -> None:
     """Invalid SimConfig values are ValueErrors naming the field."""
     kwargs: dict[str, Any] = {"sysid": 1, "autopilot": Autopilot.PX4, "home": sim_home}
@@ -373,8 +442,20 @@ def test_fleet_configs_and_cli(sim_home: GeoPosition, capsys: pytest.CaptureFixt
 
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
-    args = parser.parse_args(["--vehicles", "3", "--autopilot", "mixed", "--home",
-                              "47.1,8.2,400", "--base-port", "0", "--duration", "0.5"])
+    args = parser.parse_args(
+        [
+            "--vehicles",
+            "3",
+            "--autopilot",
+            "mixed",
+            "--home",
+            "47.1,8.2,400",
+            "--base-port",
+            "0",
+            "--duration",
+            "0.5",
+        ]
+    )
     assert sim_cli.run(args) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if "udpout://" in line]
     assert len(lines) == 3 and "ardupilot" in lines[2]
@@ -384,16 +465,25 @@ def test_fleet_configs_and_cli(sim_home: GeoPosition, capsys: pytest.CaptureFixt
 
 def test_takeoff_altitude_frames(sim_home: GeoPosition) -> None:
     """PX4 NAV_TAKEOFF: NaN uses MIS_TAKEOFF_ALT, else param7 is AMSL; ArduCopter: relative."""
-    px4 = SimVehicle(SimConfig(sysid=1, autopilot=Autopilot.PX4, home=sim_home,
-                               takeoff_alt_m=4.0), boot_s=0.0)
+    px4 = SimVehicle(
+        SimConfig(sysid=1, autopilot=Autopilot.PX4, home=sim_home, takeoff_alt_m=4.0), boot_s=0.0
+    )
     px4.cmd_arm(True, False, 1.0)
     assert px4.cmd_takeoff(None, relative=False, now_s=1.0).result == ACCEPTED
     assert px4.target_enu is not None and px4.target_enu[2] == pytest.approx(4.0)
     assert px4.cmd_takeoff(sim_home.alt_amsl_m + 7.0, relative=False, now_s=1.0).result == ACCEPTED
     assert px4.target_enu[2] == pytest.approx(7.0)
-    ardu = SimVehicle(SimConfig(sysid=2, autopilot=Autopilot.ARDUPILOT, home=sim_home,
-                                gps_fix_delay_s=0, ekf_origin_delay_s=0, ekf_gps_delay_s=0),
-                      boot_s=0.0)
+    ardu = SimVehicle(
+        SimConfig(
+            sysid=2,
+            autopilot=Autopilot.ARDUPILOT,
+            home=sim_home,
+            gps_fix_delay_s=0,
+            ekf_origin_delay_s=0,
+            ekf_gps_delay_s=0,
+        ),
+        boot_s=0.0,
+    )
     assert ardu.cmd_set_mode(GUIDED, 0, 1.0).result == ACCEPTED
     ardu.cmd_arm(True, False, 1.0)
     assert ardu.cmd_takeoff(12.0, relative=True, now_s=1.0).result == ACCEPTED

@@ -50,8 +50,9 @@ def visible_matrix(
     return out
 
 
-def coverage_value(camera: Camera, p: npt.NDArray[np.float64], g: npt.NDArray[np.float64],
-                   heading: float) -> float:
+def coverage_value(
+    camera: Camera, p: npt.NDArray[np.float64], g: npt.NDArray[np.float64], heading: float
+) -> float:
     """Coverage of a visible point ``p`` by a guard at ``g`` looking along ``heading`` (rad)."""
     dx, dy = float(p[0] - g[0]), float(p[1] - g[1])
     rho = math.hypot(dx, dy)

@@ -27,9 +27,7 @@ cameras = st.builds(
 
 
 def _total(camera: Camera, vis: np.ndarray, pts: np.ndarray, g: np.ndarray, h: float) -> float:
-    return sum(
-        oracle.coverage_value(camera, p, g, h) for p, v in zip(pts, vis, strict=True) if v
-    )
+    return sum(oracle.coverage_value(camera, p, g, h) for p, v in zip(pts, vis, strict=True) if v)
 
 
 @settings(max_examples=50, deadline=None)

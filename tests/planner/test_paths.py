@@ -70,8 +70,10 @@ fences = st.one_of(
     st.none(),
     st.lists(st.floats(50, 100), min_size=5, max_size=9).map(
         lambda r: [
-            (SIZE / 2 + v * math.cos(2 * math.pi * k / len(r)),
-             SIZE / 2 + v * math.sin(2 * math.pi * k / len(r)))
+            (
+                SIZE / 2 + v * math.cos(2 * math.pi * k / len(r)),
+                SIZE / 2 + v * math.sin(2 * math.pi * k / len(r)),
+            )
             for k, v in enumerate(r)
         ]
     ),

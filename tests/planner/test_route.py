@@ -133,8 +133,12 @@ def test_consecutive_stretches_share_their_inner_points() -> None:
 
 @pytest.mark.parametrize(
     ("start", "end", "field"),
-    [(10.0, 10.0, "end_m"), (-5.0, 10.0, "start_m"), (0.0, 1e4, "end_m"),
-     (float("nan"), 3.0, "start_m")],
+    [
+        (10.0, 10.0, "end_m"),
+        (-5.0, 10.0, "start_m"),
+        (0.0, 1e4, "end_m"),
+        (float("nan"), 3.0, "start_m"),
+    ],
 )
 def test_bad_stretch_names_the_field(start: float, end: float, field: str) -> None:
     """Empty, reversed, non-finite or out-of-route stretches raise naming the field."""

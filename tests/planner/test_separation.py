@@ -23,18 +23,12 @@ from tests.planner.separation_oracle import subgraph_reference, violated_cliques
 
 
 def _brute_pairs(g: np.ndarray, d: float) -> set[tuple[int, int]]:
-    return {
-        (i, j)
-        for i, j in combinations(range(len(g)), 2)
-        if np.linalg.norm(g[i] - g[j]) < d
-    }
+    return {(i, j) for i, j in combinations(range(len(g)), 2) if np.linalg.norm(g[i] - g[j]) < d}
 
 
 @settings(max_examples=40, deadline=None)
 @given(
-    pts=st.lists(
-        st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=0, max_size=30
-    ),
+    pts=st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), min_size=0, max_size=30),
     d=st.sampled_from([0.0, 3.0, 5.0, 10.0]),
 )
 def test_conflict_pairs_match_brute_force(pts: list[tuple[int, int]], d: float) -> None:

@@ -123,9 +123,14 @@ def test_plain_l1_and_naive_baseline_run() -> None:
     inst = city_instance(30, 200, 1)
     plain = solve(inst.A, 4, "l1", guards=inst.guards, l1_options=L1Options(scale_alpha=False))
     naive = solve(
-        inst.A, 4, "l1", guards=inst.guards, backend="cvxpy",
+        inst.A,
+        4,
+        "l1",
+        guards=inst.guards,
+        backend="cvxpy",
         l1_options=L1Options(scale_alpha=False),
-        recompile_each_iteration=True, drop_zero_columns=False,
+        recompile_each_iteration=True,
+        drop_zero_columns=False,
     )
     assert plain.alpha_effective == 1.0
     assert naive.candidates_used == inst.A.shape[1]

@@ -112,9 +112,11 @@ def test_tiles_and_culling_do_not_change_the_result(monkeypatch: pytest.MonkeyPa
     small = line_of_sight(scene, pts, gds, 30.0, max_distance_m=40.0)
     monkeypatch.setattr("planner.visibility.TILE_GUARDS", 10_000)
     np.testing.assert_array_equal(line_of_sight(scene, pts, gds, 30.0, max_distance_m=40.0), small)
-    np.testing.assert_array_equal(small, oracle.visible_matrix(scene, pts, gds, 30.0) & (
-        np.hypot(*(pts[:, None, :] - gds[None, :, :]).transpose(2, 0, 1)) <= 40.0
-    ))
+    np.testing.assert_array_equal(
+        small,
+        oracle.visible_matrix(scene, pts, gds, 30.0)
+        & (np.hypot(*(pts[:, None, :] - gds[None, :, :]).transpose(2, 0, 1)) <= 40.0),
+    )
 
 
 def test_wall_blocks_and_open_side_does_not() -> None:

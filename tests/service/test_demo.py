@@ -202,9 +202,7 @@ def test_demo_pace_and_homes(name: str) -> None:
         for j in range(i + 1, len(homes))
     ]
     assert min(gaps) >= 15.0 - 1e-9
-    fence = (
-        Polygon(scenario.geofence) if scenario.geofence is not None else box(*scenario.bounds)
-    )
+    fence = Polygon(scenario.geofence) if scenario.geofence is not None else box(*scenario.bounds)
     for x, y in homes:
         point = Point(x, y)
         assert fence.contains(point)
