@@ -660,10 +660,7 @@ class Pilot:
         """The rest of the climb or descent the vehicle is in the middle of (its airspace is
         reserved already), or ``None``."""
         end = self.dispatcher.vertical_destination(self.vehicle_id, here)
-        if end is None:
-            return None
-        what = "climb" if end > here.alt_amsl_m else "descent"
-        return _Motion(GeoPosition(here.lat, here.lon, end), what)
+        return None if end is None else _vertical(here, end)
 
     async def _start_or_settle(
         self, order: FlightOrder, motions: list[_Motion], settle: _Motion
@@ -710,8 +707,7 @@ class Pilot:
         layer = order.layer_amsl_m
         motions: list[_Motion] = []
         if abs(here.alt_amsl_m - layer) > cfg.arrive_alt_tolerance_m:
-            vertical = "climb" if layer > here.alt_amsl_m else "descent"
-            motions.append(_Motion(GeoPosition(here.lat, here.lon, layer), vertical))
+            motions.append(_vertical(here, layer))
         motions.extend(_Motion(GeoPosition(w.lat, w.lon, layer), "leg") for w in rest)
         if abs(layer - order.guard_amsl_m) > 1e-6:
             motions.append(
@@ -1010,6 +1006,12 @@ def _route(order: FlightOrder, here: GeoPosition, tolerance_m: float) -> list[Ge
     ):
         rest = [path[0], *rest]
     return rest
+
+
+def _vertical(here: GeoPosition, alt_amsl_m: float) -> _Motion:
+    """The climb or descent from ``here`` straight up or down to ``alt_amsl_m``."""
+    what = "climb" if alt_amsl_m > here.alt_amsl_m else "descent"
+    return _Motion(GeoPosition(here.lat, here.lon, alt_amsl_m), what)
 
 
 def _along(a: GeoPosition, b: GeoPosition, f: float) -> GeoPosition:
