@@ -12,7 +12,6 @@ from fleet.altitude import distance_3d_m
 from fleet.errors import FleetError, FleetFileError
 from fleet.fleetfile import dump_fleet, load_fleet_file, parse_connection_url, parse_fleet
 from fleet.sim import cli as sim_cli
-from fleet.sim import fleet_configs
 from fleet.types import Autopilot, GeoPosition, VehicleSpec
 
 SITL_CONFIGS = Path(__file__).resolve().parents[2] / "sitl_configs"
@@ -64,13 +63,7 @@ def test_simulated_fleet_files_match_the_simulator_commands_defaults(count: int)
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
     args = parser.parse_args(["--vehicles", str(count), "--autopilot", "mixed"])
-    configs = fleet_configs(
-        args.vehicles,
-        args.autopilot,
-        args.home,
-        first_sysid=args.first_sysid,
-        spacing_m=args.spacing,
-    )
+    configs = sim_cli._configs(args)
     specs = load_fleet_file(SITL_CONFIGS / f"sim-{count}.toml")
     assert len(specs) == len(configs)
     for i, (spec, config) in enumerate(zip(specs, configs, strict=True)):
