@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from fleet.types import Autopilot, GotoTarget, Telemetry
+from fleet.types import Autopilot, GotoTarget, Performance, StatusText, Telemetry
 
 
 class VehicleAdapter(Protocol):
@@ -20,8 +20,17 @@ class VehicleAdapter(Protocol):
 
     async def close(self) -> None: ...
 
+    @property
+    def performance(self) -> Performance:
+        """How it flies a goto (speeds, accelerations), as known after connect."""
+        ...
+
     def telemetry(self) -> Telemetry:
         """The latest snapshot; never blocks."""
+        ...
+
+    def status_texts(self, after: int = 0) -> list[StatusText]:
+        """Its STATUSTEXTs with ``seq > after``, oldest first; never blocks."""
         ...
 
     async def arm(self) -> None: ...

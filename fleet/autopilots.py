@@ -8,9 +8,9 @@ adapter that decodes a HEARTBEAT and the simulator that builds one share one tab
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from fleet.types import Autopilot
+from fleet.types import Autopilot, Performance
 
 # MAV_AUTOPILOT values (common.xml) that matter here.
 MAV_AUTOPILOT_GENERIC = 0
@@ -115,6 +115,14 @@ class Flavour:
         SET_POSITION_TARGET_GLOBAL_INT (position + yaw) is obeyed in the guided mode without
         any stream of setpoints (ArduCopter GUIDED). Never acknowledged: confirm by telemetry.
         PX4 needs OFFBOARD and a continuous setpoint stream for it, so not there.
+    client_modes
+        The flight modes this client's own gotos, takeoffs and holds leave the vehicle in
+        (PX4: Hold, Takeoff; ArduCopter: GUIDED, BRAKE). Any other mode of a flying vehicle
+        was chosen by someone else: a pilot, another ground station, a failsafe.
+    default_performance
+        The autopilot's own defaults of the speeds and accelerations (from its sources).
+    performance_params
+        ``(Performance field, parameter name, scale to SI)`` read at connect.
     """
 
     autopilot: Autopilot
@@ -124,6 +132,11 @@ class Flavour:
     takeoff_needs_guided: bool
     supports_condition_yaw: bool
     guided_position_target: bool = False
+    client_modes: frozenset[str] = frozenset()
+    default_performance: Performance = field(
+        default_factory=lambda: Performance(5.0, 3.0, 1.5, 3.0, 3.0, 1.5)
+    )
+    performance_params: tuple[tuple[str, str, float], ...] = ()
 
     def mode_name(self, custom_mode: int) -> str:
         """Lower-case native flight-mode name of a HEARTBEAT ``custom_mode``."""
@@ -134,6 +147,10 @@ class Flavour:
         return f"mode.{custom_mode}"
 
 
+# PX4 main (src/modules/mc_pos_control/*_params.c): a goto (DO_REPOSITION in Hold) flies at
+# MPC_XY_CRUISE, climbs at MPC_Z_V_AUTO_UP, descends at MPC_Z_V_AUTO_DN, accelerates at
+# MPC_ACC_HOR (vertically MPC_ACC_DOWN_MAX 3 / MPC_ACC_UP_MAX 4: the lower one counts);
+# a takeoff climbs at MPC_TKO_SPEED.
 PX4 = Flavour(
     autopilot=Autopilot.PX4,
     reposition_honours_yaw=True,
@@ -141,7 +158,20 @@ PX4 = Flavour(
     takeoff_altitude_is_param=True,
     takeoff_needs_guided=False,
     supports_condition_yaw=False,
+    client_modes=frozenset({"hold", "takeoff"}),
+    default_performance=Performance(5.0, 3.0, 1.5, 3.0, 3.0, 1.5),
+    performance_params=(
+        ("cruise_m_s", "MPC_XY_CRUISE", 1.0),
+        ("climb_m_s", "MPC_Z_V_AUTO_UP", 1.0),
+        ("descent_m_s", "MPC_Z_V_AUTO_DN", 1.0),
+        ("accel_m_s2", "MPC_ACC_HOR", 1.0),
+        ("accel_z_m_s2", "MPC_ACC_DOWN_MAX", 1.0),
+        ("takeoff_m_s", "MPC_TKO_SPEED", 1.0),
+    ),
 )
+# ArduCopter 4.x (libraries/AC_WPNav/AC_WPNav.cpp): GUIDED position targets fly the waypoint
+# controller, WPNAV_SPEED / _SPEED_UP / _SPEED_DN cm/s, WPNAV_ACCEL / _ACCEL_Z cm/s/s; its
+# takeoff climbs at WPNAV_SPEED_UP.
 ARDUPILOT = Flavour(
     autopilot=Autopilot.ARDUPILOT,
     reposition_honours_yaw=False,
@@ -150,6 +180,16 @@ ARDUPILOT = Flavour(
     takeoff_needs_guided=True,
     supports_condition_yaw=True,
     guided_position_target=True,
+    client_modes=frozenset({"guided", "brake"}),
+    default_performance=Performance(10.0, 2.5, 1.5, 2.5, 1.0, 2.5),
+    performance_params=(
+        ("cruise_m_s", "WPNAV_SPEED", 0.01),
+        ("climb_m_s", "WPNAV_SPEED_UP", 0.01),
+        ("descent_m_s", "WPNAV_SPEED_DN", 0.01),
+        ("accel_m_s2", "WPNAV_ACCEL", 0.01),
+        ("accel_z_m_s2", "WPNAV_ACCEL_Z", 0.01),
+        ("takeoff_m_s", "WPNAV_SPEED_UP", 0.01),
+    ),
 )
 # Anything else: assume the MAVLink standard (PX4-like) and request streams to be safe.
 GENERIC = Flavour(
@@ -159,6 +199,7 @@ GENERIC = Flavour(
     takeoff_altitude_is_param=True,
     takeoff_needs_guided=False,
     supports_condition_yaw=False,
+    # mode names unknown: no takeover can be told from the mode (client_modes empty)
 )
 
 _REGISTRY: dict[int, Flavour] = {

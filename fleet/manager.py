@@ -55,6 +55,8 @@ from fleet.types import (
     GotoTarget,
     HealthEvent,
     HealthState,
+    Performance,
+    StatusText,
     Telemetry,
     VehicleSpec,
 )
@@ -372,6 +374,16 @@ class Fleet:
             )
             for vid in ids
         }
+
+    def performance(self, vehicle_id: str) -> Performance:
+        """How one vehicle flies a goto (read from its parameters at connect)."""
+        self._require(vehicle_id)
+        return self._adapters[vehicle_id].performance
+
+    def status_texts(self, vehicle_id: str, after: int = 0) -> list[StatusText]:
+        """One vehicle's STATUSTEXTs with ``seq > after``, oldest first."""
+        self._require(vehicle_id)
+        return self._adapters[vehicle_id].status_texts(after)
 
     def current_targets(self) -> dict[str, tuple[GeoPosition, ...]]:
         """Separation claims: each vehicle's last accepted target, else its position if flying.

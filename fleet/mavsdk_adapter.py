@@ -50,6 +50,7 @@ from urllib.parse import urlsplit
 import mavsdk
 from mavsdk.plugins.action import Action, ActionError, ActionResult
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectResult, MavlinkMessage
+from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FixType, Telemetry
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -63,12 +64,15 @@ from fleet.errors import (
     DuplicateSystemId,
     VehicleLost,
 )
+from fleet.mavsdk_log import route_mavsdk_log
 from fleet.types import (
     Autopilot,
     GeoPosition,
     GotoTarget,
     GpsFix,
     HealthState,
+    Performance,
+    StatusText,
     VehicleSpec,
 )
 from fleet.types import Telemetry as TelemetrySnapshot
@@ -78,6 +82,11 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 GCS_SYSTEM_ID = 245  # MAVSDK's ground-station default
+#: HEARTBEAT rate asked of every autopilot (1 Hz by default on both): a mode a pilot or a
+#: failsafe chose shows within a quarter of a second, not a whole second.
+HEARTBEAT_HZ = 4.0
+#: STATUSTEXTs kept per vehicle.
+STATUSTEXT_KEEP = 64
 OTHER_SYSID_GRACE_S = 1.0  # how long the probe waits for the expected sysid after another
 PROBE_COMPONENT_ID = 191
 MAV_TYPE_GCS = 6
@@ -268,9 +277,12 @@ class MavsdkHub:
         config = mavsdk.Configuration.create_with_component_type(
             mavsdk.ComponentType.GROUND_STATION
         )
+        route_mavsdk_log()
         self.mavsdk = mavsdk.Mavsdk(config)
         self._claims: dict[int, str] = {}
         self._lock = threading.Lock()
+        #: guards what MAVSDK's callback thread writes and the loop reads (STATUSTEXTs)
+        self.lock = threading.Lock()
         self._closed = False
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
@@ -420,6 +432,10 @@ class MavsdkVehicle:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._heartbeat: _Heartbeat | None = None
         self._arm_acked: tuple[float, bool] | None = None  # (when, armed) of the last ACK
+        self._param: Param | None = None
+        self._performance: Performance = self._flavour.default_performance
+        self._texts: list[StatusText] = []
+        self._text_seq = 0
         self._tasks: set[asyncio.Task[None]] = set()
         self._extra = {"vehicle_id": spec.vehicle_id}
 
@@ -449,6 +465,12 @@ class MavsdkVehicle:
     @property
     def connected(self) -> bool:
         return self._system is not None
+
+    @property
+    def performance(self) -> Performance:
+        """Speeds and accelerations read from the vehicle's parameters at connect (its
+        autopilot's defaults where a parameter could not be read)."""
+        return self._performance
 
     # ---- connection ---------------------------------------------------------------------
     async def connect(self, timeout_s: float) -> None:
@@ -548,8 +570,8 @@ class MavsdkVehicle:
         # MAVSDK just (re)discovered it, i.e. a heartbeat has just arrived; the mode fields
         # follow with the next one through the subscription below.
         self._heartbeat = _Heartbeat(time.monotonic(), None, None)
-        self._action, self._telemetry, self._direct = await self._hub.run(
-            lambda: (Action(system), Telemetry(system), MavlinkDirect(system))
+        self._action, self._telemetry, self._direct, self._param = await self._hub.run(
+            lambda: (Action(system), Telemetry(system), MavlinkDirect(system), Param(system))
         )
         self._subscribe()
 
@@ -562,6 +584,15 @@ class MavsdkVehicle:
                 await self._request_streams(remaining)
             else:  # out of time: ask in the background rather than overrun the deadline
                 self._spawn_stream_request()
+        remaining = end - loop.time()
+        if remaining > 0.3:
+            with contextlib.suppress(CommandError, CommandTimeout, VehicleLost):
+                await self._command_long(
+                    "heartbeat_rate", 511, [0.0, 1e6 / HEARTBEAT_HZ], min(2.0, remaining)
+                )
+        remaining = end - loop.time()
+        if remaining > 0.3:
+            self._performance = await self._read_performance(remaining)
         # HOME_POSITION comes rarely (on change, or at a low rate): ask for it once now.
         remaining = end - loop.time()
         if remaining > 0.3:
@@ -572,6 +603,46 @@ class MavsdkVehicle:
                     "%s: home position not requested: %s", self.vehicle_id, exc, extra=self._extra
                 )
 
+    async def _read_performance(self, timeout_s: float) -> Performance:
+        """The flavour's speed parameters, each read within what is left of ``timeout_s``;
+        its default for any that could not be read."""
+        param = self._param
+        flavour = self._flavour
+        values = {
+            name: getattr(flavour.default_performance, name)
+            for name, _, _ in flavour.performance_params
+        }
+        read = 0
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout_s
+        for name, param_name, scale in flavour.performance_params:
+            remaining = end - loop.time()
+            if param is None or remaining <= 0.05:
+                break
+            try:
+                raw = await asyncio.wait_for(
+                    self._hub.run(param.get_param_float, param_name), remaining
+                )
+            except (ParamError, TimeoutError) as exc:
+                log.info(
+                    "%s: %s not read (%s): default %s",
+                    self.vehicle_id,
+                    param_name,
+                    exc or "timeout",
+                    values[name],
+                    extra=self._extra,
+                )
+                continue
+            value = float(raw) * scale
+            if value > 0 and not math.isnan(value):
+                values[name] = value
+                read += 1
+        total = len(flavour.performance_params)
+        source = "parameters" if read == total else ("mixed" if read else "defaults")
+        performance = Performance(**values, source=source)
+        log.info("%s: performance %s", self.vehicle_id, performance, extra=self._extra)
+        return performance
+
     def _subscribe(self) -> None:
         """Subscribe to HEARTBEAT (liveness and mode)."""
         # Telemetry values are read on demand from MAVSDK's cache (a few microseconds each,
@@ -580,6 +651,30 @@ class MavsdkVehicle:
         direct = self._direct
         assert direct is not None
         direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
+        direct.subscribe_message("STATUSTEXT", self._on_statustext)
+
+    def _on_statustext(self, message: MavlinkMessage, _user_data: Any) -> None:
+        """MAVSDK thread: keep the vehicle's STATUSTEXTs (a failsafe's or a pilot's reason)."""
+        if message.system_id != self._sysid:
+            return
+        try:
+            fields = json.loads(message.fields_json)
+        except ValueError:
+            return
+        text = str(fields.get("text", "")).rstrip("\x00").strip()
+        if not text:
+            return
+        with self._hub.lock:
+            self._text_seq += 1
+            self._texts.append(
+                StatusText(self._text_seq, time.monotonic(), int(fields.get("severity", 6)), text)
+            )
+            del self._texts[:-STATUSTEXT_KEEP]
+
+    def status_texts(self, after: int = 0) -> list[StatusText]:
+        """The STATUSTEXTs with ``seq > after``, oldest first (the last few dozen kept)."""
+        with self._hub.lock:
+            return [t for t in self._texts if t.seq > after]
 
     def _on_heartbeat(self, message: MavlinkMessage, _user_data: Any) -> None:
         """MAVSDK thread: time-stamp every autopilot HEARTBEAT; notice a return after a loss."""
@@ -660,11 +755,12 @@ class MavsdkVehicle:
     async def _detach(self) -> None:
         for task in list(self._tasks):
             task.cancel()
-        for plugin in (self._direct, self._telemetry, self._action):
+        for plugin in (self._param, self._direct, self._telemetry, self._action):
             if plugin is not None:
                 with contextlib.suppress(Exception):
                     plugin.destroy()
         self._direct = self._telemetry = self._action = None
+        self._param = None
         if self._system is not None:
             with contextlib.suppress(Exception):
                 self._system.destroy()

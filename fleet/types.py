@@ -69,6 +69,47 @@ class GotoTarget:
 
 
 @dataclass(frozen=True)
+class Performance:
+    """How a vehicle flies a goto: the speeds and accelerations its autopilot uses.
+
+    Read from the vehicle's parameters at connect (PX4 ``MPC_XY_CRUISE`` ..., ArduCopter
+    ``WPNAV_SPEED`` ...), else its autopilot's defaults (:data:`fleet.autopilots.PX4` ...).
+    ``source`` says which: ``"parameters"``, ``"defaults"`` or ``"mixed"`` (some read).
+    """
+
+    cruise_m_s: float
+    climb_m_s: float
+    descent_m_s: float
+    accel_m_s2: float
+    accel_z_m_s2: float
+    takeoff_m_s: float
+    source: str = "defaults"
+
+    def __post_init__(self) -> None:
+        for name in (
+            "cruise_m_s",
+            "climb_m_s",
+            "descent_m_s",
+            "accel_m_s2",
+            "accel_z_m_s2",
+            "takeoff_m_s",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and value > 0 and not math.isnan(value)):
+                raise ValueError(f"{name} must be > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class StatusText:
+    """One STATUSTEXT of a vehicle: ``seq`` counts them per vehicle from 1."""
+
+    seq: int
+    at_s: float
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True)
 class VehicleSpec:
     """One entry of a fleet file: how to reach a vehicle."""
 

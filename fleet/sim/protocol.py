@@ -160,22 +160,33 @@ class VehicleLink(asyncio.DatagramProtocol):
         def setter(attr: str, scale: float = 1.0) -> Callable[[float], None]:
             return lambda value: setattr(cfg, attr, value * scale)
 
+        def speed(name: str, attr: str, scale: float) -> _Param:
+            # a parameter of the kinematics (None resolved by SimConfig: a float here)
+            return _Param(name, float(getattr(cfg, attr)) * scale, False, setter(attr, 1 / scale))
+
         if v.is_px4:
             params = [
                 _Param("MAV_SYS_ID", float(v.sysid), True),
                 _Param("MIS_TAKEOFF_ALT", cfg.takeoff_alt_m, False, setter("takeoff_alt_m")),
-                _Param("RTL_RETURN_ALT", cfg.rtl_alt_m, False, setter("rtl_alt_m")),
-                _Param("MPC_XY_CRUISE", cfg.max_speed_m_s, False, setter("max_speed_m_s")),
+                speed("RTL_RETURN_ALT", "rtl_alt_m", 1.0),
+                speed("MPC_XY_CRUISE", "max_speed_m_s", 1.0),
+                speed("MPC_Z_V_AUTO_UP", "climb_rate_m_s", 1.0),
+                speed("MPC_Z_V_AUTO_DN", "descent_rate_m_s", 1.0),
+                speed("MPC_ACC_HOR", "accel_m_s2", 1.0),
+                speed("MPC_ACC_DOWN_MAX", "accel_z_m_s2", 1.0),
+                speed("MPC_TKO_SPEED", "takeoff_rate_m_s", 1.0),
                 _Param("COM_DISARM_PRFLT", cfg.auto_disarm_s, False, setter("auto_disarm_s")),
             ]
         else:
             params = [
                 _Param("SYSID_THISMAV", float(v.sysid), True),
                 _Param("PILOT_TKOFF_ALT", cfg.takeoff_alt_m * 100, False),
-                _Param("RTL_ALT", cfg.rtl_alt_m * 100, False, setter("rtl_alt_m", 0.01)),
-                _Param(
-                    "WPNAV_SPEED", cfg.max_speed_m_s * 100, False, setter("max_speed_m_s", 0.01)
-                ),
+                speed("RTL_ALT", "rtl_alt_m", 100.0),
+                speed("WPNAV_SPEED", "max_speed_m_s", 100.0),
+                speed("WPNAV_SPEED_UP", "climb_rate_m_s", 100.0),
+                speed("WPNAV_SPEED_DN", "descent_rate_m_s", 100.0),
+                speed("WPNAV_ACCEL", "accel_m_s2", 100.0),
+                speed("WPNAV_ACCEL_Z", "accel_z_m_s2", 100.0),
                 _Param("DISARM_DELAY", cfg.auto_disarm_s, True, setter("auto_disarm_s")),
             ]
         return {p.name: p for p in params}
@@ -347,6 +358,10 @@ class VehicleLink(asyncio.DatagramProtocol):
             return Outcome(ACCEPTED)
         if cmd == CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p1), p2
+            if msg_id == MSG_HEARTBEAT and interval_us > 0:
+                # both autopilots stream HEARTBEAT like any message (1 Hz by default)
+                v.config.heartbeat_hz = min(1e6 / interval_us, MAX_STREAM_HZ)
+                return Outcome(ACCEPTED)
             if msg_id not in STREAMABLE:
                 return Outcome(DENIED)
             if interval_us < 0:
@@ -451,6 +466,9 @@ class VehicleLink(asyncio.DatagramProtocol):
             self.vehicle.step(dt, now)
         if now < self.rebooting_until_s or not self.peers:
             return
+        while self.vehicle.statustexts:
+            severity, text = self.vehicle.statustexts.pop(0)
+            self._statustext(text, severity)
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0 / self.vehicle.config.heartbeat_hz
             self._send(self._heartbeat())

@@ -76,6 +76,21 @@ class SimHandle:
     def reboot(self, duration_s: float = 1.0) -> None:
         self.link.reboot(duration_s)
 
+    # Someone else flies the vehicle (callable from any thread): see SimVehicle.take_over. The
+    # change shows in the next HEARTBEAT, at the vehicle's heartbeat rate, as on a real one.
+    def take_over(self, mode: str, text: str = "") -> None:
+        """A pilot's mode switch or another ground station's mode change."""
+        with self.link.lock:
+            self.vehicle.take_over(mode, text)
+
+    def rc_override(self) -> None:
+        with self.link.lock:
+            self.vehicle.rc_override()
+
+    def failsafe(self, kind: str) -> None:
+        with self.link.lock:
+            self.vehicle.failsafe(kind)
+
 
 def _factory(link: VehicleLink) -> Callable[[], VehicleLink]:
     return lambda: link
@@ -219,11 +234,16 @@ def running_fleet(configs: Sequence[SimConfig], **kwargs: float | int | str) -> 
 
 
 # Vehicles fast enough for tests and benchmarks to take seconds, still plausible for MAVSDK:
-# 40 m/s, quick climbs and yaw, ArduPilot start-up (GPS/EKF) in about a second, 2 Hz beats.
+# 40 m/s with no acceleration limit, quick climbs and yaw, ArduPilot start-up (GPS/EKF) in
+# about a second, 2 Hz beats. Without it a simulated vehicle flies at its autopilot's defaults.
 FAST_OVERRIDES: dict[str, float] = {
     "max_speed_m_s": 40.0,
     "climb_rate_m_s": 15.0,
     "descent_rate_m_s": 12.0,
+    "takeoff_rate_m_s": 15.0,
+    "accel_m_s2": math.inf,
+    "accel_z_m_s2": math.inf,
+    "rtl_alt_m": 30.0,
     "yaw_rate_deg_s": 360.0,
     "gps_fix_delay_s": 0.3,
     "ekf_origin_delay_s": 0.6,

@@ -57,20 +57,78 @@ class Nav(Enum):
     LAND = "land"
 
 
+#: Per-flavour defaults of the fields left ``None``: the autopilots' own parameter defaults
+#: (PX4 main: MPC_XY_CRUISE, MPC_Z_V_AUTO_UP/DN, MPC_ACC_HOR, MPC_ACC_DOWN_MAX, MPC_TKO_SPEED,
+#: MPC_YAWRAUTO_MAX, RTL_RETURN_ALT; ArduCopter 4.x: WPNAV_SPEED, WPNAV_SPEED_UP/DN,
+#: WPNAV_ACCEL, WPNAV_ACCEL_Z, RTL_ALT), see :mod:`fleet.autopilots`.
+FLAVOUR_DEFAULTS: dict[Autopilot, dict[str, float]] = {
+    Autopilot.PX4: {
+        "max_speed_m_s": 5.0,
+        "climb_rate_m_s": 3.0,
+        "descent_rate_m_s": 1.5,
+        "accel_m_s2": 3.0,
+        "accel_z_m_s2": 3.0,
+        "takeoff_rate_m_s": 1.5,
+        "yaw_rate_deg_s": 60.0,
+        "rtl_alt_m": 60.0,
+    },
+    Autopilot.ARDUPILOT: {
+        "max_speed_m_s": 10.0,
+        "climb_rate_m_s": 2.5,
+        "descent_rate_m_s": 1.5,
+        "accel_m_s2": 2.5,
+        "accel_z_m_s2": 1.0,
+        "takeoff_rate_m_s": 2.5,
+        "yaw_rate_deg_s": 60.0,
+        "rtl_alt_m": 15.0,
+    },
+}
+
+
+#: Failsafe kind -> per flavour, the mode its action takes and the STATUSTEXT it sends.
+FAILSAFES: dict[str, dict[Autopilot, tuple[str, str]]] = {
+    "battery": {
+        Autopilot.PX4: ("rtl", "Failsafe activated: battery critical, Return"),
+        Autopilot.ARDUPILOT: ("rtl", "Battery Failsafe - RTL"),
+    },
+    "geofence": {
+        Autopilot.PX4: ("rtl", "Failsafe activated: geofence breached, Return"),
+        Autopilot.ARDUPILOT: ("rtl", "Fence Breached"),
+    },
+    "link": {
+        Autopilot.PX4: ("rtl", "Failsafe activated: no connection to ground control, Return"),
+        Autopilot.ARDUPILOT: ("rtl", "GCS Failsafe - RTL"),
+    },
+    "ekf": {
+        Autopilot.PX4: ("land", "Failsafe activated: no valid local position, Land"),
+        Autopilot.ARDUPILOT: ("land", "EKF variance"),
+    },
+}
+
+
 @dataclass
 class SimConfig:
-    """One simulated vehicle. Speeds may be far above life so tests run fast."""
+    """One simulated vehicle.
+
+    Speeds and accelerations left ``None`` take the real autopilot's defaults
+    (:data:`FLAVOUR_DEFAULTS`); tests that must run fast give their own
+    (:data:`fleet.sim.runner.FAST_OVERRIDES`). ``math.inf`` acceleration means none (the
+    velocity changes at once, as the fast preset wants).
+    """
 
     sysid: int
     autopilot: Autopilot
     home: GeoPosition
-    max_speed_m_s: float = 12.0
-    climb_rate_m_s: float = 3.0
-    descent_rate_m_s: float = 2.0
-    yaw_rate_deg_s: float = 90.0
+    max_speed_m_s: float | None = None
+    climb_rate_m_s: float | None = None
+    descent_rate_m_s: float | None = None
+    accel_m_s2: float | None = None
+    accel_z_m_s2: float | None = None
+    takeoff_rate_m_s: float | None = None
+    yaw_rate_deg_s: float | None = None
     heading_deg: float = 0.0
     takeoff_alt_m: float = 2.5
-    rtl_alt_m: float = 30.0
+    rtl_alt_m: float | None = None
     auto_disarm_s: float = 10.0
     # Start-up delays (ArduCopter on SITL: ~10 s GPS, ~20 s EKF origin, ~40 s EKF uses GPS).
     gps_fix_delay_s: float | None = None
@@ -88,10 +146,16 @@ class SimConfig:
             raise ValueError(f"sysid must be in [1, 254], got {self.sysid}")
         if self.autopilot is Autopilot.UNKNOWN:
             raise ValueError("autopilot must be px4 or ardupilot")
+        for name, value in FLAVOUR_DEFAULTS[self.autopilot].items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
         for name in (
             "max_speed_m_s",
             "climb_rate_m_s",
             "descent_rate_m_s",
+            "accel_m_s2",
+            "accel_z_m_s2",
+            "takeoff_rate_m_s",
             "yaw_rate_deg_s",
             "heartbeat_hz",
         ):
@@ -136,7 +200,9 @@ class SimVehicle:
     yaw_target_deg: float | None = None
     yaw_follows_track: bool = False
     armed_idle_since_s: float | None = None
-    statustexts: list[str] = field(default_factory=list)
+    #: STATUSTEXTs (severity, text) the vehicle raised on its own (a failsafe, a pilot taking
+    #: over), sent by the link at its next tick
+    statustexts: list[tuple[int, str]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.heading_deg = self.config.heading_deg % 360.0
@@ -466,27 +532,36 @@ class SimVehicle:
         if self.nav is Nav.GROUND:
             self.vel_enu = (0.0, 0.0, 0.0)
             return
-        target = self._current_target()
-        te, tn, tu = target
+        te, tn, tu = self._current_target()
         de, dn, du = te - self.east_m, tn - self.north_m, tu - self.up_m
         dist_h = math.hypot(de, dn)
-        step_h = min(cfg.max_speed_m_s * dt, dist_h)
-        ve = vn = 0.0
-        if dist_h > 1e-6:
-            ve, vn = de / dist_h * step_h / dt, dn / dist_h * step_h / dt
-        rate = cfg.climb_rate_m_s if du > 0 else cfg.descent_rate_m_s
-        step_v = math.copysign(min(rate * dt, abs(du)), du)
+        ve, vn, vu = self.vel_enu
+        # Horizontal: head for the target at the cruise speed, brake in time to stop on it
+        # (v^2 = 2 a d), never change velocity faster than the acceleration: a new target at
+        # an angle to the current velocity makes the vehicle turn in an arc, overshooting the
+        # straight line the way a real position controller does.
+        accel = cfg.accel_m_s2 or math.inf
+        speed = min(cfg.max_speed_m_s or 0.0, _braking(accel, dist_h), dist_h / dt)
+        want_e, want_n = (de / dist_h * speed, dn / dist_h * speed) if dist_h > 1e-9 else (0, 0)
+        ve, vn = _limited((ve, vn), (want_e, want_n), accel * dt)
+        # Vertical: the same with the climb (takeoff) / descent rate and vertical acceleration.
+        up_rate = cfg.takeoff_rate_m_s if self.nav is Nav.TAKEOFF else cfg.climb_rate_m_s
+        rate = (up_rate if du > 0 else cfg.descent_rate_m_s) or 0.0
+        accel_z = cfg.accel_z_m_s2 or math.inf
+        want_u = math.copysign(min(rate, _braking(accel_z, abs(du)), abs(du) / dt), du)
+        (vu,) = _limited((vu,), (want_u,), accel_z * dt)
         self.east_m += ve * dt
         self.north_m += vn * dt
-        self.up_m += step_v
-        self.vel_enu = (ve, vn, step_v / dt)
+        self.up_m += vu * dt
+        self.vel_enu = (ve, vn, vu)
         self._yaw_step(dt, ve, vn)
-        self._nav_transitions(dist_h, abs(du))
+        left_h = math.hypot(te - self.east_m, tn - self.north_m)
+        self._nav_transitions(left_h, abs(tu - self.up_m))
 
     def _current_target(self) -> tuple[float, float, float]:
         if self.nav is Nav.RTL:
             he, hn, hu = self.home_enu
-            rtl_up = max(self.up_m, hu + self.config.rtl_alt_m)
+            rtl_up = max(self.up_m, hu + (self.config.rtl_alt_m or 0.0))
             if math.hypot(he - self.east_m, hn - self.north_m) > 0.5:
                 if self.up_m < rtl_up - 0.5:
                     return (self.east_m, self.north_m, rtl_up)
@@ -503,7 +578,7 @@ class SimVehicle:
         if target is None:
             return
         diff = (target - self.heading_deg + 540.0) % 360.0 - 180.0
-        max_step = self.config.yaw_rate_deg_s * dt
+        max_step = (self.config.yaw_rate_deg_s or 0.0) * dt
         self.heading_deg = (self.heading_deg + max(-max_step, min(max_step, diff))) % 360.0
 
     def _nav_transitions(self, dist_h: float, dist_v: float) -> None:
@@ -521,6 +596,58 @@ class SimVehicle:
             if self.is_px4:
                 self._set_px4_mode(ap.PX4_SUB_AUTO_LOITER)
 
+    # ---- someone else flies it ----------------------------------------------------------
+    def take_over(self, mode: str, text: str = "", severity: int = 4) -> None:
+        """Another pilot (an RC mode switch, sticks moved) or the autopilot itself (a
+        failsafe) puts the vehicle in ``mode``: no command, no ACK, only the new mode in the
+        next HEARTBEAT and, when ``text`` is given, a STATUSTEXT as the real one sends.
+
+        PX4 names: ``posctl``, ``altctl``, ``manual``, ``stabilized``, ``hold``, ``rtl``,
+        ``land``, ``mission``; ArduCopter: any of :data:`fleet.autopilots.COPTER_MODES`. The
+        simulated vehicle holds where it is in the modes a pilot flies by hand (no sticks are
+        simulated), returns in RTL / SMART_RTL and lands in LAND.
+        """
+        if self.is_px4:
+            manual = {"manual": 1, "altctl": 2, "posctl": 3, "stabilized": 7}
+            auto = {"hold": 3, "mission": 4, "rtl": 5, "land": 6}
+            if mode in manual:
+                self.custom_mode = ap.px4_custom_mode(manual[mode], 0)
+            elif mode in auto:
+                self._set_px4_mode(auto[mode])
+            else:
+                raise ValueError(f"unknown PX4 mode {mode!r}")
+        else:
+            if mode not in ap.COPTER_MODE_NUMBERS:
+                raise ValueError(f"unknown ArduCopter mode {mode!r}")
+            self._set_copter_mode(mode)
+        if mode in ("rtl", "smart_rtl"):
+            self._start_rtl()
+        elif mode == "land":
+            self._start_land()
+        else:
+            self._hold_here()
+        if text:
+            self.statustexts.append((severity, text))
+
+    def rc_override(self) -> None:
+        """A pilot moves the sticks. PX4 (COM_RC_OVERRIDE) leaves an auto mode for Position
+        and says so; ArduCopter ignores sticks in GUIDED, so its pilot flips the mode switch
+        to LOITER (no STATUSTEXT)."""
+        if self.is_px4:
+            self.take_over("posctl", "Pilot took over using sticks", severity=6)
+        else:
+            self.take_over("loiter")
+
+    def failsafe(self, kind: str) -> None:
+        """The autopilot's own failsafe ``kind`` (``battery``, ``geofence``, ``link``,
+        ``ekf``) triggers: the mode its failsafe action puts it in (when enabled) and the
+        STATUSTEXT it sends (PX4 commander's failsafe framework, ArduCopter events.cpp /
+        ekf_check.cpp)."""
+        if kind not in FAILSAFES:
+            raise ValueError(f"failsafe kind must be one of {sorted(FAILSAFES)}, got {kind!r}")
+        mode, text = FAILSAFES[kind][self.config.autopilot]
+        self.take_over(mode, text, severity=2)
+
     # ---- reboot -------------------------------------------------------------------------
     def reboot(self, now_s: float) -> None:
         """Power-cycle: back on the ground where it is, disarmed, start-up delays again."""
@@ -533,3 +660,19 @@ class SimVehicle:
             self._set_px4_mode(ap.PX4_SUB_AUTO_LOITER)
         else:
             self._set_copter_mode("stabilize")
+
+
+def _braking(accel: float, distance: float) -> float:
+    """The highest speed from which ``accel`` still stops within ``distance``."""
+    return math.sqrt(2.0 * accel * distance) if math.isfinite(accel) else math.inf
+
+
+def _limited(
+    current: tuple[float, ...], wanted: tuple[float, ...], max_change: float
+) -> tuple[float, ...]:
+    """``wanted``, or the step from ``current`` towards it of length ``max_change``."""
+    change = [w - c for c, w in zip(current, wanted, strict=True)]
+    size = math.hypot(*change)
+    if size <= max_change:
+        return wanted
+    return tuple(c + d * max_change / size for c, d in zip(current, change, strict=True))

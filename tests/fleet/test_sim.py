@@ -31,6 +31,12 @@ def slow_ardupilot(home: GeoPosition, **kw: Any) -> SimConfig:
         "ekf_origin_delay_s": 60.0,
         "ekf_gps_delay_s": 60.0,
         "heartbeat_hz": 4.0,
+        # quick flights: these tests watch the protocol rules, not the kinematics
+        "max_speed_m_s": 40.0,
+        "climb_rate_m_s": 10.0,
+        "takeoff_rate_m_s": 10.0,
+        "accel_m_s2": math.inf,
+        "accel_z_m_s2": math.inf,
     }
     settings.update(kw)
     return SimConfig(sysid=1, autopilot=Autopilot.ARDUPILOT, home=home, **settings)
@@ -311,6 +317,9 @@ def test_packet_loss_drops_about_the_given_fraction() -> None:
 
 
 # ---- pure kinematics -----------------------------------------------------------------------
+NO_ACCEL: dict[str, float] = {"accel_m_s2": math.inf, "accel_z_m_s2": math.inf}
+
+
 def flying_px4(home: GeoPosition, **kw: Any) -> SimVehicle:
     v = SimVehicle(SimConfig(sysid=1, autopilot=Autopilot.PX4, home=home, **kw), boot_s=0.0)
     assert v.cmd_arm(True, False, 1.0).result == ACCEPTED
@@ -324,7 +333,7 @@ def flying_px4(home: GeoPosition, **kw: Any) -> SimVehicle:
 
 def test_flies_toward_target_at_max_speed_then_holds(sim_home: GeoPosition) -> None:
     """Horizontal speed never exceeds the limit; the vehicle stops on the target."""
-    v = flying_px4(sim_home, max_speed_m_s=10.0, climb_rate_m_s=5.0)
+    v = flying_px4(sim_home, max_speed_m_s=10.0, climb_rate_m_s=5.0, **NO_ACCEL)
     target = v.enu_to_geo(60.0, 80.0, 0.0)  # 100 m away
     v.cmd_reposition(target.lat, target.lon, sim_home.alt_amsl_m + 10.0, None, 5, True)
     t, steps = 100.0, 0
@@ -385,7 +394,12 @@ def test_auto_disarm_land_and_rtl(sim_home: GeoPosition) -> None:
     assert not v.armed
 
     p = flying_px4(
-        sim_home, climb_rate_m_s=10.0, descent_rate_m_s=10.0, max_speed_m_s=20.0, rtl_alt_m=15.0
+        sim_home,
+        climb_rate_m_s=10.0,
+        descent_rate_m_s=10.0,
+        max_speed_m_s=20.0,
+        rtl_alt_m=15.0,
+        **NO_ACCEL,
     )
     far = p.enu_to_geo(100.0, 0.0, 0.0)
     p.cmd_reposition(far.lat, far.lon, sim_home.alt_amsl_m + 5.0, None, 0, True)
