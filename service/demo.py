@@ -370,7 +370,7 @@ class Demo:
         import httpx
 
         from service.assembly import build_app
-        from service.dispatch import DispatchConfig
+        from service.dispatch.config import DispatchConfig
         from service.fleet_link import FleetOptions
         from service.settings import Settings
 

@@ -5,7 +5,7 @@ the fleet file (``settings.fleet_file``; none = an empty fleet), builds the
 :class:`fleet.manager.Fleet` with MAVSDK adapters on one :class:`fleet.mavsdk_adapter.MavsdkHub`,
 connects every vehicle (one that does not answer stays ``lost`` until it does), runs the
 watchdog, and puts a :class:`FleetLink` on ``app.state.fleet_link``: the fleet, the
-:class:`service.dispatch.Dispatcher`, the :class:`service.events.EventBus` and the
+:class:`service.dispatch.dispatcher.Dispatcher`, the :class:`service.events.EventBus` and the
 :class:`FleetDirectory` (the mission service's :class:`service.missions.VehicleDirectory`).
 
 :func:`coupling_extension` runs after the mission service's extension and joins the two:
@@ -41,7 +41,8 @@ from fleet.health import HealthConfig
 from fleet.manager import Fleet
 from fleet.mavsdk_adapter import MavsdkHub
 from fleet.types import HealthEvent, HealthState
-from service.dispatch import DispatchConfig, Dispatcher
+from service.dispatch.config import DispatchConfig
+from service.dispatch.dispatcher import Dispatcher
 from service.events import EventBus, EventKind
 from service.missions import STATE_ATTR, MissionService
 from service.schemas import DispatchPublic, MissionPublic, PlanPublic, VehiclePublic

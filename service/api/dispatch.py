@@ -2,7 +2,7 @@
 
 The answer has a result per vehicle of the plan: the outcome of its first command (takeoff or
 first goto), failures as values ("4 of 6 accepted"); how the vehicles fly their paths and
-stay apart is described in :mod:`service.dispatch`. A mission without a plan is a 409.
+stay apart is described in ``docs/dispatch.md``. A mission without a plan is a 409.
 """
 
 from __future__ import annotations

@@ -1,0 +1,65 @@
+"""Tolerances, deadlines and limits of dispatching: :class:`DispatchConfig`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["DispatchConfig"]
+
+
+@dataclass(frozen=True)
+class DispatchConfig:
+    """Tolerances, deadlines and limits of dispatching.
+
+    Parameters
+    ----------
+    arrive_tolerance_m, arrive_alt_tolerance_m
+        A waypoint is reached within this horizontal / vertical distance.
+    leg_timeout_s
+        Longest wait for one waypoint to be reached.
+    airspace_wait_s
+        Longest wait for a clear segment or a goto the gate refuses for separation.
+    first_command_wait_s
+        How long a dispatch answer waits for a vehicle's first command before answering
+        ``Pending`` for it (its outcome follows as an event).
+    poll_s
+        Telemetry polling period of the pilots.
+    min_alt_m, max_alt_m
+        The gate's altitude band above the mission's ground; transit layers stay below the top.
+    fence_margin_m
+        Without a mission geofence, the gate's fence is the bounding box of the buildings, the
+        plan and the vehicles, grown by this.
+    """
+
+    arrive_tolerance_m: float = 2.0
+    arrive_alt_tolerance_m: float = 1.5
+    leg_timeout_s: float = 120.0
+    airspace_wait_s: float = 30.0
+    first_command_wait_s: float = 10.0
+    poll_s: float = 0.05
+    min_alt_m: float = 5.0
+    max_alt_m: float = 150.0
+    fence_margin_m: float = 200.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "arrive_tolerance_m",
+            "arrive_alt_tolerance_m",
+            "leg_timeout_s",
+            "airspace_wait_s",
+            "first_command_wait_s",
+            "poll_s",
+            "fence_margin_m",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if not self.min_alt_m < self.max_alt_m:
+            raise ValueError("min_alt_m must be below max_alt_m")
+
+    @property
+    def min_step_m(self) -> float:
+        """The shortest part of a move worth a goto of its own, and the step by which a goal
+        the gate refuses is backed off (the arrival tolerance, at least 1 m)."""
+        return max(self.arrive_tolerance_m, 1.0)

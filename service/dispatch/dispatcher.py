@@ -1,0 +1,451 @@
+"""Fly a plan: a pilot per vehicle, the airspace they share and the command log.
+
+:meth:`Dispatcher.dispatch` gives every guard's vehicle a
+:class:`~service.dispatch.pilot.FlightOrder` (its planner path, the camera yaw, the guard
+altitude and a transit layer chosen for this plan from where the vehicles are now,
+:func:`planner.layers.plan_layers`) and hands it to the vehicle's
+:class:`~service.dispatch.pilot.Pilot`. It answers with a result per vehicle: the outcome of
+the first command of its order (its takeoff or first goto), failures included as values; what
+happens later (arrival, a refusal on the way, a lost link) is a ``dispatch_vehicle`` event and
+a command-log entry. A vehicle whose order fails holds where it is. Every command is written
+to the store's command log before it is sent and completed with its result
+(:meth:`Dispatcher.command`). How the vehicles keep apart: ``docs/dispatch.md``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from fleet.manager import Fleet
+from fleet.safety import SafetyGate
+from fleet.types import CommandOutcome, GeoPosition, HealthState
+from planner.layers import plan_layers
+from service.dispatch.airspace import XYZ, Airspace
+from service.dispatch.config import DispatchConfig
+from service.dispatch.gate import Footprints, mission_gate
+from service.dispatch.layers import Layers, mission_layers
+from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
+from service.events import EventBus, EventKind
+from service.metrics import Metrics
+from service.schemas import (
+    CommandResultPublic,
+    DispatchPublic,
+    GuardFeature,
+    MissionPublic,
+    PlanPublic,
+)
+from service.store import Store
+
+__all__ = ["LIVE_CACHE_S", "Dispatcher"]
+
+logger = logging.getLogger(__name__)
+
+#: Seconds one snapshot of the vehicles' live positions serves the airspace checks.
+LIVE_CACHE_S = 0.02
+
+
+class Dispatcher:
+    """Pilots for the fleet's vehicles, the airspace they share and the command log.
+
+    Parameters
+    ----------
+    fleet
+        The connected fleet.
+    store
+        Where every command is logged.
+    bus
+        Where dispatch results and refusals are published (optional).
+    config
+        Tolerances and limits.
+    metrics
+        Where ``paradeguard_commands_total{command, result}`` is counted (optional).
+    """
+
+    def __init__(
+        self,
+        fleet: Fleet,
+        store: Store,
+        bus: EventBus | None = None,
+        config: DispatchConfig | None = None,
+        *,
+        metrics: Metrics | None = None,
+    ) -> None:
+        self.fleet = fleet
+        self.store = store
+        self.bus = bus
+        self.metrics = metrics
+        self.config = config if config is not None else DispatchConfig()
+        self.airspace = Airspace()
+        self._live: tuple[float, dict[str, XYZ]] | None = None
+        self._pilots: dict[str, Pilot] = {}
+        self.history: list[DispatchRecord] = []
+        # Vehicles an operator commanded by hand. They stay out of plans, dispatches and a
+        # failed re-plan's hold until ``resume``: a drone told to land must not be sent back
+        # to work by the next route update.
+        self.manual: set[str] = set()
+        # One command at a time per vehicle: an operator's hold must not land between the
+        # DO_SET_MODE and DO_REPOSITION of a pilot's goto already on its way.
+        self._command_locks: dict[str, asyncio.Lock] = {}
+
+    # -- queries ------------------------------------------------------------------------
+
+    def pilot(self, vehicle_id: str) -> Pilot:
+        if vehicle_id not in self._pilots:
+            self._pilots[vehicle_id] = Pilot(self, vehicle_id)
+        return self._pilots[vehicle_id]
+
+    def state(self, vehicle_id: str) -> str:
+        pilot = self._pilots.get(vehicle_id)
+        return "idle" if pilot is None else pilot.state
+
+    def live_positions(self, exclude: str | None = None) -> dict[str, XYZ]:
+        """Positions of the airborne vehicles (not ``exclude``) in the airspace frame.
+
+        One snapshot serves every pilot for :data:`LIVE_CACHE_S` (a dispatch to 12 vehicles
+        checks the airspace a few dozen times within milliseconds; telemetry itself is
+        older than that).
+        """
+        now = time.monotonic()
+        if self._live is None or now - self._live[0] > LIVE_CACHE_S:
+            snapshot: dict[str, XYZ] = {}
+            for vehicle_id, t in self.fleet.telemetry().items():
+                if t.position is not None and t.in_air:
+                    snapshot[vehicle_id] = self.airspace.xyz(t.position)
+            self._live = (now, snapshot)
+        return {v: p for v, p in self._live[1].items() if v != exclude}
+
+    def vertical_destination(self, vehicle_id: str, here: GeoPosition) -> float | None:
+        """The altitude AMSL a vehicle at ``here`` is climbing or descending to: the end of
+        its vertical reservation (a takeoff, climb or descent: level within the arrival
+        tolerance, which a descent at the guard starts from), if it is not there yet."""
+        res = self.airspace.reservation(vehicle_id)
+        cfg = self.config
+        if res is None or math.dist(res.start[:2], res.end[:2]) > cfg.arrive_tolerance_m:
+            return None
+        if abs(res.start[2] - res.end[2]) <= cfg.arrive_alt_tolerance_m:
+            return None
+        if abs(here.alt_amsl_m - res.end[2]) <= cfg.arrive_alt_tolerance_m:
+            return None
+        return res.end[2]
+
+    # -- commands -----------------------------------------------------------------------
+
+    async def command(
+        self,
+        order: FlightOrder | None,
+        command: str,
+        payload: dict[str, Any],
+        send: Callable[[Fleet], Awaitable[CommandOutcome | dict[str, CommandOutcome]]],
+        *,
+        gate: SafetyGate | None = None,
+        vehicle_id: str | None = None,
+        mission_id: int | None = None,
+    ) -> CommandOutcome:
+        """Log, send and complete one command to one vehicle; its outcome (never raises).
+
+        With ``gate``, the fleet's safety gate is set to it for this command (no await
+        between setting it and the fleet's check, so concurrent missions cannot mix gates).
+        """
+        vid = order.vehicle_id if order is not None else vehicle_id
+        assert vid is not None
+        mid = order.mission_id if order is not None else mission_id
+        async with self._command_locks.setdefault(vid, asyncio.Lock()):
+            if order is not None and vid in self.manual:
+                # taken over while this pilot command waited: it must not go out
+                return CommandOutcome(
+                    vid,
+                    command,
+                    ok=False,
+                    error=f"{vid}: under manual control",
+                    error_type="ManualControl",
+                )
+            record = self.store.log_command(vid, command, payload, mission_id=mid)
+            if order is not None and order.record is not None and command in ("goto", "takeoff"):
+                order.record.first_sent_s.setdefault(vid, time.monotonic())
+            if gate is not None:
+                self.fleet.safety = gate
+            try:
+                sent = await send(self.fleet)
+                outcome = sent[vid] if isinstance(sent, dict) else sent
+            except Exception as exc:  # the fleet returns outcomes; this is a backstop
+                outcome = CommandOutcome(
+                    vid, command, ok=False, error=str(exc), error_type=type(exc).__name__
+                )
+        word = _result_word(outcome)
+        self.store.finish_command(record.id, word, outcome.error)
+        if self.metrics is not None:
+            self.metrics.inc("paradeguard_commands_total", command=command, result=word)
+        if not outcome.ok and self.bus is not None:
+            self.bus.publish(
+                EventKind.COMMAND_REFUSED,
+                {
+                    "command": command,
+                    "payload": payload,
+                    "error": outcome.error,
+                    "error_type": outcome.error_type,
+                },
+                mission=mid,
+                vehicle=vid,
+            )
+        return outcome
+
+    async def dispatch(
+        self, mission: MissionPublic, plan: PlanPublic, *, wait: bool = True
+    ) -> DispatchPublic:
+        """Send ``plan`` to its vehicles; a result per vehicle (see the module docstring)."""
+        props = plan.properties
+        guards = [f for f in plan.features if isinstance(f, GuardFeature)]
+        record = DispatchRecord(mission.id, props.seq, time.monotonic())
+        positions: list[GeoPosition] = []
+        for feature in guards:
+            lon, lat = feature.geometry.coordinates[0], feature.geometry.coordinates[1]
+            positions.append(GeoPosition(lat, lon, mission.origin.ground_alt_amsl_m))
+        for waypoints in props.paths.values():
+            positions.extend(GeoPosition(p[1], p[0], p[2]) for p in waypoints)
+        for t in self.fleet.telemetry().values():
+            if t.position is not None:
+                positions.append(t.position)
+        gate = mission_gate(mission, self.config, positions)
+        footprints = Footprints(mission)
+        layers = mission_layers(mission, self.config)
+        loop = asyncio.get_running_loop()
+        futures: dict[str, asyncio.Future[CommandResultPublic]] = {}
+        orders: list[FlightOrder] = []
+        for feature in guards:
+            vid = feature.properties.vehicle
+            coords = feature.geometry.coordinates
+            guard = GeoPosition(coords[1], coords[0], layers.guard_amsl_m)
+            raw = props.paths.get(vid) or []
+            path = [GeoPosition(p[1], p[0], layers.guard_amsl_m) for p in raw]
+            if not path or horizontal_m(path[-1], guard) > 0.01:
+                path.append(guard)
+            path[-1] = guard
+            future: asyncio.Future[CommandResultPublic] = loop.create_future()
+            futures[vid] = future
+            if vid not in self.fleet.specs:
+                future.set_result(
+                    CommandResultPublic(
+                        vehicle=vid,
+                        command="goto",
+                        ok=False,
+                        error=f"{vid}: not in the fleet",
+                        error_type="UnknownVehicle",
+                    )
+                )
+                continue
+            if vid in self.manual:
+                future.set_result(
+                    CommandResultPublic(
+                        vehicle=vid,
+                        command="goto",
+                        ok=False,
+                        error=f"{vid}: under manual control (send 'resume' to hand it back)",
+                        error_type="ManualControl",
+                    )
+                )
+                continue
+            orders.append(
+                FlightOrder(
+                    mission_id=mission.id,
+                    seq=props.seq,
+                    revision=props.revision,
+                    vehicle_id=vid,
+                    path=path,
+                    yaw_deg=float(feature.properties.heading_deg),
+                    guard_amsl_m=layers.guard_amsl_m,
+                    layer_amsl_m=layers.guard_amsl_m,
+                    min_separation_m=mission.min_separation_m,
+                    gate=gate,
+                    footprints=footprints,
+                    first=future,
+                    record=record,
+                )
+            )
+        on_layer = self._plan_layers(orders, layers)
+        # vehicles flying on a layer re-plan first: they are moving, the others can wait
+        for order in sorted(orders, key=lambda o: o.vehicle_id not in on_layer):
+            self.pilot(order.vehicle_id).assign(order)
+        self.history.append(record)
+        del self.history[:-100]
+        if wait and futures:
+            done, _ = await asyncio.wait(futures.values(), timeout=self.config.first_command_wait_s)
+            del done
+        results = [
+            f.result()
+            if f.done()
+            else CommandResultPublic(
+                vehicle=vid,
+                command="goto",
+                ok=False,
+                error="waiting for clear airspace; the outcome follows as an event",
+                error_type="Pending",
+            )
+            for vid, f in futures.items()
+        ]
+        answer = DispatchPublic(
+            mission=mission.id,
+            seq=props.seq,
+            results=results,
+            accepted=sum(1 for r in results if r.ok),
+            total=len(results),
+        )
+        if self.bus is not None:
+            self.bus.publish(
+                EventKind.DISPATCH,
+                {
+                    **answer.model_dump(mode="json"),
+                    "revision": props.revision,
+                    "trigger": props.trigger,
+                },
+                mission=mission.id,
+            )
+        return answer
+
+    def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
+        """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)
+        from where its vehicle is now; the vehicles flying on a layer."""
+        if not orders:
+            return set()
+        cfg = self.config
+        telemetry = self.fleet.telemetry()
+        tracks: list[npt.NDArray[np.float64]] = []
+        level: list[bool] = []
+        pinned: list[int | None] = []
+        for order in orders:
+            t = telemetry.get(order.vehicle_id)
+            here = t.position if t is not None else None
+            in_air = t is not None and t.in_air
+            if here is None:
+                waypoints = order.path
+                level.append(False)
+                pinned.append(None)
+            else:
+                route = route_from(order, here, cfg.arrive_tolerance_m)
+                at_guard = (
+                    len(route) == 1 and horizontal_m(here, route[0]) <= cfg.arrive_tolerance_m
+                )
+                waypoints = [here] if at_guard else [here, *route]
+                # mid-climb or mid-descent, it is where that move ends (Pilot._start_or_settle)
+                end = self.vertical_destination(order.vehicle_id, here) if in_air else None
+                alt = here.alt_amsl_m if end is None else end
+                flat = abs(alt - layers.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
+                level.append(in_air and flat)
+                # in the air above the guard altitude: on (or a few metres from) a layer
+                pinned.append(layers.nearest(alt) if in_air and not flat else None)
+            tracks.append(np.array([self.airspace.xyz(w)[:2] for w in waypoints], dtype=float))
+        separation = max(orders[0].min_separation_m, 1.0)
+        plan = plan_layers(tracks, level, separation, max(layers.count, 1), pinned)
+        for order, hop, layer in zip(orders, plan.hop, plan.layer, strict=True):
+            order.hop = hop
+            order.layer_amsl_m = layers.altitude(layer)
+        on_layer = {o.vehicle_id for o, pin in zip(orders, pinned, strict=True) if pin is not None}
+        if plan.broken:
+            logger.info(
+                "mission %s seq %s: %d layer constraints broken (vehicles cross each other's"
+                " columns); the airspace check orders them in time",
+                orders[0].mission_id,
+                orders[0].seq,
+                plan.broken,
+            )
+        return on_layer
+
+    async def hold_vehicles(
+        self, vehicle_ids: Sequence[str], *, mission_id: int | None, reason: str
+    ) -> list[CommandResultPublic]:
+        """Stop the pilots of ``vehicle_ids`` and hold them where they are (lost ones and those
+        under manual control skipped: a hold must not stop an operator's landing)."""
+        results = []
+        for vid in vehicle_ids:
+            if vid not in self.fleet.specs or vid in self.manual:
+                continue
+            pilot = self._pilots.get(vid)
+            if pilot is not None:
+                pilot.stop()
+            if self.fleet.health(vid) is HealthState.LOST:
+                continue
+            outcome = await self.command(
+                None,
+                "hold",
+                {"reason": reason},
+                lambda f, v=vid: f.hold(v),  # type: ignore[misc]
+                vehicle_id=vid,
+                mission_id=mission_id,
+            )
+            self._hold_reservation(vid)
+            results.append(CommandResultPublic.from_outcome(outcome))
+        return results
+
+    def release(self, vehicle_id: str) -> None:
+        """A manual command took the vehicle over: stop its pilot, drop its reservation, and
+        keep it under manual control until :meth:`resume`."""
+        self.manual.add(vehicle_id)
+        pilot = self._pilots.get(vehicle_id)
+        if pilot is not None:
+            pilot.stop()
+        self.airspace.release(vehicle_id)
+
+    def resume(self, vehicle_id: str) -> None:
+        """Hand a vehicle back to the planner and the dispatcher."""
+        self.manual.discard(vehicle_id)
+
+    def _hold_reservation(self, vehicle_id: str) -> None:
+        t = self.fleet.telemetry(vehicle_id)[vehicle_id]
+        if t.position is not None and t.in_air:
+            point = self.airspace.xyz(t.position)
+            self.airspace.reserve(vehicle_id, point, point, "position")
+        else:
+            self.airspace.release(vehicle_id)
+
+    async def hold_after_failure(self, order: FlightOrder, result: CommandResultPublic) -> None:
+        vid = order.vehicle_id
+        if self.fleet.health(vid) is HealthState.LOST:
+            return  # keep its last reservation: it may still be flying its last goto
+        if not self.fleet.telemetry(vid)[vid].in_air:
+            self.airspace.release(vid)
+            return
+        outcome = await self.command(
+            order,
+            "hold",
+            {"reason": result.error or "order failed"},
+            lambda f: f.hold(vid),
+        )
+        del outcome
+        self._hold_reservation(vid)
+
+    def publish_vehicle(
+        self, order: FlightOrder, status: str, result: CommandResultPublic | None
+    ) -> None:
+        if self.bus is None:
+            return
+        data: dict[str, Any] = {"status": status, "seq": order.seq, "revision": order.revision}
+        if result is not None:
+            data["result"] = result.model_dump(mode="json")
+        self.bus.publish(
+            EventKind.DISPATCH_VEHICLE, data, mission=order.mission_id, vehicle=order.vehicle_id
+        )
+
+    async def close(self) -> None:
+        pilots = list(self._pilots.values())
+        self._pilots.clear()
+        for pilot in pilots:
+            await pilot.close()
+
+
+def _result_word(outcome: CommandOutcome) -> str:
+    if outcome.ok:
+        return "ok"
+    return {
+        "SafetyViolation": "refused",
+        "CommandError": "refused",
+        "CommandTimeout": "timeout",
+        "VehicleLost": "lost",
+        "UnknownVehicle": "unknown_vehicle",
+    }.get(outcome.error_type or "", "error")

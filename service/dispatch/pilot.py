@@ -1,0 +1,668 @@
+"""One vehicle's flight of its latest order: take off if needed, then its path a goto at a time.
+
+A :class:`Pilot` (a task per vehicle) flies the :class:`FlightOrder` a dispatch gave it: arm
+and take off to its transit layer if on the ground, fly the planner path one goto per
+waypoint, descend at the guard to the guard altitude -- or, when the dispatch planned a direct
+hop, fly the path at the guard altitude. Each motion is reserved in the
+:class:`~service.dispatch.airspace.Airspace` as far as it is clear and sent through the
+mission's safety gate; a newer order pre-empts the current one at once. See
+``docs/dispatch.md``.
+
+What a pilot needs from its dispatcher (tolerances, the shared airspace, the fleet, the
+command log, its events) is the :class:`Controller` protocol, which
+:class:`service.dispatch.dispatcher.Dispatcher` satisfies: this module does not import it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+from fleet.altitude import distance_m
+from fleet.errors import SafetyViolation
+from fleet.manager import Fleet
+from fleet.safety import SafetyGate, SafetyRule
+from fleet.types import CommandOutcome, GeoPosition, GotoTarget, HealthState, Telemetry
+from service.dispatch.airspace import XYZ, Airspace
+from service.dispatch.config import DispatchConfig
+from service.dispatch.gate import Footprints
+from service.schemas import CommandResultPublic
+
+__all__ = [
+    "Controller",
+    "DispatchRecord",
+    "FlightOrder",
+    "Pilot",
+    "horizontal_m",
+    "route_from",
+]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class DispatchRecord:
+    """Timing of one dispatch: when it started and when each vehicle's first command went.
+
+    The dispatcher makes it and its orders carry it (:attr:`FlightOrder.record`): the pilots
+    note which first commands waited or went part of the way."""
+
+    mission_id: int
+    seq: int
+    started_s: float
+    first_sent_s: dict[str, float] = field(default_factory=dict)
+    #: vehicles whose first command waited for clear airspace (another vehicle's reservation)
+    waited: set[str] = field(default_factory=set)
+    #: vehicles whose first goto went to the clear part of their first motion only
+    partial: set[str] = field(default_factory=set)
+
+    @property
+    def last_first_command_s(self) -> float | None:
+        return max(self.first_sent_s.values()) if self.first_sent_s else None
+
+    @property
+    def last_unhindered_first_command_s(self) -> float | None:
+        """Like :attr:`last_first_command_s`, over the vehicles that did not wait."""
+        times = [t for v, t in self.first_sent_s.items() if v not in self.waited]
+        return max(times) if times else None
+
+
+@dataclass
+class FlightOrder:
+    """What one vehicle is told to do by one plan."""
+
+    mission_id: int
+    seq: int
+    revision: int
+    vehicle_id: str
+    path: list[GeoPosition]  # at the guard altitude, guard last
+    yaw_deg: float
+    guard_amsl_m: float
+    layer_amsl_m: float
+    min_separation_m: float
+    gate: SafetyGate
+    footprints: Footprints
+    first: asyncio.Future[CommandResultPublic] = field(repr=False)
+    record: DispatchRecord | None = field(default=None, repr=False)
+    #: the dispatch planned a direct hop at the guard altitude (:func:`planner.layers.plan_layers`)
+    hop: bool = False
+
+    @property
+    def guard(self) -> GeoPosition:
+        return self.path[-1]
+
+
+class _Preempted(Exception):
+    """A newer order arrived."""
+
+
+class _NotClear(Exception):
+    """A motion that had to be clear at once is not (airspace or the gate's separation)."""
+
+
+class _OrderFailed(Exception):
+    def __init__(self, result: CommandResultPublic) -> None:
+        super().__init__(result.error)
+        self.result = result
+
+
+@dataclass
+class _Motion:
+    target: GeoPosition
+    what: str  # "climb", "leg", "descent", "hop"
+    final: bool = False
+
+
+class Controller(Protocol):
+    """What a :class:`Pilot` needs from whoever dispatches it (the
+    :class:`~service.dispatch.dispatcher.Dispatcher` satisfies it)."""
+
+    config: DispatchConfig
+    airspace: Airspace
+    fleet: Fleet
+
+    def live_positions(self, exclude: str | None = None) -> dict[str, XYZ]:
+        """Positions of the airborne vehicles (not ``exclude``) in the airspace frame."""
+
+    def vertical_destination(self, vehicle_id: str, here: GeoPosition) -> float | None:
+        """The altitude AMSL a vehicle at ``here`` is climbing or descending to, if any."""
+
+    async def command(
+        self,
+        order: FlightOrder,
+        command: str,
+        payload: dict[str, Any],
+        send: Callable[[Fleet], Awaitable[CommandOutcome | dict[str, CommandOutcome]]],
+        *,
+        gate: SafetyGate | None = None,
+    ) -> CommandOutcome:
+        """Log, send and complete one command of ``order``'s vehicle; its outcome."""
+
+    def publish_vehicle(
+        self, order: FlightOrder, status: str, result: CommandResultPublic | None
+    ) -> None:
+        """Publish a ``dispatch_vehicle`` event: the order ``arrived`` or ``failed``."""
+
+    async def hold_after_failure(self, order: FlightOrder, result: CommandResultPublic) -> None:
+        """Hold the vehicle of a failed order where it is."""
+
+
+class Pilot:
+    """One vehicle's flight of its latest order (a task per vehicle)."""
+
+    def __init__(self, dispatcher: Controller, vehicle_id: str) -> None:
+        self.dispatcher = dispatcher
+        self.vehicle_id = vehicle_id
+        self._next: FlightOrder | None = None
+        self._wake = asyncio.Event()
+        self.order: FlightOrder | None = None
+        self.state = "idle"
+        self._task = asyncio.get_running_loop().create_task(self._run(), name=f"pilot-{vehicle_id}")
+
+    # -- control ------------------------------------------------------------------------
+
+    def assign(self, order: FlightOrder) -> None:
+        """Fly ``order`` from now on (pre-empts the current one)."""
+        if self._next is not None and not self._next.first.done():
+            self._next.first.set_result(self._pending_result("superseded by a newer plan"))
+        self._next = order
+        self._wake.set()
+
+    def stop(self) -> None:
+        """Drop the current and pending order (a manual command took over)."""
+        if self._next is not None and not self._next.first.done():
+            self._next.first.set_result(self._pending_result("cancelled by a manual command"))
+        self._next = None
+        self._stop_requested = True
+        self._wake.set()
+
+    async def close(self) -> None:
+        self._task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._task
+
+    def _pending_result(self, reason: str) -> CommandResultPublic:
+        return CommandResultPublic(
+            vehicle=self.vehicle_id, command="goto", ok=False, error=reason, error_type="Pending"
+        )
+
+    # -- the task -----------------------------------------------------------------------
+
+    _stop_requested = False
+    _waiting: tuple[int, str] | None = None
+
+    async def _run(self) -> None:
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            order, self._next = self._next, None
+            self._stop_requested = False
+            if order is None:
+                self.order = None
+                self.state = "idle"
+                continue
+            self.order = order
+            try:
+                self.state = "flying"
+                await self._fly(order)
+                self.state = "arrived"
+                self.dispatcher.publish_vehicle(order, "arrived", None)
+            except _Preempted:
+                if not order.first.done():
+                    order.first.set_result(self._pending_result("superseded before moving"))
+                continue
+            except _OrderFailed as exc:
+                self.state = "failed"
+                if not order.first.done():
+                    order.first.set_result(exc.result)
+                self.dispatcher.publish_vehicle(order, "failed", exc.result)
+                await self.dispatcher.hold_after_failure(order, exc.result)
+            except asyncio.CancelledError:
+                if not order.first.done():
+                    order.first.set_result(self._pending_result("dispatcher closed"))
+                raise
+            except Exception as exc:  # a bug here must not kill the pilot
+                logger.exception("pilot %s failed", self.vehicle_id, extra=self._extra)
+                result = CommandResultPublic(
+                    vehicle=self.vehicle_id,
+                    command="dispatch",
+                    ok=False,
+                    error=str(exc),
+                    error_type=type(exc).__name__,
+                )
+                self.state = "failed"
+                if not order.first.done():
+                    order.first.set_result(result)
+                self.dispatcher.publish_vehicle(order, "failed", result)
+
+    @property
+    def _extra(self) -> dict[str, Any]:
+        return {"vehicle_id": self.vehicle_id}
+
+    def _check_interrupt(self) -> None:
+        if self._next is not None:
+            raise _Preempted
+        if self._stop_requested:
+            raise _Preempted
+
+    def _telemetry(self) -> Telemetry:
+        return self.dispatcher.fleet.telemetry(self.vehicle_id)[self.vehicle_id]
+
+    def _check_lost(self, order: FlightOrder, command: str) -> None:
+        if self.dispatcher.fleet.health(self.vehicle_id) is HealthState.LOST:
+            raise _OrderFailed(
+                CommandResultPublic(
+                    vehicle=self.vehicle_id,
+                    command=command,
+                    ok=False,
+                    error=f"{self.vehicle_id}: lost while flying mission {order.mission_id}",
+                    error_type="VehicleLost",
+                )
+            )
+
+    async def _fly(self, order: FlightOrder) -> None:
+        telemetry = self._telemetry()
+        if not telemetry.in_air or telemetry.position is None:
+            await self._take_off(order, telemetry)
+            telemetry = self._telemetry()
+        assert telemetry.position is not None
+        motions = self._motions(order, telemetry.position)
+        settle = self._settle(telemetry.position)
+        if settle is not None and motions[0].what != "hop":
+            motions = await self._start_or_settle(order, motions, settle)
+        if motions and motions[0].what == "hop":
+            try:
+                await self._move(order, motions[0], clear="all")
+            except _NotClear:
+                # another vehicle is still near the hop, or the gate keeps the guard for one:
+                # go by the layer at once rather than wait
+                telemetry = self._telemetry()
+                assert telemetry.position is not None
+                motions = self._motions(order, telemetry.position, hop=False)
+            else:
+                # on its way at the guard altitude: the other legs of the hop wait if need be
+                motions = motions[1:]
+        for motion in motions:
+            await self._move(order, motion)
+
+    def _settle(self, here: GeoPosition) -> _Motion | None:
+        """The rest of the climb or descent the vehicle is in the middle of (its airspace is
+        reserved already), or ``None``."""
+        end = self.dispatcher.vertical_destination(self.vehicle_id, here)
+        return None if end is None else _vertical(here, end)
+
+    async def _start_or_settle(
+        self, order: FlightOrder, motions: list[_Motion], settle: _Motion
+    ) -> list[_Motion]:
+        """Fly the first motion of a vehicle re-planned mid-climb or mid-descent, or end that
+        vertical move first; the motions left to fly.
+
+        The vehicle ends its vertical move when it hops from the guard altitude it is
+        descending to (the layers counted it there), or when its first motion cannot start at
+        once (it would hold where it is, between layers, across the others' legs); the rest of
+        that move is its own airspace, so it goes at once. In the second case, if even that is
+        refused (the gate keeps the spot for another vehicle's target), it waits for its first
+        motion as usual.
+        """
+        tolerance = self.dispatcher.config.arrive_alt_tolerance_m
+        if order.hop and abs(settle.target.alt_amsl_m - order.guard_amsl_m) <= tolerance:
+            await self._move(order, settle)
+        else:
+            try:
+                await self._move(order, motions[0], clear="start")
+            except _NotClear:
+                pass
+            else:
+                return motions[1:]
+            try:
+                await self._move(order, settle, clear="start")
+            except _NotClear:
+                return motions
+        here = self._telemetry().position
+        assert here is not None
+        return self._motions(order, here)
+
+    def _motions(self, order: FlightOrder, here: GeoPosition, *, hop: bool = True) -> list[_Motion]:
+        """The gotos that take the vehicle from ``here`` along the order's path."""
+        cfg = self.dispatcher.config
+        rest = route_from(order, here, cfg.arrive_tolerance_m)
+        guard = order.guard
+        at_guard_alt = abs(here.alt_amsl_m - order.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
+        if hop and order.hop and at_guard_alt:
+            # whether it is clear is the hop's own first check (_move(clear="all"))
+            hops = [_Motion(GeoPosition(w.lat, w.lon, order.guard_amsl_m), "hop") for w in rest]
+            hops[-1].final = True
+            return hops
+        layer = order.layer_amsl_m
+        motions: list[_Motion] = []
+        if abs(here.alt_amsl_m - layer) > cfg.arrive_alt_tolerance_m:
+            motions.append(_vertical(here, layer))
+        motions.extend(_Motion(GeoPosition(w.lat, w.lon, layer), "leg") for w in rest)
+        if abs(layer - order.guard_amsl_m) > 1e-6:
+            motions.append(
+                _Motion(GeoPosition(guard.lat, guard.lon, order.guard_amsl_m), "descent")
+            )
+        motions[-1].final = True
+        return motions
+
+    def _clear(self, order: FlightOrder, a: GeoPosition, b: GeoPosition) -> str | None:
+        d = self.dispatcher
+        return d.airspace.conflict(
+            self.vehicle_id,
+            d.airspace.xyz(a),
+            d.airspace.xyz(b),
+            order.min_separation_m,
+            d.live_positions(exclude=self.vehicle_id),
+        )
+
+    async def _wait_clear(
+        self, order: FlightOrder, a: GeoPosition, b: GeoPosition, command: str
+    ) -> None:
+        cfg = self.dispatcher.config
+        end = time.monotonic() + cfg.airspace_wait_s
+        while (why := self._clear(order, a, b)) is not None:
+            self._note_wait(order, command, why)
+            await self._poll(
+                order,
+                command,
+                end,
+                f"airspace not clear for {cfg.airspace_wait_s:.0f} s: {why}",
+                "AirspaceBusy",
+            )
+
+    def _note_wait(self, order: FlightOrder, command: str, why: str | None) -> None:
+        """Log a wait for airspace once per motion, and mark a first command that waited."""
+        key = (id(order), command)
+        if self._waiting == key:
+            return
+        self._waiting = key
+        logger.info(
+            "%s waits for airspace (%s%s): %s",
+            self.vehicle_id,
+            command,
+            "" if order.first.done() else ", first",
+            why,
+            extra=self._extra,
+        )
+        if order.record is not None and not order.first.done():
+            order.record.waited.add(self.vehicle_id)
+
+    async def _take_off(self, order: FlightOrder, telemetry: Telemetry) -> None:
+        d = self.dispatcher
+        cfg = d.config
+        here = telemetry.position
+        home = telemetry.home or here
+        if here is None or home is None:
+            raise _OrderFailed(
+                CommandResultPublic(
+                    vehicle=self.vehicle_id,
+                    command="takeoff",
+                    ok=False,
+                    error="no position yet: cannot take off",
+                    error_type="NoPosition",
+                )
+            )
+        top = GeoPosition(here.lat, here.lon, order.layer_amsl_m)
+        await self._wait_clear(order, here, top, "takeoff")
+        d.airspace.reserve(self.vehicle_id, d.airspace.xyz(here), d.airspace.xyz(top), "takeoff")
+        if not telemetry.armed:
+            outcome = await d.command(order, "arm", {}, lambda f: f.arm(self.vehicle_id))
+            if not outcome.ok:
+                raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
+        alt_rel = order.layer_amsl_m - home.alt_amsl_m
+        outcome = await d.command(
+            order,
+            "takeoff",
+            {"alt_rel_m": alt_rel},
+            lambda f: f.takeoff(alt_rel, self.vehicle_id),
+            gate=order.gate,
+        )
+        result = CommandResultPublic.from_outcome(outcome)
+        if not outcome.ok:
+            raise _OrderFailed(result)
+        if not order.first.done():
+            order.first.set_result(result)
+
+        def up(t: Telemetry) -> bool:
+            return (
+                t.in_air
+                and t.position is not None
+                and t.position.alt_amsl_m >= order.layer_amsl_m - cfg.arrive_alt_tolerance_m
+            )
+
+        await self._wait_for(order, up, "takeoff", f"reach {alt_rel:.0f} m after takeoff")
+        d.airspace.reserve(self.vehicle_id, d.airspace.xyz(top), d.airspace.xyz(top), "position")
+
+    async def _move(
+        self, order: FlightOrder, motion: _Motion, *, clear: Literal["all", "start"] | None = None
+    ) -> None:
+        """Fly one motion: at once as far as the airspace is clear, the rest as it clears.
+
+        ``clear="all"`` (a hop): unless the whole motion is clear at once, raise
+        :class:`_NotClear` (the caller goes by the layer instead). ``clear="start"``: unless
+        at least a step of it can be commanded at once, raise :class:`_NotClear`.
+        """
+        d = self.dispatcher
+        cfg = d.config
+        commanded: GeoPosition | None = None
+        end = time.monotonic() + cfg.airspace_wait_s
+        while True:
+            here = self._here(motion)
+            goal, why = self._clear_goal(order, here, motion.target)
+            worth = goal is not None and self._worth_commanding(here, goal, commanded, motion)
+            if clear == "all" and goal is not motion.target:
+                raise _NotClear
+            if clear == "start" and commanded is None and not worth:
+                raise _NotClear
+            if worth:
+                assert goal is not None
+                flying = d.airspace.reservation(self.vehicle_id)
+                d.airspace.reserve(
+                    self.vehicle_id, d.airspace.xyz(here), d.airspace.xyz(goal), motion.what
+                )
+                outcome = await self._goto(order, motion, goal)
+                if outcome.ok:
+                    commanded = goal
+                    end = time.monotonic() + cfg.airspace_wait_s
+                    if not order.first.done():
+                        order.first.set_result(CommandResultPublic.from_outcome(outcome))
+                        if goal is not motion.target and order.record is not None:
+                            order.record.partial.add(self.vehicle_id)
+                    if goal is motion.target:
+                        break
+                else:
+                    # the goto did not go out: the vehicle flies what it flew before
+                    d.airspace.restore(self.vehicle_id, flying)
+                    separation = outcome.error_type == SafetyViolation.__name__ and (
+                        f"({SafetyRule.SEPARATION})" in (outcome.error or "")
+                    )
+                    if separation and (clear == "all" or (clear == "start" and commanded is None)):
+                        raise _NotClear
+                    if not separation:
+                        raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
+                    # the gate keeps that spot for another vehicle's target: retry
+                    why = outcome.error
+            if goal is not motion.target:
+                self._note_wait(order, f"goto {motion.what}", why)
+            await self._poll(
+                order,
+                "goto",
+                end,
+                f"airspace not clear for {cfg.airspace_wait_s:.0f} s: {why}",
+                "AirspaceBusy",
+            )
+
+        def arrived(t: Telemetry) -> bool:
+            p = t.position
+            return (
+                p is not None
+                and horizontal_m(p, motion.target) <= cfg.arrive_tolerance_m
+                and abs(p.alt_amsl_m - motion.target.alt_amsl_m) <= cfg.arrive_alt_tolerance_m
+            )
+
+        await self._wait_for(order, arrived, "goto", f"reach its {motion.what} target")
+        point = d.airspace.xyz(motion.target)
+        d.airspace.reserve(self.vehicle_id, point, point, "position")
+
+    def _here(self, motion: _Motion) -> GeoPosition:
+        """Where the vehicle is, snapped to the motion's altitude on a level move (the segment
+        at the altitude it holds within tolerance)."""
+        here = self._telemetry().position or motion.target
+        if (
+            abs(here.alt_amsl_m - motion.target.alt_amsl_m)
+            <= self.dispatcher.config.arrive_alt_tolerance_m
+        ):
+            here = GeoPosition(here.lat, here.lon, motion.target.alt_amsl_m)
+        return here
+
+    def _clear_goal(
+        self, order: FlightOrder, here: GeoPosition, target: GeoPosition
+    ) -> tuple[GeoPosition | None, str | None]:
+        """``(target, None)`` when ``here -> target`` is clear; else the farthest clear point
+        of it (``None`` if none) and why the rest is not clear."""
+        d = self.dispatcher
+        why = self._clear(order, here, target)
+        f = 1.0
+        if why is not None:
+            f = d.airspace.clear_fraction(
+                self.vehicle_id,
+                d.airspace.xyz(here),
+                d.airspace.xyz(target),
+                order.min_separation_m,
+                d.live_positions(exclude=self.vehicle_id),
+            )
+        if not f:
+            return None, why
+        # the gate keeps every other vehicle's target: back off along the segment to the
+        # farthest point it accepts (a goto it refuses would only be retried)
+        length = _distance3(here, target)
+        step = d.config.min_step_m / max(length, 1e-9)
+        claims = d.fleet.current_targets()
+        while f > 0.0:
+            goal = target if f >= 1.0 else _along(here, target, f)
+            refusal = order.gate.check_batch(
+                {self.vehicle_id: GotoTarget(goal, order.yaw_deg)}, current_targets=claims
+            ).get(self.vehicle_id)
+            if refusal is None or refusal.rule != SafetyRule.SEPARATION:
+                return goal, why  # another refusal: the goto says so and the order fails
+            why = str(refusal)
+            f -= step
+        return None, why
+
+    def _worth_commanding(
+        self,
+        here: GeoPosition,
+        goal: GeoPosition,
+        commanded: GeoPosition | None,
+        motion: _Motion,
+    ) -> bool:
+        """Send ``goal``? The whole motion always; a clear part only when it takes the vehicle
+        :attr:`DispatchConfig.min_step_m` on, and, while it flies to a clear part already
+        sent, not before it is about to stop there (no goto at every poll)."""
+        if goal is motion.target:
+            return True
+        step = self.dispatcher.config.min_step_m
+        if _distance3(here, goal) < step:
+            return False
+        if commanded is None:
+            return True
+        return _distance3(here, commanded) <= 2.0 * step and _distance3(commanded, goal) >= step
+
+    async def _goto(self, order: FlightOrder, motion: _Motion, goal: GeoPosition) -> CommandOutcome:
+        target = GotoTarget(goal, order.yaw_deg)
+        return await self.dispatcher.command(
+            order,
+            "goto",
+            {
+                "lat": goal.lat,
+                "lon": goal.lon,
+                "alt_amsl_m": goal.alt_amsl_m,
+                "yaw_deg": order.yaw_deg,
+                "motion": motion.what,
+                "final": motion.final and goal is motion.target,
+                "partial": goal is not motion.target,
+            },
+            lambda f: f.goto(self.vehicle_id, target),
+            gate=order.gate,
+        )
+
+    async def _wait_for(
+        self, order: FlightOrder, done: Callable[[Telemetry], bool], command: str, what: str
+    ) -> None:
+        cfg = self.dispatcher.config
+        end = time.monotonic() + cfg.leg_timeout_s
+        while not done(self._telemetry()):
+            await self._poll(
+                order,
+                command,
+                end,
+                f"did not {what} within {cfg.leg_timeout_s:.0f} s",
+                "CommandTimeout",
+            )
+
+    async def _poll(
+        self, order: FlightOrder, command: str, end: float, error: str, error_type: str
+    ) -> None:
+        """One step of a wait: stop if pre-empted or lost, fail past ``end``, else sleep (a new
+        order or a stop wakes it at once)."""
+        self._check_interrupt()
+        self._check_lost(order, command)
+        if time.monotonic() >= end:
+            raise _OrderFailed(
+                CommandResultPublic(
+                    vehicle=self.vehicle_id,
+                    command=command,
+                    ok=False,
+                    error=error,
+                    error_type=error_type,
+                )
+            )
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._wake.wait(), self.dispatcher.config.poll_s)
+
+
+def route_from(order: FlightOrder, here: GeoPosition, tolerance_m: float) -> list[GeoPosition]:
+    """The waypoints of ``order`` a vehicle at ``here`` flies to, the guard last.
+
+    The planner started the path where the vehicle was when it planned; from anywhere else
+    the vehicle goes straight to the second waypoint unless that leg would cut a footprint,
+    then back onto the path at its start (which lies on the leg it was flying).
+    """
+    path = order.path
+    rest = path[1:] if len(path) > 1 else [path[0]]
+    if horizontal_m(here, path[0]) > tolerance_m and not order.footprints.leg_is_clear(
+        here, rest[0]
+    ):
+        rest = [path[0], *rest]
+    return rest
+
+
+def _vertical(here: GeoPosition, alt_amsl_m: float) -> _Motion:
+    """The climb or descent from ``here`` straight up or down to ``alt_amsl_m``."""
+    what = "climb" if alt_amsl_m > here.alt_amsl_m else "descent"
+    return _Motion(GeoPosition(here.lat, here.lon, alt_amsl_m), what)
+
+
+def _along(a: GeoPosition, b: GeoPosition, f: float) -> GeoPosition:
+    """The point a fraction ``f`` of the way from ``a`` to ``b`` (short legs: linear in
+    lat/lon is exact to well under a millimetre)."""
+    return GeoPosition(
+        a.lat + (b.lat - a.lat) * f,
+        a.lon + (b.lon - a.lon) * f,
+        a.alt_amsl_m + (b.alt_amsl_m - a.alt_amsl_m) * f,
+    )
+
+
+def _distance3(a: GeoPosition, b: GeoPosition) -> float:
+    return math.hypot(horizontal_m(a, b), a.alt_amsl_m - b.alt_amsl_m)
+
+
+def horizontal_m(a: GeoPosition, b: GeoPosition) -> float:
+    """Geodesic horizontal distance, metres (a few microseconds; no projection built)."""
+    return distance_m(a.lat, a.lon, b.lat, b.lon)
