@@ -18,9 +18,10 @@ from __future__ import annotations
 from fastapi import FastAPI
 
 from service.api import dashboard, dispatch, events, fleet
+from service.api.plans import mission_routers
 from service.app import create_app
 from service.fleet_link import FleetOptions, coupling_extension, fleet_extension, link_of
-from service.missions import mission_extension, mission_routers
+from service.missions import mission_extension
 from service.settings import Settings
 
 

@@ -42,7 +42,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
-from fastapi import APIRouter, FastAPI
+from fastapi import FastAPI
 
 from service.errors import ConflictError, FieldError, ServiceError
 from service.frames import LocalFrame
@@ -498,14 +498,6 @@ class MissionService:
 
 
 # -- app wiring -----------------------------------------------------------------------------
-
-
-def mission_routers() -> list[APIRouter]:
-    """The routers of the mission part beyond what :func:`service.app.create_app` always
-    mounts (``/v1/missions`` create/read): route updates, plans and re-plans."""
-    from service.api import plans
-
-    return [plans.router]
 
 
 def mission_extension(

@@ -112,3 +112,9 @@ def list_plans(
     texts = service.plans_json(mission.id, after_seq, limit=size)
     content = '{"data":[' + ",".join(texts) + '],"count":' + str(len(texts)) + "}"
     return Response(content=content, media_type=_JSON)
+
+
+def mission_routers() -> list[APIRouter]:
+    """The routers of the mission part beyond what :func:`service.app.create_app` always
+    mounts (``/v1/missions`` create/read): route updates, plans and re-plans."""
+    return [router]

@@ -10,12 +10,12 @@ from typing import Any
 import httpx
 from fastapi import FastAPI
 
+from service.api.plans import mission_routers
 from service.app import create_app
 from service.missions import (
     MissionService,
     VehicleDirectory,
     mission_extension,
-    mission_routers,
     mission_service_of,
 )
 from service.settings import Settings

@@ -13,8 +13,9 @@ from hypothesis import HealthCheck, given
 from hypothesis import settings as hypothesis_settings
 from schemathesis.checks import positive_data_acceptance
 
+from service.api.plans import mission_routers
 from service.app import create_app
-from service.missions import STATE_ATTR, MissionService, mission_routers
+from service.missions import STATE_ATTR, MissionService
 from service.schemas import MissionCreate, RouteUpdateIn
 from service.settings import Settings
 from service.store import Store
