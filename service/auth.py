@@ -1,17 +1,7 @@
 """Bearer tokens with two roles: ``observer`` reads, ``operator`` does everything.
 
-Sources
--------
-- A tokens file (``--tokens FILE`` / ``PARADEGUARD_TOKENS_FILE``): one ``TOKEN ROLE`` per
-  line, separated by whitespace; ``#`` starts a comment; blank lines are ignored::
-
-      # token                          role
-      3f9c0e2b8a7d4c1e9b6a5f0d2c8e7a14 operator   # event control
-      b71d0c9e4f2a8b3c6d5e1f0a9b8c7d62 observer   # dashboard
-
-- The environment (``PARADEGUARD_TOKENS``): ``TOKEN:ROLE`` entries separated by commas.
-
-Both may be given; their tokens are merged (a token listed twice is an error). With no token
+Tokens come from a tokens file and the environment (formats: :mod:`service.tokens`). Both
+may be given; their tokens are merged (a token listed twice is an error). With no token
 at all the service refuses to start unless ``insecure_dev`` is set, in which case requests
 without a token act as operator. Tokens are compared in constant time (SHA-256 digests, every
 entry compared, no early exit) and never logged: a principal is named by where its token
@@ -22,26 +12,16 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
-from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from service.errors import ConfigError
+from service.tokens import Role, TokenEntry, check_secret, parse_tokens_env, parse_tokens_file
 
 if TYPE_CHECKING:
     from service.settings import Settings
-
-
-class Role(StrEnum):
-    OBSERVER = "observer"
-    OPERATOR = "operator"
-
-    def allows(self, needed: Role) -> bool:
-        """Whether this role may do what ``needed`` may (operator includes observer)."""
-        return self is Role.OPERATOR or needed is Role.OBSERVER
 
 
 @dataclass(frozen=True)
@@ -52,83 +32,7 @@ class Principal:
     role: Role
 
 
-@dataclass(frozen=True)
-class TokenEntry:
-    token: str
-    role: Role
-    source: str  # "file.txt:3" or "env:1"
-
-
-#: Secrets that are never accepted outside insecure-dev mode (compared case-insensitively).
-PLACEHOLDER_SECRETS = frozenset(
-    {"", "changethis", "changeme", "change-me", "secret", "password", "token", "test", "dev"}
-)
-_PLACEHOLDER_WORDS = ("changethis", "changeme", "change-me", "placeholder", "example")
-#: Shortest token accepted outside insecure-dev mode.
-MIN_TOKEN_LENGTH = 16
-
-
-def check_secret(name: str, value: str, *, insecure_dev: bool) -> None:
-    """Refuse a placeholder or short secret, or only warn about it in insecure-dev mode.
-
-    Raises
-    ------
-    ValueError
-        ``value`` is a placeholder or shorter than :data:`MIN_TOKEN_LENGTH`, outside dev.
-    """
-    lowered = value.strip().lower()
-    if lowered in PLACEHOLDER_SECRETS or any(word in lowered for word in _PLACEHOLDER_WORDS):
-        problem = f"{name} is a placeholder value"
-    elif len(value) < MIN_TOKEN_LENGTH:
-        problem = f"{name} is shorter than {MIN_TOKEN_LENGTH} characters"
-    else:
-        return
-    if insecure_dev:
-        warnings.warn(f"{problem}; accepted only because insecure_dev is set", stacklevel=2)
-        return
-    raise ValueError(f"{problem}; set a real secret (or run with --insecure-dev)")
-
-
 ANONYMOUS_OPERATOR = Principal(name="anonymous (insecure-dev)", role=Role.OPERATOR)
-
-
-def _role(text: str, where: str) -> Role:
-    try:
-        return Role(text.strip().lower())
-    except ValueError:
-        raise ConfigError(
-            f"{where}: unknown role {text.strip()!r} (expected observer or operator)"
-        ) from None
-
-
-def parse_tokens_file(text: str, source: str) -> list[TokenEntry]:
-    """Parse a tokens file's text (see the module docstring); ``source`` names it in errors."""
-    entries: list[TokenEntry] = []
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        where = f"{source}:{lineno}"
-        parts = line.split()
-        if len(parts) != 2:
-            raise ConfigError(f"{where}: expected 'TOKEN ROLE', got {len(parts)} fields")
-        entries.append(TokenEntry(parts[0], _role(parts[1], where), where))
-    return entries
-
-
-def parse_tokens_env(value: str) -> list[TokenEntry]:
-    """Parse ``PARADEGUARD_TOKENS`` (``TOKEN:ROLE,TOKEN:ROLE``)."""
-    entries: list[TokenEntry] = []
-    for i, raw in enumerate(value.split(","), start=1):
-        item = raw.strip()
-        if not item:
-            continue
-        where = f"env:{i}"
-        token, sep, role = item.rpartition(":")
-        if not sep or not token.strip():
-            raise ConfigError(f"{where}: expected 'TOKEN:ROLE'")
-        entries.append(TokenEntry(token.strip(), _role(role, where), where))
-    return entries
 
 
 def _digest(token: str) -> bytes:

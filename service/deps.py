@@ -20,13 +20,14 @@ from typing import Annotated, Any
 from fastapi import Depends, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from service.auth import ANONYMOUS_OPERATOR, Principal, Role, TokenTable
+from service.auth import ANONYMOUS_OPERATOR, Principal, TokenTable
 from service.errors import AuthenticationError, PermissionDeniedError, ServiceError
 from service.metrics import Metrics
 from service.missions import MissionService, mission_service_of
 from service.schemas import MAX_INT64, ErrorBody
 from service.settings import Settings
 from service.store import MissionRecord, Store, UnknownMissionError
+from service.tokens import Role
 
 #: OpenAPI responses of a router whose routes need a token.
 AUTH_RESPONSES: dict[int | str, dict[str, Any]] = {

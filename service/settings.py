@@ -3,7 +3,7 @@
 Nothing here runs at import time: ``paradeguard serve`` (or a test) builds a
 :class:`Settings` and passes it to :func:`service.app.create_app`.
 
-Tokens (see :mod:`service.auth` for the file format) come from ``PARADEGUARD_TOKENS_FILE``
+Tokens (see :mod:`service.tokens` for the file format) come from ``PARADEGUARD_TOKENS_FILE``
 and/or ``PARADEGUARD_TOKENS`` (``"token:role,token:role"``). Outside insecure-dev mode a
 placeholder or short token is refused; in insecure-dev it is only warned about.
 """
@@ -16,8 +16,8 @@ from typing import Self
 from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from service.auth import check_secret, parse_tokens_env
 from service.errors import ConfigError
+from service.tokens import check_secret, parse_tokens_env
 
 
 class Settings(BaseSettings):

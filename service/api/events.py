@@ -21,8 +21,9 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from service.auth import ANONYMOUS_OPERATOR, Principal, Role, TokenTable
+from service.auth import ANONYMOUS_OPERATOR, Principal, TokenTable
 from service.events import EventBus, EventKind
+from service.tokens import Role
 
 router = APIRouter(tags=["events"])
 

@@ -12,11 +12,11 @@ import httpx
 import pytest
 from pydantic import SecretStr, ValidationError
 
-import service.auth as auth
 from service.app import create_app
-from service.auth import Role, TokenTable, load_token_table, parse_tokens_env, parse_tokens_file
+from service.auth import TokenTable, load_token_table
 from service.errors import ConfigError
 from service.settings import Settings
+from service.tokens import Role, TokenEntry, parse_tokens_env, parse_tokens_file
 
 OP = "op-7d1c2b9e8f4a6c3d5e0b1a2f"
 OB = "ob-4e8a1c7d2b9f0e6a3c5d8b1f"
@@ -116,8 +116,7 @@ def test_placeholder_tokens_refused_outside_dev(tmp_path: Path, token: str) -> N
 def test_authenticate_compares_every_entry(monkeypatch: pytest.MonkeyPatch) -> None:
     """Constant time: every configured digest is compared, whichever one matches."""
     entries = [
-        auth.TokenEntry(f"token-{i:02d}-abcdefghijklmnop", Role.OBSERVER, f"t:{i}")
-        for i in range(6)
+        TokenEntry(f"token-{i:02d}-abcdefghijklmnop", Role.OBSERVER, f"t:{i}") for i in range(6)
     ]
     table = TokenTable(entries)
     calls: list[int] = []
