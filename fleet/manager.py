@@ -36,6 +36,7 @@ from typing import Protocol, runtime_checkable
 
 from fleet.adapter import VehicleAdapter
 from fleet.altitude import amsl_from_relative
+from fleet.autopilots import flavour_for
 from fleet.errors import (
     CommandError,
     CommandTimeout,
@@ -379,6 +380,12 @@ class Fleet:
         """How one vehicle flies a goto (read from its parameters at connect)."""
         self._require(vehicle_id)
         return self._adapters[vehicle_id].performance
+
+    def client_modes(self, vehicle_id: str) -> frozenset[str]:
+        """The flight modes this fleet's own commands leave the vehicle in (empty: its
+        autopilot's mode names are unknown), :attr:`fleet.autopilots.Flavour.client_modes`."""
+        self._require(vehicle_id)
+        return flavour_for(self._adapters[vehicle_id].autopilot).client_modes
 
     def status_texts(self, vehicle_id: str, after: int = 0) -> list[StatusText]:
         """One vehicle's STATUSTEXTs with ``seq > after``, oldest first."""

@@ -19,6 +19,9 @@ Event kinds (:class:`EventKind`) and their ``data``:
 ``health``             a watchdog transition (vehicle, previous, current, reason)
 ``replan``             a re-plan caused by a vehicle lost or returned (trigger, result)
 ``planner_error``      a re-plan failed: the mission's vehicles hold where they are
+``takeover``           a pilot, another ground station or a failsafe took a vehicle (mode,
+                       reason): the service sends it nothing until an operator's ``resume``
+``statustext``         a STATUSTEXT from a vehicle (severity 0 emergency .. 7 debug, text)
 =====================  ======================================================================
 """
 
@@ -50,6 +53,8 @@ class EventKind(StrEnum):
     HEALTH = "health"
     REPLAN = "replan"
     PLANNER_ERROR = "planner_error"
+    TAKEOVER = "takeover"
+    STATUSTEXT = "statustext"
 
 
 class Event(BaseModel):

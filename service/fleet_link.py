@@ -43,9 +43,16 @@ from fleet.mavsdk_adapter import MavsdkHub
 from fleet.types import HealthEvent, HealthState
 from service.dispatch.config import DispatchConfig
 from service.dispatch.dispatcher import Dispatcher
+from service.dispatch.takeover import Takeover
 from service.events import EventBus, EventKind
 from service.missions import STATE_ATTR, MissionService
-from service.schemas import DispatchPublic, MissionPublic, PlanPublic, VehiclePublic
+from service.schemas import (
+    DispatchPublic,
+    MissionPublic,
+    PlanPublic,
+    VehicleControl,
+    VehiclePublic,
+)
 from service.settings import Settings
 
 logger = logging.getLogger(__name__)
@@ -129,10 +136,28 @@ class FleetLink:
 
     def vehicles(self) -> list[VehiclePublic]:
         telemetry = self.fleet.telemetry()
-        return [
-            VehiclePublic.from_telemetry(t, self.fleet.adapter(vid).autopilot)
-            for vid, t in telemetry.items()
-        ]
+        out = []
+        for vid, t in telemetry.items():
+            taken = self.dispatcher.taken_over.get(vid)
+            control: VehicleControl = "service"
+            if taken is not None:
+                control = "taken_over"
+            elif vid in self.dispatcher.manual:
+                control = "manual"
+            out.append(
+                VehiclePublic.from_telemetry(
+                    t,
+                    self.fleet.adapter(vid).autopilot,
+                    control,
+                    None if taken is None else taken.reason,
+                )
+            )
+        return out
+
+    def on_takeover(self, event: Takeover) -> None:
+        """Dispatcher hook (on the loop): re-plan the missions the vehicle served."""
+        vid = event.vehicle_id
+        self.spawn(self.vehicle_changed(vid, "taken_over"), f"replan-taken-{vid}")
 
     # -- tasks --------------------------------------------------------------------------
 
@@ -330,6 +355,7 @@ def fleet_extension(
             fleet, app.state.store, bus, opts.dispatch, metrics=app.state.metrics
         )
         link = FleetLink(fleet, dispatcher, bus, opts)
+        dispatcher.on_takeover = link.on_takeover
         remove = fleet.on_health_event(link.on_health)
         app.state.events = bus
         setattr(app.state, LINK_ATTR, link)
@@ -341,6 +367,7 @@ def fleet_extension(
                         "%s not connected: %s", vid, outcome.error, extra={"vehicle_id": vid}
                     )
             link.spawn(link.telemetry_loop(), "telemetry-events")
+            dispatcher.start_watch()
             yield
         finally:
             remove()

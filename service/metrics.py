@@ -36,6 +36,11 @@ METRICS: tuple[MetricSpec, ...] = (
     ),
     MetricSpec("paradeguard_plans_total", "counter", "plans computed, by trigger"),
     MetricSpec("paradeguard_commands_total", "counter", "vehicle commands sent, by result"),
+    MetricSpec(
+        "paradeguard_takeovers_total",
+        "counter",
+        "vehicles a pilot, another ground station or a failsafe took, by mode",
+    ),
 )
 
 LabelKey = tuple[tuple[str, str], ...]

@@ -394,8 +394,8 @@ class RoutePointFeature(Feature[Point, RoutePointProperties]):
 PlanFeature = GuardFeature | RoutePointFeature
 
 #: Why a plan was made: a route update, a vehicle lost or back, an operator's request.
-PlanTrigger = Literal["route", "vehicle_lost", "vehicle_back", "manual"]
-PLAN_TRIGGERS: tuple[str, ...] = ("route", "vehicle_lost", "vehicle_back", "manual")
+PlanTrigger = Literal["route", "vehicle_lost", "vehicle_back", "manual", "taken_over"]
+PLAN_TRIGGERS: tuple[str, ...] = ("route", "vehicle_lost", "vehicle_back", "manual", "taken_over")
 
 
 class PlanProperties(BaseModel):
@@ -439,6 +439,9 @@ class PositionPublic(BaseModel):
     alt_amsl_m: float
 
 
+VehicleControl = Literal["service", "manual", "taken_over"]
+
+
 class VehiclePublic(BaseModel):
     """One vehicle: latest telemetry and health."""
 
@@ -455,12 +458,27 @@ class VehiclePublic(BaseModel):
     battery_percent: float | None = None
     gps_fix: GpsFix = GpsFix.NONE
     heartbeat_age_s: float | None = Field(default=None, description="null = never heard from")
+    control: VehicleControl = Field(
+        default="service",
+        description="service = the planner flies it; manual = an operator's command took it; "
+        "taken_over = a pilot, another ground station or a failsafe flies it (see "
+        "control_reason); both last until an operator's resume",
+    )
+    control_reason: str | None = None
 
     @classmethod
-    def from_telemetry(cls, telemetry: Telemetry, autopilot: Autopilot) -> VehiclePublic:
+    def from_telemetry(
+        cls,
+        telemetry: Telemetry,
+        autopilot: Autopilot,
+        control: VehicleControl = "service",
+        control_reason: str | None = None,
+    ) -> VehiclePublic:
         pos = telemetry.position
         age = telemetry.heartbeat_age_s
         return cls(
+            control=control,
+            control_reason=control_reason,
             id=telemetry.vehicle_id,
             autopilot=autopilot,
             health=telemetry.health,

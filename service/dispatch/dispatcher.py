@@ -10,11 +10,16 @@ happens later (arrival, a refusal on the way, a lost link) is a ``dispatch_vehic
 a command-log entry. A vehicle whose order fails holds where it is. Every command is written
 to the store's command log before it is sent and completed with its result
 (:meth:`Dispatcher.command`). How the vehicles keep apart: ``docs/dispatch.md``.
+
+A vehicle someone else flies (:mod:`service.dispatch.takeover`) is noticed by
+:meth:`Dispatcher.watch` within a poll (and by every pilot command, before it goes out) and
+from then on sent nothing until an operator's ``resume``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import time
@@ -26,13 +31,14 @@ import numpy.typing as npt
 
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate
-from fleet.types import CommandOutcome, GeoPosition, HealthState
+from fleet.types import CommandOutcome, GeoPosition, HealthState, Telemetry
 from planner.layers import plan_layers
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints, mission_gate
 from service.dispatch.layers import Layers, mission_layers
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
+from service.dispatch.takeover import Takeover, foreign_mode, reason_of
 from service.events import EventBus, EventKind
 from service.metrics import Metrics
 from service.schemas import (
@@ -94,6 +100,16 @@ class Dispatcher:
         # One command at a time per vehicle: an operator's hold must not land between the
         # DO_SET_MODE and DO_REPOSITION of a pilot's goto already on its way.
         self._command_locks: dict[str, asyncio.Lock] = {}
+        # Vehicles someone else took (service.dispatch.takeover); each is in ``manual`` too.
+        self.taken_over: dict[str, Takeover] = {}
+        #: called (on the loop) when a vehicle is taken over: the fleet link re-plans
+        self.on_takeover: Callable[[Takeover], None] | None = None
+        self._accepted_mode: dict[str, str] = {}
+        # when the service's last command to each vehicle was answered (monotonic s): a mode
+        # in a HEARTBEAT older than that may predate the command's own mode change
+        self._answered_s: dict[str, float] = {}
+        self._text_seq: dict[str, int] = {}
+        self._watch_task: asyncio.Task[None] | None = None
 
     # -- queries ------------------------------------------------------------------------
 
@@ -136,6 +152,85 @@ class Dispatcher:
             return None
         return res.end[2]
 
+    # -- someone else flies it -----------------------------------------------------------
+
+    def foreign_mode(self, vehicle_id: str, telemetry: Telemetry | None = None) -> str | None:
+        """The mode someone else put ``vehicle_id`` in (:func:`takeover.foreign_mode`)."""
+        t = telemetry if telemetry is not None else self.fleet.telemetry(vehicle_id)[vehicle_id]
+        heard_s = time.monotonic() - t.heartbeat_age_s
+        if heard_s <= self._answered_s.get(vehicle_id, -math.inf):
+            return None  # that HEARTBEAT came before the last command took effect
+        modes = self.fleet.client_modes(vehicle_id)
+        accepted = self._accepted_mode.get(vehicle_id)
+        if accepted is not None and t.flight_mode in modes:
+            del self._accepted_mode[vehicle_id]  # back under the service's own modes
+            accepted = None
+        return foreign_mode(t, modes, accepted)
+
+    def take_over(self, vehicle_id: str, mode: str) -> Takeover | None:
+        """Someone else flies ``vehicle_id`` now: stop its pilot, send it nothing more, say
+        so (log, ``takeover`` event, the ``on_takeover`` hook); ``None`` if already known or
+        under an operator's manual control."""
+        if vehicle_id in self.manual:
+            return None
+        now = time.monotonic()
+        texts = self.fleet.status_texts(vehicle_id)
+        event = Takeover(vehicle_id, mode, reason_of(mode, texts, now), now)
+        self.taken_over[vehicle_id] = event
+        self.release(vehicle_id)
+        logger.warning(
+            "%s taken over: %s; the service sends it nothing until resumed",
+            vehicle_id,
+            event.reason,
+            extra={"vehicle_id": vehicle_id},
+        )
+        if self.metrics is not None:
+            self.metrics.inc("paradeguard_takeovers_total", mode=mode)
+        if self.bus is not None:
+            self.bus.publish(
+                EventKind.TAKEOVER,
+                {"mode": mode, "reason": event.reason},
+                vehicle=vehicle_id,
+            )
+        if self.on_takeover is not None:
+            self.on_takeover(event)
+        return event
+
+    def check_vehicles(self) -> None:
+        """One pass of :meth:`watch`: publish new STATUSTEXTs, notice takeovers."""
+        for vehicle_id, t in self.fleet.telemetry().items():
+            texts = self.fleet.status_texts(vehicle_id, self._text_seq.get(vehicle_id, 0))
+            for text in texts:
+                if self.bus is not None:
+                    self.bus.publish(
+                        EventKind.STATUSTEXT,
+                        {"severity": text.severity, "text": text.text},
+                        vehicle=vehicle_id,
+                    )
+            if texts:
+                self._text_seq[vehicle_id] = texts[-1].seq
+            if vehicle_id in self.manual:
+                continue
+            mode = self.foreign_mode(vehicle_id, t)
+            if mode is not None:
+                self.take_over(vehicle_id, mode)
+
+    async def watch(self) -> None:
+        """Check every vehicle each ``poll_s`` (runs until cancelled)."""
+        while True:
+            try:
+                self.check_vehicles()
+            except Exception:  # the watch must outlive a bad snapshot
+                logger.exception("vehicle watch failed")
+            await asyncio.sleep(self.config.poll_s)
+
+    def start_watch(self) -> None:
+        """Run :meth:`watch` in the background (idempotent)."""
+        if self._watch_task is None or self._watch_task.done():
+            self._watch_task = asyncio.get_running_loop().create_task(
+                self.watch(), name="dispatch-watch"
+            )
+
     # -- commands -----------------------------------------------------------------------
 
     async def command(
@@ -158,14 +253,23 @@ class Dispatcher:
         assert vid is not None
         mid = order.mission_id if order is not None else mission_id
         async with self._command_locks.setdefault(vid, asyncio.Lock()):
+            if order is not None and vid not in self.manual:
+                # the freshest telemetry decides: a goto now would switch it back (MAVSDK's
+                # goto sets Hold / GUIDED first) and undo the pilot's or the failsafe's mode
+                mode = self.foreign_mode(vid)
+                if mode is not None:
+                    self.take_over(vid, mode)
             if order is not None and vid in self.manual:
                 # taken over while this pilot command waited: it must not go out
+                taken = self.taken_over.get(vid)
                 return CommandOutcome(
                     vid,
                     command,
                     ok=False,
-                    error=f"{vid}: under manual control",
-                    error_type="ManualControl",
+                    error=f"{vid}: taken over ({taken.reason})"
+                    if taken is not None
+                    else f"{vid}: under manual control",
+                    error_type="TakenOver" if taken is not None else "ManualControl",
                 )
             record = self.store.log_command(vid, command, payload, mission_id=mid)
             if order is not None and order.record is not None and command in ("goto", "takeoff"):
@@ -179,6 +283,7 @@ class Dispatcher:
                 outcome = CommandOutcome(
                     vid, command, ok=False, error=str(exc), error_type=type(exc).__name__
                 )
+            self._answered_s[vid] = time.monotonic()
         word = _result_word(outcome)
         self.store.finish_command(record.id, word, outcome.error)
         if self.metrics is not None:
@@ -393,8 +498,13 @@ class Dispatcher:
         self.airspace.release(vehicle_id)
 
     def resume(self, vehicle_id: str) -> None:
-        """Hand a vehicle back to the planner and the dispatcher."""
+        """Hand a vehicle back to the planner and the dispatcher. The mode it is in now is
+        accepted until the service's own commands have switched it to one of theirs."""
         self.manual.discard(vehicle_id)
+        self.taken_over.pop(vehicle_id, None)
+        mode = self.fleet.telemetry(vehicle_id)[vehicle_id].flight_mode
+        if mode not in self.fleet.client_modes(vehicle_id):
+            self._accepted_mode[vehicle_id] = mode
 
     def _hold_reservation(self, vehicle_id: str) -> None:
         t = self.fleet.telemetry(vehicle_id)[vehicle_id]
@@ -433,6 +543,11 @@ class Dispatcher:
         )
 
     async def close(self) -> None:
+        if self._watch_task is not None:
+            self._watch_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._watch_task
+            self._watch_task = None
         pilots = list(self._pilots.values())
         self._pilots.clear()
         for pilot in pilots:

@@ -311,6 +311,13 @@ function onEvent(event) {
         event.at,
       );
       return;
+    case "takeover":
+      panel.log("error", "takeover", `${event.vehicle} taken over — ${d.reason}; the service leaves it alone until Resume`, event.at);
+      setTask(event.vehicle, "taken over", "error", d.reason || "");
+      return;
+    case "statustext":
+      panel.log(d.severity <= 3 ? "error" : d.severity <= 4 ? "warn" : "info", "vehicle", `${event.vehicle}: ${d.text}`, event.at);
+      return;
     case "planner_error":
       if (forOtherMission(event)) return;
       panel.log("error", "planner", `${d.stage ? `${d.stage}: ` : ""}${d.error}`, event.at);

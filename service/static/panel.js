@@ -96,7 +96,11 @@ export class Panel {
         { "data-vehicle": v.id, class: `health-${health}` },
         h("td", {}, h("span", { class: "chip", style: { background: vehicleColour(v.id, order) } }), v.id),
         h("td", {}, h("span", { class: `pill pill-${health}`, textContent: health, style: { "--c": HEALTH_COLOURS[health] } })),
-        h("td", { class: "mode", textContent: v.flight_mode || "unknown" }),
+        h("td", {
+          class: v.control === "taken_over" ? "mode taken-over" : "mode",
+          textContent: v.flight_mode || "unknown",
+          title: v.control === "taken_over" ? `taken over: ${v.control_reason || ""}` : v.control || "",
+        }),
         h("td", { class: low ? "battery low" : "battery", textContent: battery }),
         h("td", { class: "alt", textContent: v.alt_rel_m == null ? "—" : `${v.alt_rel_m.toFixed(0)} m` }),
         h("td", {
@@ -113,7 +117,10 @@ export class Panel {
     $("fleet-summary").textContent =
       `${vehicles.length} vehicles · ${counts.connected} ok` +
       (counts.degraded ? ` · ${counts.degraded} degraded` : "") +
-      (counts.lost ? ` · ${counts.lost} lost` : "");
+      (counts.lost ? ` · ${counts.lost} lost` : "") +
+      (vehicles.some((v) => v.control === "taken_over")
+        ? ` · ${vehicles.filter((v) => v.control === "taken_over").length} taken over`
+        : "");
   }
 
   /** Add a line to the event log; level is info, ok, warn or error. */

@@ -1,0 +1,116 @@
+"""The pilot and the autopilot win: a mode the service did not command stops its commands."""
+
+from __future__ import annotations
+
+import time
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import pytest
+from pydantic import SecretStr
+
+from fleet.types import StatusText, Telemetry
+from service.dispatch.takeover import foreign_mode, reason_of
+from service.missions import mission_public
+from service.settings import Settings
+from tests.service.fleet_support import fleet_app, scenario_home, start_sims, wait_until
+from tests.service.test_dispatch import HEADERS, OPERATOR, ORIGIN, hand_plan, mission_body
+
+PX4_MODES = frozenset({"hold", "takeoff"})
+
+
+@pytest.mark.parametrize(
+    ("mode", "armed", "in_air", "accepted", "expected"),
+    [
+        ("posctl", True, True, None, "posctl"),
+        ("hold", True, True, None, None),
+        ("rtl", True, True, None, "rtl"),
+        ("posctl", True, False, None, None),  # on the ground: not flying, nothing to take
+        ("posctl", False, True, None, None),
+        ("unknown", True, True, None, None),
+        ("posctl", True, True, "posctl", None),  # the mode an operator resumed it in
+    ],
+)
+def test_foreign_mode_rule(
+    mode: str, armed: bool, in_air: bool, accepted: str | None, expected: str | None
+) -> None:
+    """Only a flying vehicle in a mode outside the client's own is taken."""
+    t = Telemetry("d1", armed=armed, in_air=in_air, flight_mode=mode)
+    assert foreign_mode(t, PX4_MODES, accepted) == expected
+    assert foreign_mode(t, frozenset(), accepted) is None  # unknown flavour: cannot tell
+
+
+def test_reason_is_the_recent_statustexts() -> None:
+    """STATUSTEXTs of the last seconds are the reason; older ones are not."""
+    texts = [StatusText(1, 10.0, 6, "old news"), StatusText(2, 99.0, 2, "Battery Failsafe - RTL")]
+    assert reason_of("rtl", texts, 100.0) == "mode rtl: Battery Failsafe - RTL"
+    assert "no STATUSTEXT" in reason_of("loiter", texts[:1], 100.0)
+
+
+@pytest.fixture
+def settings(tmp_path: Path) -> Settings:
+    return Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
+
+
+async def test_pilot_and_failsafe_take_vehicles_until_resumed(
+    tmp_path: Path, settings: Settings
+) -> None:
+    """Mid-flight, a PX4 pilot moves the sticks (Position) and an ArduCopter's battery
+    failsafe starts RTL: within a second the service sends neither anything more, logs and
+    shows why, and leaves the modes alone; ``resume`` hands d1 back and it flies again."""
+    home = scenario_home(ORIGIN, 0.0, 0.0)
+    sims = start_sims(2, home, spacing_m=15.0)  # d1 PX4, d2 ArduPilot
+    try:
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
+            assert r.status_code == 201, r.text
+            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            far = {
+                "d1": ([(0.0, 0.0), (-100.0, 20.0), (-100.0, 180.0)], 0.0),
+                "d2": ([(15.0, 0.0), (150.0, 20.0), (150.0, 180.0)], 0.0),
+            }
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, far))
+            assert answer.accepted == 2, answer
+
+            def flying_leg(vid: str) -> bool:
+                cmds = fl.dispatcher.store.commands(mission_id=mission.id, vehicle=vid)
+                return any(c.command == "goto" and '"leg"' in c.payload for c in cmds)
+
+            assert await wait_until(lambda: flying_leg("d1") and flying_leg("d2"), 30.0)
+            t0 = datetime.now(UTC)
+            t0_s = time.monotonic()
+            sims.handle("d1").rc_override()
+            sims.handle("d2").failsafe("battery")
+            assert await wait_until(lambda: len(fl.dispatcher.taken_over) == 2, 3.0)
+            d1, d2 = fl.dispatcher.taken_over["d1"], fl.dispatcher.taken_over["d2"]
+            assert (d1.mode, d2.mode) == ("posctl", "rtl")
+            assert "Pilot took over using sticks" in d1.reason
+            assert "Battery Failsafe - RTL" in d2.reason
+            assert max(d1.at_s, d2.at_s) - t0_s <= 1.0
+            # nothing more goes to them, and their modes stay the pilot's / the autopilot's
+            await wait_until(lambda: False, 3.0)
+            for vid, mode in (("d1", "posctl"), ("d2", "rtl")):
+                sent = [c.sent_at for c in fl.dispatcher.store.commands(vehicle=vid)]
+                assert max(sent) <= t0 + timedelta(seconds=1.0), (vid, max(sent) - t0)
+                assert sims.handle(vid).vehicle.mode_name == mode
+            fleet = (await client.get("/v1/fleet", headers=HEADERS)).json()["data"]
+            control = {v["id"]: (v["control"], v["control_reason"]) for v in fleet}
+            assert control["d1"][0] == control["d2"][0] == "taken_over"
+            assert "Battery Failsafe" in control["d2"][1]
+            # a dispatch leaves them out, with the reason
+            again = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 2, far))
+            assert {x.error_type for x in again.results} == {"ManualControl"}
+            # the operator hands d1 back: it flies the next order from Position mode
+            r = await client.post(
+                "/v1/fleet/d1/commands", json={"command": "resume"}, headers=HEADERS
+            )
+            assert r.json()["ok"], r.text
+            back = {"d1": ([(-100.0, 100.0), (-60.0, 120.0)], 90.0)}
+            # (from wherever the pilot left it: the path starts where it is now)
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 3, back))
+            assert answer.accepted == 1, answer
+            assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 30.0)
+            assert sims.handle("d1").vehicle.mode_name == "hold"
+            assert "d1" not in fl.dispatcher.taken_over and "d2" in fl.dispatcher.taken_over
+    finally:
+        sims.stop()
