@@ -103,7 +103,7 @@ async def _measure(quick: bool) -> dict[str, Any]:
                 health=HealthConfig(
                     heartbeat_timeout_s=2.0, heartbeat_late_s=1.4, poll_interval_s=0.1
                 ),
-                dispatch=DispatchConfig(leg_timeout_s=30.0, airspace_wait_s=15.0, poll_s=0.05),
+                dispatch=DispatchConfig(airspace_wait_s=15.0, poll_s=0.05),
                 connect_timeout_s=20.0,
                 command_timeout_s=4.0,
             )

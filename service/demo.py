@@ -69,14 +69,21 @@ LIFE_RATES: dict[str, float] = {
     "max_speed_m_s": 5.0,
     "climb_rate_m_s": 2.0,
     "descent_rate_m_s": 1.5,
+    "takeoff_rate_m_s": 1.5,
     "yaw_rate_deg_s": 45.0,
 }
+#: Accelerations (PX4's MPC_ACC_HOR, MPC_ACC_DOWN_MAX), m/s^2: time runs X times faster, so
+#: they scale with X squared, up to the caps below.
+LIFE_ACCELS: dict[str, float] = {"accel_m_s2": 3.0, "accel_z_m_s2": 3.0}
 #: ... up to these caps (the rates the fleet and service tests fly the simulator at).
 RATE_CAPS: dict[str, float] = {
     "max_speed_m_s": 40.0,
     "climb_rate_m_s": 15.0,
     "descent_rate_m_s": 12.0,
+    "takeoff_rate_m_s": 15.0,
     "yaw_rate_deg_s": 360.0,
+    "accel_m_s2": 100.0,
+    "accel_z_m_s2": 100.0,
 }
 #: Battery drain while flying, %/s: a battery lasts ~2.8 h of wall-clock demo.
 DEMO_DRAIN_PCT_S = 0.01
@@ -173,7 +180,10 @@ def step_interval_s(scenario: ParadeScenario, speedup: float) -> float:
 
 def scaled_rates(speedup: float) -> dict[str, float]:
     """The simulated vehicles' rates for ``speedup`` (life-like x speed-up, capped)."""
-    return {name: min(RATE_CAPS[name], LIFE_RATES[name] * speedup) for name in LIFE_RATES}
+    rates = {name: min(RATE_CAPS[name], LIFE_RATES[name] * speedup) for name in LIFE_RATES}
+    for name, life in LIFE_ACCELS.items():
+        rates[name] = min(RATE_CAPS[name], life * speedup * speedup)
+    return rates
 
 
 def home_points_enu(
@@ -244,6 +254,9 @@ def sim_configs(
                 max_speed_m_s=rates["max_speed_m_s"],
                 climb_rate_m_s=rates["climb_rate_m_s"],
                 descent_rate_m_s=rates["descent_rate_m_s"],
+                takeoff_rate_m_s=rates["takeoff_rate_m_s"],
+                accel_m_s2=rates["accel_m_s2"],
+                accel_z_m_s2=rates["accel_z_m_s2"],
                 yaw_rate_deg_s=rates["yaw_rate_deg_s"],
             )
         )
@@ -399,9 +412,7 @@ class Demo:
             settings = Settings(db_path=paths.db, fleet_file=paths.fleet, tokens_file=paths.tokens)
             options = FleetOptions(
                 health=HealthConfig(heartbeat_timeout_s=3.0, heartbeat_late_s=1.5),
-                dispatch=DispatchConfig(
-                    leg_timeout_s=60.0, airspace_wait_s=20.0, first_command_wait_s=10.0
-                ),
+                dispatch=DispatchConfig(airspace_wait_s=20.0, first_command_wait_s=10.0),
                 connect_timeout_s=20.0,
                 command_timeout_s=4.0,
             )

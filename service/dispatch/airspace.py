@@ -107,6 +107,11 @@ class Airspace:
     def reservation(self, vehicle_id: str) -> Reservation | None:
         return self._reservations.get(vehicle_id)
 
+    def longest_m(self) -> float:
+        """The length of the longest reservation (0 with none): how far the vehicle that
+        holds it may still fly before the airspace it blocks is free."""
+        return max((math.dist(r.start, r.end) for r in self._reservations.values()), default=0.0)
+
     def reserve(self, vehicle_id: str, start: XYZ, end: XYZ, what: str) -> None:
         self._reservations[vehicle_id] = Reservation(vehicle_id, start, end, what)
 

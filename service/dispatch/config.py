@@ -16,8 +16,16 @@ class DispatchConfig:
     ----------
     arrive_tolerance_m, arrive_alt_tolerance_m
         A waypoint is reached within this horizontal / vertical distance.
-    leg_timeout_s
-        Longest wait for one waypoint to be reached.
+    deadline_factor, deadline_margin_s
+        A motion (a leg, a climb, a takeoff) is due ``factor * t + margin`` seconds after its
+        goto, ``t`` its flight time at the vehicle's own speeds and accelerations
+        (:func:`planner.kinematics.motion_time_s`, from the parameters read at connect).
+    stall_s
+        Past its due time a motion fails only when the vehicle has not come ``progress_m``
+        closer to its target for this long: a vehicle still making progress is never put on
+        hold for being slow.
+    progress_m
+        What counts as progress towards a target.
     airspace_wait_s
         Longest wait for a clear segment or a goto the gate refuses for separation.
     first_command_wait_s
@@ -34,7 +42,10 @@ class DispatchConfig:
 
     arrive_tolerance_m: float = 2.0
     arrive_alt_tolerance_m: float = 1.5
-    leg_timeout_s: float = 120.0
+    deadline_factor: float = 1.5
+    deadline_margin_s: float = 10.0
+    stall_s: float = 20.0
+    progress_m: float = 1.0
     airspace_wait_s: float = 30.0
     first_command_wait_s: float = 10.0
     poll_s: float = 0.05
@@ -46,7 +57,10 @@ class DispatchConfig:
         for name in (
             "arrive_tolerance_m",
             "arrive_alt_tolerance_m",
-            "leg_timeout_s",
+            "deadline_factor",
+            "deadline_margin_s",
+            "stall_s",
+            "progress_m",
             "airspace_wait_s",
             "first_command_wait_s",
             "poll_s",

@@ -29,6 +29,7 @@ from fleet.errors import SafetyViolation
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate, SafetyRule
 from fleet.types import CommandOutcome, GeoPosition, GotoTarget, HealthState, Telemetry
+from planner.kinematics import motion_time_s, travel_time_s
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints
@@ -364,17 +365,28 @@ class Pilot:
     async def _wait_clear(
         self, order: FlightOrder, a: GeoPosition, b: GeoPosition, command: str
     ) -> None:
-        cfg = self.dispatcher.config
-        end = time.monotonic() + cfg.airspace_wait_s
+        patience = self._airspace_patience_s()
+        end = time.monotonic() + patience
         while (why := self._clear(order, a, b)) is not None:
             self._note_wait(order, command, why)
             await self._poll(
                 order,
                 command,
                 end,
-                f"airspace not clear for {cfg.airspace_wait_s:.0f} s: {why}",
+                f"airspace not clear for {patience:.0f} s: {why}",
                 "AirspaceBusy",
             )
+
+    def _airspace_patience_s(self) -> float:
+        """How long to wait for clear airspace: ``airspace_wait_s`` plus the time the
+        slowest vehicle of the fleet takes to fly the longest reservation (whose holder may
+        be what blocks the way; at 5 m/s a 1 km leg holds its airspace for 200 s)."""
+        d = self.dispatcher
+        cruise = min(
+            (d.fleet.performance(v).cruise_m_s for v in d.fleet.vehicle_ids), default=math.inf
+        )
+        longest = d.airspace.longest_m()
+        return d.config.airspace_wait_s + (longest / cruise if math.isfinite(cruise) else 0.0)
 
     def _note_wait(self, order: FlightOrder, command: str, why: str | None) -> None:
         """Log a wait for airspace once per motion, and mark a first command that waited."""
@@ -436,7 +448,12 @@ class Pilot:
                 and t.position.alt_amsl_m >= order.layer_amsl_m - cfg.arrive_alt_tolerance_m
             )
 
-        await self._wait_for(order, up, "takeoff", f"reach {alt_rel:.0f} m after takeoff")
+        perf = d.fleet.performance(self.vehicle_id)
+        climb = order.layer_amsl_m - here.alt_amsl_m
+        expected = float(travel_time_s(max(climb, 0.0), perf.takeoff_m_s, perf.accel_z_m_s2))
+        await self._wait_for(
+            order, up, "takeoff", f"reach {alt_rel:.0f} m after takeoff", top, expected
+        )
         d.airspace.reserve(self.vehicle_id, d.airspace.xyz(top), d.airspace.xyz(top), "position")
 
     async def _move(
@@ -451,7 +468,8 @@ class Pilot:
         d = self.dispatcher
         cfg = d.config
         commanded: GeoPosition | None = None
-        end = time.monotonic() + cfg.airspace_wait_s
+        patience = self._airspace_patience_s()
+        end = time.monotonic() + patience
         while True:
             here = self._here(motion)
             goal, why = self._clear_goal(order, here, motion.target)
@@ -469,12 +487,13 @@ class Pilot:
                 outcome = await self._goto(order, motion, goal)
                 if outcome.ok:
                     commanded = goal
-                    end = time.monotonic() + cfg.airspace_wait_s
+                    end = time.monotonic() + patience
                     if not order.first.done():
                         order.first.set_result(CommandResultPublic.from_outcome(outcome))
                         if goal is not motion.target and order.record is not None:
                             order.record.partial.add(self.vehicle_id)
                     if goal is motion.target:
+                        start = here
                         break
                 else:
                     # the goto did not go out: the vehicle flies what it flew before
@@ -494,7 +513,7 @@ class Pilot:
                 order,
                 "goto",
                 end,
-                f"airspace not clear for {cfg.airspace_wait_s:.0f} s: {why}",
+                f"airspace not clear for {patience:.0f} s: {why}",
                 "AirspaceBusy",
             )
 
@@ -506,7 +525,14 @@ class Pilot:
                 and abs(p.alt_amsl_m - motion.target.alt_amsl_m) <= cfg.arrive_alt_tolerance_m
             )
 
-        await self._wait_for(order, arrived, "goto", f"reach its {motion.what} target")
+        await self._wait_for(
+            order,
+            arrived,
+            "goto",
+            f"reach its {motion.what} target",
+            motion.target,
+            self._flight_time_s(start, motion.target),
+        )
         point = d.airspace.xyz(motion.target)
         d.airspace.reserve(self.vehicle_id, point, point, "position")
 
@@ -592,17 +618,47 @@ class Pilot:
             gate=order.gate,
         )
 
+    def _flight_time_s(self, a: GeoPosition, b: GeoPosition) -> float:
+        """How long the vehicle takes from ``a`` to ``b`` at its own speeds."""
+        perf = self.dispatcher.fleet.performance(self.vehicle_id)
+        return motion_time_s(
+            horizontal_m(a, b),
+            b.alt_amsl_m - a.alt_amsl_m,
+            cruise_m_s=perf.cruise_m_s,
+            accel_m_s2=perf.accel_m_s2,
+            climb_m_s=perf.climb_m_s,
+            descent_m_s=perf.descent_m_s,
+            accel_z_m_s2=perf.accel_z_m_s2,
+        )
+
     async def _wait_for(
-        self, order: FlightOrder, done: Callable[[Telemetry], bool], command: str, what: str
+        self,
+        order: FlightOrder,
+        done: Callable[[Telemetry], bool],
+        command: str,
+        what: str,
+        target: GeoPosition,
+        expected_s: float,
     ) -> None:
+        """Wait until ``done``: due after ``expected_s`` (scaled, with a margin); past that
+        only a vehicle that stopped coming closer to ``target`` fails."""
         cfg = self.dispatcher.config
-        end = time.monotonic() + cfg.leg_timeout_s
-        while not done(self._telemetry()):
+        start = time.monotonic()
+        due = start + cfg.deadline_factor * expected_s + cfg.deadline_margin_s
+        best, progressed = math.inf, start
+        while not done(t := self._telemetry()):
+            now = time.monotonic()
+            if t.position is not None:
+                left = _distance3(t.position, target)
+                if left <= best - cfg.progress_m:
+                    best, progressed = left, now
+            end = max(due, progressed + cfg.stall_s)
             await self._poll(
                 order,
                 command,
                 end,
-                f"did not {what} within {cfg.leg_timeout_s:.0f} s",
+                f"did not {what}: {best:.0f} m to go and no closer for {cfg.stall_s:.0f} s, "
+                f"{now - start:.0f} s after the goto (flight time {expected_s:.0f} s)",
                 "CommandTimeout",
             )
 

@@ -38,9 +38,7 @@ FAST_SIM: dict[str, float] = dict(FAST_OVERRIDES)
 
 FAST = FleetOptions(
     health=HealthConfig(heartbeat_timeout_s=2.0, heartbeat_late_s=1.4, poll_interval_s=0.1),
-    dispatch=DispatchConfig(
-        leg_timeout_s=30.0, airspace_wait_s=15.0, first_command_wait_s=20.0, poll_s=0.05
-    ),
+    dispatch=DispatchConfig(airspace_wait_s=15.0, first_command_wait_s=20.0, poll_s=0.05),
     connect_timeout_s=15.0,
     command_timeout_s=4.0,
     telemetry_period_s=0.5,
@@ -71,10 +69,27 @@ class Sims:
         self.runner.stop()
 
 
+#: The autopilots' own speeds and accelerations (the simulator's defaults), with only the
+#: start-up shortened: for the tests that fly at real speeds over short distances.
+REAL_SIM: dict[str, float] = {
+    "gps_fix_delay_s": 0.3,
+    "ekf_origin_delay_s": 0.6,
+    "ekf_gps_delay_s": 1.0,
+    "heartbeat_hz": 2.0,
+    "auto_disarm_s": 60.0,
+}
+
+
 def start_sims(
-    count: int, home: GeoPosition, *, autopilot: str = "mixed", spacing_m: float = 15.0
+    count: int,
+    home: GeoPosition,
+    *,
+    autopilot: str = "mixed",
+    spacing_m: float = 15.0,
+    overrides: dict[str, float] | None = None,
 ) -> Sims:
-    configs = fleet_configs(count, autopilot, home, spacing_m=spacing_m, **FAST_SIM)
+    settings = FAST_SIM if overrides is None else overrides
+    configs = fleet_configs(count, autopilot, home, spacing_m=spacing_m, **settings)
     runner = SimFleetThread(configs)
     return Sims(runner, runner.start())
 
