@@ -85,8 +85,12 @@ GCS_SYSTEM_ID = 245  # MAVSDK's ground-station default
 #: HEARTBEAT rate asked of every autopilot (1 Hz by default on both): a mode a pilot or a
 #: failsafe chose shows within a quarter of a second, not a whole second.
 HEARTBEAT_HZ = 4.0
-#: STATUSTEXTs kept per vehicle.
+#: STATUSTEXTs kept per vehicle; characters in one STATUSTEXT message.
 STATUSTEXT_KEEP = 64
+STATUSTEXT_CHUNK = 50
+#: PX4 sends HEARTBEAT at a fixed 1 Hz (it refuses another interval) but streams
+#: CURRENT_MODE on request: the adapter takes the mode from whichever came last.
+MSG_CURRENT_MODE = 436
 OTHER_SYSID_GRACE_S = 1.0  # how long the probe waits for the expected sysid after another
 PROBE_COMPONENT_ID = 191
 MAV_TYPE_GCS = 6
@@ -436,6 +440,7 @@ class MavsdkVehicle:
         self._performance: Performance = self._flavour.default_performance
         self._texts: list[StatusText] = []
         self._text_seq = 0
+        self._chunks: dict[int, list[str]] = {}
         self._tasks: set[asyncio.Task[None]] = set()
         self._extra = {"vehicle_id": spec.vehicle_id}
 
@@ -584,12 +589,29 @@ class MavsdkVehicle:
                 await self._request_streams(remaining)
             else:  # out of time: ask in the background rather than overrun the deadline
                 self._spawn_stream_request()
-        remaining = end - loop.time()
-        if remaining > 0.3:
-            with contextlib.suppress(CommandError, CommandTimeout, VehicleLost):
+        for msg_id, name in ((0, "HEARTBEAT"), (MSG_CURRENT_MODE, "CURRENT_MODE")):
+            remaining = end - loop.time()
+            if remaining <= 0.3:
+                break
+            try:
                 await self._command_long(
-                    "heartbeat_rate", 511, [0.0, 1e6 / HEARTBEAT_HZ], min(2.0, remaining)
+                    f"{name.lower()}_rate",
+                    511,
+                    [float(msg_id), 1e6 / HEARTBEAT_HZ],
+                    min(2.0, remaining),
                 )
+            except (CommandError, CommandTimeout, VehicleLost) as exc:
+                # PX4 keeps HEARTBEAT at 1 Hz; an ArduPilot has no CURRENT_MODE
+                log.info(
+                    "%s: %s not at %g Hz: %s",
+                    self.vehicle_id,
+                    name,
+                    HEARTBEAT_HZ,
+                    exc,
+                    extra=self._extra,
+                )
+            else:
+                log.info("%s: %s at %g Hz", self.vehicle_id, name, HEARTBEAT_HZ, extra=self._extra)
         remaining = end - loop.time()
         if remaining > 0.3:
             self._performance = await self._read_performance(remaining)
@@ -652,6 +674,20 @@ class MavsdkVehicle:
         assert direct is not None
         direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
         direct.subscribe_message("STATUSTEXT", self._on_statustext)
+        direct.subscribe_message("CURRENT_MODE", self._on_current_mode)
+
+    def _on_current_mode(self, message: MavlinkMessage, _user_data: Any) -> None:
+        """MAVSDK thread: a CURRENT_MODE is as fresh a mode as a HEARTBEAT (PX4 streams it
+        faster than its fixed 1 Hz heartbeat); the armed flag stays the heartbeat's."""
+        if message.system_id != self._sysid or message.component_id != self._compid:
+            return
+        try:
+            custom_mode = int(json.loads(message.fields_json)["custom_mode"])
+        except (ValueError, KeyError, TypeError):
+            return
+        previous = self._heartbeat
+        base = previous.base_mode if previous is not None else None
+        self._heartbeat = _Heartbeat(time.monotonic(), custom_mode, base)
 
     def _on_statustext(self, message: MavlinkMessage, _user_data: Any) -> None:
         """MAVSDK thread: keep the vehicle's STATUSTEXTs (a failsafe's or a pilot's reason)."""
@@ -661,10 +697,21 @@ class MavsdkVehicle:
             fields = json.loads(message.fields_json)
         except ValueError:
             return
-        text = str(fields.get("text", "")).rstrip("\x00").strip()
-        if not text:
-            return
+        raw = str(fields.get("text", "")).rstrip("\x00")
+        chunk_id = int(fields.get("id", 0) or 0)
         with self._hub.lock:
+            if chunk_id:
+                # MAVLink 2 splits a long text into 50-character chunks with one id (PX4:
+                # "RTL: start return at 1403 m (30 m above destinatio" + "n)"); the last one
+                # is shorter than 50 characters
+                parts = self._chunks.setdefault(chunk_id, [])
+                parts.append(raw)
+                if len(raw) >= STATUSTEXT_CHUNK and len(parts) < 8:
+                    return
+                raw = "".join(self._chunks.pop(chunk_id))
+            text = raw.strip()
+            if not text:
+                return
             self._text_seq += 1
             self._texts.append(
                 StatusText(self._text_seq, time.monotonic(), int(fields.get("severity", 6)), text)

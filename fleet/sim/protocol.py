@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from fleet import autopilots as ap
 from fleet.sim.faults import Faults
-from fleet.sim.vehicle import ACCEPTED, DENIED, UNSUPPORTED, Outcome, SimVehicle
+from fleet.sim.vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Outcome, SimVehicle
 
 log = logging.getLogger(__name__)
 
@@ -359,7 +359,10 @@ class VehicleLink(asyncio.DatagramProtocol):
         if cmd == CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p1), p2
             if msg_id == MSG_HEARTBEAT and interval_us > 0:
-                # both autopilots stream HEARTBEAT like any message (1 Hz by default)
+                # ArduPilot streams HEARTBEAT like any message; PX4 keeps it at its own rate
+                # (mavlink_receiver.cpp refuses a HEARTBEAT interval)
+                if v.is_px4:
+                    return Outcome(FAILED)
                 v.config.heartbeat_hz = min(1e6 / interval_us, MAX_STREAM_HZ)
                 return Outcome(ACCEPTED)
             if msg_id not in STREAMABLE:

@@ -111,7 +111,8 @@ async def test_adapter_reads_speeds_statustexts_and_foreign_modes(
     make_sim_fleet: Any, connect_vehicles: Any, wait_until: Any
 ) -> None:
     """Through MAVSDK: the speed parameters (in SI units, ArduPilot's cm/s converted), the
-    HEARTBEAT rate raised to 4 Hz, a failsafe's STATUSTEXT and the mode it chose."""
+    HEARTBEAT rate raised to 4 Hz where the autopilot allows it, a failsafe's STATUSTEXT and
+    the mode it chose."""
     configs = fleet_configs(2, "mixed", GeoPosition(47.397742, 8.545594, 488.0))
     configs[0].max_speed_m_s = 7.5  # a PX4 whose operator changed MPC_XY_CRUISE
     for cfg in configs:  # quick start-up, real kinematics
@@ -120,7 +121,9 @@ async def test_adapter_reads_speeds_statustexts_and_foreign_modes(
     px4, ardu = await connect_vehicles(fleet)
     assert px4.performance == Performance(7.5, 3.0, 1.5, 3.0, 3.0, 1.5, source="parameters")
     assert ardu.performance == Performance(10.0, 2.5, 1.5, 2.5, 1.0, 2.5, source="parameters")
-    assert all(h.config.heartbeat_hz == 4.0 for h in fleet.handles)
+    # ArduPilot sends HEARTBEAT at the rate asked; PX4 refuses (it keeps 1 Hz, CURRENT_MODE
+    # carries its mode faster)
+    assert [h.config.heartbeat_hz for h in fleet.handles] == [1.0, 4.0]
     assert px4.status_texts() == []
     fleet[1].vehicle.armed = True
     fleet[1].failsafe("battery")
@@ -156,3 +159,36 @@ def test_mavsdk_lines_go_to_logging_statustext_echoes_at_debug(
         assert mavsdk_log._handle(LogLevel.INFO, "Component Autopilot added.", None, 0)
         assert mavsdk_log._handle(LogLevel.INFO, "MAVLink: info: hello", None, 0)
     assert [r.getMessage() for r in caplog.records] == ["Component Autopilot added."]
+
+
+def test_chunked_statustext_and_current_mode_are_decoded(sim_home: GeoPosition) -> None:
+    """A STATUSTEXT split in 50-character chunks (one id) is one text; CURRENT_MODE updates
+    the mode between heartbeats (PX4 streams it, its HEARTBEAT stays at 1 Hz)."""
+    import json
+
+    from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+    from fleet.mavsdk_adapter import MavsdkHub
+    from fleet.types import VehicleSpec
+
+    hub = MavsdkHub(max_vehicles=1)
+    try:
+        vehicle = hub.vehicle(VehicleSpec("d1", "udpout://127.0.0.1:9", sysid=1))
+        vehicle._sysid = 1
+        first = "RTL: start return at 1403 m (30 m above destinatio"
+
+        def text(fields: dict[str, Any]) -> MavlinkMessage:
+            return MavlinkMessage("STATUSTEXT", 1, 1, 0, 0, json.dumps(fields))
+
+        vehicle._on_statustext(text({"severity": 6, "text": first, "id": 4, "chunk_seq": 0}), None)
+        assert vehicle.status_texts() == []
+        vehicle._on_statustext(text({"severity": 6, "text": "n)\t", "id": 4, "chunk_seq": 1}), None)
+        (joined,) = vehicle.status_texts()
+        assert joined.text == first + "n)"
+        mode = ap.px4_custom_mode(ap.PX4_MAIN_AUTO, ap.PX4_SUB_AUTO_RTL)
+        vehicle._flavour = ap.PX4
+        msg = MavlinkMessage("CURRENT_MODE", 1, 1, 0, 0, json.dumps({"custom_mode": mode}))
+        vehicle._on_current_mode(msg, None)
+        assert vehicle.flight_mode == "rtl"
+    finally:
+        hub.close()
