@@ -287,6 +287,11 @@ class MavsdkHub:
         self._lock = threading.Lock()
         #: guards what MAVSDK's callback thread writes and the loop reads (STATUSTEXTs)
         self.lock = threading.Lock()
+        # ctypes trampolines of destroyed plugins, kept for the life of the process: MAVSDK's
+        # callback thread may still run a queued callback after ``destroy()`` returned, and
+        # the binding drops its last reference to the trampoline there (a segfault seen in
+        # the test suite once a vehicle had three message subscriptions)
+        self._retired: list[Any] = []
         self._closed = False
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
@@ -314,6 +319,15 @@ class MavsdkHub:
     def vehicle(self, spec: VehicleSpec, **options: Any) -> MavsdkVehicle:
         """A (not yet connected) adapter for one fleet-file entry."""
         return MavsdkVehicle(self, spec, **options)
+
+    def retire(self, plugin: Any) -> None:
+        """Keep ``plugin``'s callback trampolines alive past its ``destroy()``."""
+        for name in ("_subscriptions", "_callbacks"):
+            held = getattr(plugin, name, None)
+            if isinstance(held, dict):
+                self._retired.extend(held.values())
+            elif isinstance(held, list):
+                self._retired.extend(held)
 
     def find_system(self, sysid: int) -> Any | None:
         """The MAVSDK system with this id, if discovered and connected (blocking)."""
@@ -804,6 +818,7 @@ class MavsdkVehicle:
             task.cancel()
         for plugin in (self._param, self._direct, self._telemetry, self._action):
             if plugin is not None:
+                self._hub.retire(plugin)
                 with contextlib.suppress(Exception):
                     plugin.destroy()
         self._direct = self._telemetry = self._action = None
