@@ -657,7 +657,7 @@ class MavsdkVehicle:
                 break
             try:
                 raw = await asyncio.wait_for(
-                    self._hub.run(param.get_param_float, param_name), remaining
+                    _in_daemon_thread(param.get_param_float, param_name), remaining
                 )
             except (ParamError, TimeoutError) as exc:
                 log.info(
@@ -1254,6 +1254,32 @@ if TYPE_CHECKING:
 
     def _conforms(vehicle: MavsdkVehicle) -> VehicleAdapter:
         return vehicle  # mypy checks MavsdkVehicle against the protocol here
+
+
+async def _in_daemon_thread(fn: Callable[..., T], *args: Any) -> T:
+    """``fn(*args)`` on a daemon thread of its own: MAVSDK's blocking parameter read can
+    stay blocked on a vehicle that never answers, and a pool thread stuck there would keep
+    the interpreter from exiting (the pool's threads are joined at exit)."""
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future[T] = loop.create_future()
+
+    def run() -> None:
+        try:
+            value = fn(*args)
+        except BaseException as exc:  # handed to the awaiting task
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(_fail, fut, exc)
+        else:
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(_resolve, fut, value)
+
+    threading.Thread(target=run, name="mavsdk-param", daemon=True).start()
+    return await fut
+
+
+def _fail(fut: asyncio.Future[Any], exc: BaseException) -> None:
+    if not fut.done():
+        fut.set_exception(exc)
 
 
 def _distance_m(a: GeoPosition, b: GeoPosition) -> float:
