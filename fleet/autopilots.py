@@ -8,7 +8,7 @@ adapter that decodes a HEARTBEAT and the simulator that builds one share one tab
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from fleet.types import Autopilot, Performance
 
@@ -91,6 +91,10 @@ def copter_mode_name(custom_mode: int) -> str:
     return COPTER_MODES.get(custom_mode, f"mode.{custom_mode}")
 
 
+#: PX4's defaults (see PX4 below), also what an unknown autopilot is assumed to fly like.
+PX4_PERFORMANCE = Performance(5.0, 3.0, 1.5, 3.0, 3.0, 1.5)
+
+
 @dataclass(frozen=True)
 class Flavour:
     """What one autopilot family does differently, as capabilities.
@@ -123,6 +127,9 @@ class Flavour:
         The autopilot's own defaults of the speeds and accelerations (from its sources).
     performance_params
         ``(Performance field, parameter name, scale to SI)`` read at connect.
+    rtl_alt_param
+        ``(name, units per metre, integer)`` of the return altitude above home (PX4
+        ``RTL_RETURN_ALT`` m, float; ArduCopter ``RTL_ALT`` cm, int32); empty: unknown.
     """
 
     autopilot: Autopilot
@@ -133,10 +140,9 @@ class Flavour:
     supports_condition_yaw: bool
     guided_position_target: bool = False
     client_modes: frozenset[str] = frozenset()
-    default_performance: Performance = field(
-        default_factory=lambda: Performance(5.0, 3.0, 1.5, 3.0, 3.0, 1.5)
-    )
+    default_performance: Performance = PX4_PERFORMANCE
     performance_params: tuple[tuple[str, str, float], ...] = ()
+    rtl_alt_param: tuple[str, float, bool] | None = None
 
     def mode_name(self, custom_mode: int) -> str:
         """Lower-case native flight-mode name of a HEARTBEAT ``custom_mode``."""
@@ -159,7 +165,7 @@ PX4 = Flavour(
     takeoff_needs_guided=False,
     supports_condition_yaw=False,
     client_modes=frozenset({"hold", "takeoff"}),
-    default_performance=Performance(5.0, 3.0, 1.5, 3.0, 3.0, 1.5),
+    default_performance=PX4_PERFORMANCE,
     performance_params=(
         ("cruise_m_s", "MPC_XY_CRUISE", 1.0),
         ("climb_m_s", "MPC_Z_V_AUTO_UP", 1.0),
@@ -168,6 +174,7 @@ PX4 = Flavour(
         ("accel_z_m_s2", "MPC_ACC_DOWN_MAX", 1.0),
         ("takeoff_m_s", "MPC_TKO_SPEED", 1.0),
     ),
+    rtl_alt_param=("RTL_RETURN_ALT", 1.0, False),
 )
 # ArduCopter 4.x (libraries/AC_WPNav/AC_WPNav.cpp): GUIDED position targets fly the waypoint
 # controller, WPNAV_SPEED / _SPEED_UP / _SPEED_DN cm/s, WPNAV_ACCEL / _ACCEL_Z cm/s/s; its
@@ -190,6 +197,7 @@ ARDUPILOT = Flavour(
         ("accel_z_m_s2", "WPNAV_ACCEL_Z", 0.01),
         ("takeoff_m_s", "WPNAV_SPEED_UP", 0.01),
     ),
+    rtl_alt_param=("RTL_ALT", 100.0, True),
 )
 # Anything else: assume the MAVLink standard (PX4-like) and request streams to be safe.
 GENERIC = Flavour(

@@ -531,6 +531,16 @@ class Fleet:
             pass_id=True,
         )
 
+    async def set_return_altitude(
+        self, alt_rel_m: float, vehicles: str | Iterable[str] | None = None
+    ) -> dict[str, CommandOutcome]:
+        """Set the altitude above home each vehicle returns at (a parameter, no flight)."""
+        return await self._run_many(
+            "set_return_altitude",
+            self._select(vehicles),
+            lambda a: a.set_return_altitude(alt_rel_m),
+        )
+
     async def land(self, vehicles: str | Iterable[str] | None = None) -> dict[str, CommandOutcome]:
         """Land where the vehicle is (drops the target claim)."""
         return await self._run_many(

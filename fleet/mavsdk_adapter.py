@@ -1245,6 +1245,34 @@ class MavsdkVehicle:
     async def return_to_launch(self) -> None:
         await self._action_call("return_to_launch", lambda a, cb: a.return_to_launch_async(cb))
 
+    async def set_return_altitude(self, alt_rel_m: float) -> None:
+        """Set the altitude above home the vehicle returns at (its RTL, the operator's or a
+        failsafe's): PX4 ``RTL_RETURN_ALT`` (m), ArduCopter ``RTL_ALT`` (cm, an integer)."""
+        if not (math.isfinite(alt_rel_m) and alt_rel_m > 0):
+            raise ValueError(f"alt_rel_m must be > 0, got {alt_rel_m}")
+        self._check_alive("set_return_altitude")
+        spec = self._flavour.rtl_alt_param
+        param = self._param
+        if spec is None or param is None:
+            raise CommandError(self.vehicle_id, "set_return_altitude", "UNSUPPORTED")
+        name, scale, integer = spec
+        value = alt_rel_m * scale
+
+        def write() -> None:
+            if integer:
+                param.set_param_int(name, round(value))
+            else:
+                param.set_param_float(name, float(value))
+
+        try:
+            await asyncio.wait_for(_in_daemon_thread(write), self.command_timeout_s)
+        except ParamError as exc:
+            raise CommandError(self.vehicle_id, "set_return_altitude", str(exc.result)) from exc
+        except TimeoutError as exc:
+            raise CommandTimeout(
+                self.vehicle_id, "set_return_altitude", self.command_timeout_s, 1
+            ) from exc
+
     async def land(self) -> None:
         """Land in place (ArduCopter then stays in LAND, disarmed on touchdown)."""
         await self._action_call("land", lambda a, cb: a.land_async(cb))
@@ -1263,6 +1291,8 @@ async def _in_daemon_thread(fn: Callable[..., T], *args: Any) -> T:
     loop = asyncio.get_running_loop()
     fut: asyncio.Future[T] = loop.create_future()
 
+    done = _threadsafe_setter(loop, fut)
+
     def run() -> None:
         try:
             value = fn(*args)
@@ -1270,8 +1300,7 @@ async def _in_daemon_thread(fn: Callable[..., T], *args: Any) -> T:
             with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(_fail, fut, exc)
         else:
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(_resolve, fut, value)
+            done(value)
 
     threading.Thread(target=run, name="mavsdk-param", daemon=True).start()
     return await fut

@@ -181,7 +181,12 @@ class VehicleLink(asyncio.DatagramProtocol):
             params = [
                 _Param("SYSID_THISMAV", float(v.sysid), True),
                 _Param("PILOT_TKOFF_ALT", cfg.takeoff_alt_m * 100, False),
-                speed("RTL_ALT", "rtl_alt_m", 100.0),
+                _Param(
+                    "RTL_ALT",
+                    float(round((cfg.rtl_alt_m or 0.0) * 100)),
+                    True,  # AP_Int32, centimetres
+                    setter("rtl_alt_m", 0.01),
+                ),
                 speed("WPNAV_SPEED", "max_speed_m_s", 100.0),
                 speed("WPNAV_SPEED_UP", "climb_rate_m_s", 100.0),
                 speed("WPNAV_SPEED_DN", "descent_rate_m_s", 100.0),

@@ -57,31 +57,27 @@ class Nav(Enum):
     LAND = "land"
 
 
+def _kinematics(flavour: ap.Flavour, yaw_rate_deg_s: float, rtl_alt_m: float) -> dict[str, float]:
+    """The SimConfig fields of a flavour's default performance (one table: the adapter's)."""
+    perf = flavour.default_performance
+    return {
+        "max_speed_m_s": perf.cruise_m_s,
+        "climb_rate_m_s": perf.climb_m_s,
+        "descent_rate_m_s": perf.descent_m_s,
+        "accel_m_s2": perf.accel_m_s2,
+        "accel_z_m_s2": perf.accel_z_m_s2,
+        "takeoff_rate_m_s": perf.takeoff_m_s,
+        "yaw_rate_deg_s": yaw_rate_deg_s,
+        "rtl_alt_m": rtl_alt_m,
+    }
+
+
 #: Per-flavour defaults of the fields left ``None``: the autopilots' own parameter defaults
-#: (PX4 main: MPC_XY_CRUISE, MPC_Z_V_AUTO_UP/DN, MPC_ACC_HOR, MPC_ACC_DOWN_MAX, MPC_TKO_SPEED,
-#: MPC_YAWRAUTO_MAX, RTL_RETURN_ALT; ArduCopter 4.x: WPNAV_SPEED, WPNAV_SPEED_UP/DN,
-#: WPNAV_ACCEL, WPNAV_ACCEL_Z, RTL_ALT), see :mod:`fleet.autopilots`.
+#: (:mod:`fleet.autopilots`), and PX4's MPC_YAWRAUTO_MAX and RTL_RETURN_ALT, ArduCopter's
+#: yaw slew and RTL_ALT.
 FLAVOUR_DEFAULTS: dict[Autopilot, dict[str, float]] = {
-    Autopilot.PX4: {
-        "max_speed_m_s": 5.0,
-        "climb_rate_m_s": 3.0,
-        "descent_rate_m_s": 1.5,
-        "accel_m_s2": 3.0,
-        "accel_z_m_s2": 3.0,
-        "takeoff_rate_m_s": 1.5,
-        "yaw_rate_deg_s": 60.0,
-        "rtl_alt_m": 60.0,
-    },
-    Autopilot.ARDUPILOT: {
-        "max_speed_m_s": 10.0,
-        "climb_rate_m_s": 2.5,
-        "descent_rate_m_s": 1.5,
-        "accel_m_s2": 2.5,
-        "accel_z_m_s2": 1.0,
-        "takeoff_rate_m_s": 2.5,
-        "yaw_rate_deg_s": 60.0,
-        "rtl_alt_m": 15.0,
-    },
+    Autopilot.PX4: _kinematics(ap.PX4, 60.0, 60.0),
+    Autopilot.ARDUPILOT: _kinematics(ap.ARDUPILOT, 60.0, 15.0),
 }
 
 

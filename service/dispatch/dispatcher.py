@@ -36,7 +36,7 @@ from planner.layers import plan_layers
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints, mission_gate
-from service.dispatch.layers import Layers, mission_layers
+from service.dispatch.layers import Layers, mission_layers, return_altitudes
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
 from service.dispatch.takeover import Takeover, foreign_mode, reason_of
 from service.events import EventBus, EventKind
@@ -109,7 +109,10 @@ class Dispatcher:
         # in a HEARTBEAT older than that may predate the command's own mode change
         self._answered_s: dict[str, float] = {}
         self._text_seq: dict[str, int] = {}
+        # the return altitude (AMSL) set on each vehicle, so a dispatch sets it only on change
+        self._return_amsl: dict[str, float] = {}
         self._watch_task: asyncio.Task[None] | None = None
+        self._background: set[asyncio.Task[None]] = set()
 
     # -- queries ------------------------------------------------------------------------
 
@@ -378,6 +381,14 @@ class Dispatcher:
         # vehicles flying on a layer re-plan first: they are moving, the others can wait
         for order in sorted(orders, key=lambda o: o.vehicle_id not in on_layer):
             self.pilot(order.vehicle_id).assign(order)
+        returns = return_altitudes(mission, self.config)
+        for order in orders:
+            alt = returns.get(order.vehicle_id)
+            if alt is not None and self._return_amsl.get(order.vehicle_id) != alt:
+                self._return_amsl[order.vehicle_id] = alt
+                task = loop.create_task(self._set_return_altitude(order, alt))
+                self._background.add(task)
+                task.add_done_callback(self._background.discard)
         self.history.append(record)
         del self.history[:-100]
         if wait and futures:
@@ -413,6 +424,28 @@ class Dispatcher:
                 mission=mission.id,
             )
         return answer
+
+    async def _set_return_altitude(self, order: FlightOrder, alt_amsl_m: float) -> None:
+        """Give the vehicle its own return altitude (a second line behind the layers: a
+        failsafe's or an operator's RTL climbs there, one separation from the others')."""
+        vid = order.vehicle_id
+        # after the order's first command: a parameter write must not delay that one (the
+        # shield keeps a cancelled task from cancelling the future the dispatch waits on)
+        await asyncio.shield(order.first)
+        t = self.fleet.telemetry(vid)[vid]
+        home = t.home.alt_amsl_m if t.home is not None else None
+        if home is None:
+            self._return_amsl.pop(vid, None)  # try again with the next dispatch
+            return
+        alt_rel = alt_amsl_m - home
+        outcome = await self.command(
+            order,
+            "set_return_altitude",
+            {"alt_rel_m": alt_rel, "alt_amsl_m": alt_amsl_m},
+            lambda f: f.set_return_altitude(alt_rel, vid),
+        )
+        if not outcome.ok:
+            self._return_amsl.pop(vid, None)
 
     def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
         """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)
@@ -543,6 +576,8 @@ class Dispatcher:
         )
 
     async def close(self) -> None:
+        for task in list(self._background):
+            task.cancel()
         if self._watch_task is not None:
             self._watch_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):

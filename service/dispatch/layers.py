@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from service.dispatch.config import DispatchConfig
 from service.schemas import MissionPublic
 
-__all__ = ["Layers", "mission_layers"]
+__all__ = ["Layers", "mission_layers", "return_altitudes"]
 
 
 @dataclass(frozen=True)
@@ -49,3 +49,21 @@ def mission_layers(mission: MissionPublic, config: DispatchConfig) -> Layers:
     spacing = max(mission.min_separation_m, 1.0)
     room = ground + config.max_alt_m - guard
     return Layers(guard, spacing, max(math.floor(room / spacing + 1e-9), 0))
+
+
+def return_altitudes(mission: MissionPublic, config: DispatchConfig) -> dict[str, float]:
+    """Each mission vehicle's return (RTL) altitude, AMSL: one separation apart in the order
+    of ``mission.vehicles``, the lowest one spacing above both the tallest building of known
+    height and the guard altitude, so that a fleet returning at once (a failsafe, an
+    operator's RTL of all) does not meet on the way home; none above the ceiling (a large
+    fleet under a low ceiling: the top ones share it)."""
+    ground = mission.origin.ground_alt_amsl_m
+    spacing = max(mission.min_separation_m, 1.0)
+    heights = [
+        f.properties.height
+        for f in mission.buildings.features
+        if f.properties is not None and f.properties.height is not None
+    ]
+    base = max([*heights, mission.camera.altitude_m]) + spacing
+    top = config.max_alt_m
+    return {v: ground + min(base + k * spacing, top) for k, v in enumerate(mission.vehicles)}

@@ -114,3 +114,62 @@ async def test_pilot_and_failsafe_take_vehicles_until_resumed(
             assert "d1" not in fl.dispatcher.taken_over and "d2" in fl.dispatcher.taken_over
     finally:
         sims.stop()
+
+
+async def test_each_vehicle_returns_at_its_own_altitude(tmp_path: Path, settings: Settings) -> None:
+    """A dispatch sets each vehicle's RTL altitude one separation apart above the tallest
+    building (PX4 RTL_RETURN_ALT in m, ArduCopter RTL_ALT in cm); when both failsafe home at
+    once they climb to those altitudes, not to one."""
+    home = scenario_home(ORIGIN, 0.0, 0.0)
+    sims = start_sims(2, home, spacing_m=15.0)
+    try:
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
+            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            orders = {
+                "d1": ([(0.0, 0.0), (-40.0, 20.0)], 0.0),
+                "d2": ([(15.0, 0.0), (90.0, 20.0)], 0.0),
+            }
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, orders))
+            assert answer.accepted == 2, answer
+            # 30 m camera altitude over a 20 m building, separation 10: 40 m and 50 m
+            expected = {"d1": 40.0, "d2": 50.0}
+
+            def set_on_vehicles() -> bool:
+                return all(
+                    abs((sims.handle(v).config.rtl_alt_m or 0) - alt) < 0.01
+                    for v, alt in expected.items()
+                )
+
+            assert await wait_until(set_on_vehicles, 10.0), [
+                sims.handle(v).config.rtl_alt_m for v in expected
+            ]
+            logged = [
+                c for c in fl.dispatcher.store.commands() if c.command == "set_return_altitude"
+            ]
+            assert sorted(c.vehicle for c in logged) == ["d1", "d2"]
+            assert all(c.result == "ok" for c in logged)
+            assert await wait_until(
+                lambda: all(fl.dispatcher.state(v) == "arrived" for v in orders), 30.0
+            )
+            # a second dispatch of the same mission does not set them again
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 2, orders))
+            assert answer.accepted == 2, answer
+            await wait_until(lambda: False, 1.0)
+            again = [
+                c for c in fl.dispatcher.store.commands() if c.command == "set_return_altitude"
+            ]
+            assert len(again) == 2
+            for v in orders:
+                sims.handle(v).failsafe("battery")
+            peaks = {v: 0.0 for v in orders}
+
+            def climbed() -> bool:
+                for v in orders:
+                    peaks[v] = max(peaks[v], sims.handle(v).vehicle.up_m)
+                return all(peaks[v] >= expected[v] - 0.5 for v in orders)
+
+            assert await wait_until(climbed, 15.0, poll_s=0.02), peaks
+            assert peaks["d1"] < expected["d2"] - 5.0  # d1 stayed on its own altitude
+    finally:
+        sims.stop()
