@@ -105,6 +105,12 @@ class FleetDirectory:
             if self.fleet.health(v) is not HealthState.LOST and v not in self.manual
         }
 
+    def speeds(self, vehicle_id: str) -> tuple[float, float] | None:
+        if vehicle_id not in self.fleet.specs:
+            return None
+        perf = self.fleet.performance(vehicle_id)
+        return perf.cruise_m_s, perf.accel_m_s2
+
     def position_lonlat_amsl(self, vehicle_id: str) -> tuple[float, float, float] | None:
         if vehicle_id not in self.fleet.specs:
             return None

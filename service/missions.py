@@ -91,6 +91,10 @@ class VehicleDirectory(Protocol):
         """Every vehicle id of the fleet file."""
         ...
 
+    def speeds(self, vehicle_id: str) -> tuple[float, float] | None:
+        """The vehicle's cruise speed (m/s) and acceleration (m/s²), or None when unknown."""
+        ...
+
 
 def mission_public(record: MissionRecord) -> MissionPublic:
     """The API view of a stored mission (its spec, id, creation time and latest seq)."""
@@ -285,8 +289,9 @@ class MissionService:
 
     # -- planning -------------------------------------------------------------------------
 
-    def _fleet_now(self, runtime: _Runtime) -> tuple[list[str], FloatArray]:
-        """Available mission vehicles (mission order) and their ENU positions."""
+    def _fleet_now(self, runtime: _Runtime) -> tuple[list[str], FloatArray, FloatArray | None]:
+        """Available mission vehicles (mission order), their ENU positions and their
+        ``(cruise m/s, acceleration m/s²)`` (None when the directory knows none)."""
         spec = runtime.spec
         frame: LocalFrame = runtime.state.frame
         if self.vehicles is None:
@@ -310,7 +315,11 @@ class MissionService:
                 where = runtime.positions.get(vehicle)
             if where is not None:
                 starts[i] = where
-        return vehicles, starts
+        known = [None if self.vehicles is None else self.vehicles.speeds(v) for v in vehicles]
+        speeds = None
+        if vehicles and all(k is not None for k in known):
+            speeds = np.array(known, dtype=np.float64)
+        return vehicles, starts, speeds
 
     async def _plan(
         self, runtime: _Runtime, body: RouteUpdateIn, mission_id: int, trigger: str
@@ -321,9 +330,9 @@ class MissionService:
         The directory is asked on the event loop (it reads the fleet's live state); the
         planning runs in a worker thread.
         """
-        vehicles, starts = self._fleet_now(runtime)
+        vehicles, starts, speeds = self._fleet_now(runtime)
         return await asyncio.to_thread(
-            self._plan_sync, runtime, body, mission_id, trigger, vehicles, starts
+            self._plan_sync, runtime, body, mission_id, trigger, vehicles, starts, speeds
         )
 
     def _plan_sync(
@@ -334,6 +343,7 @@ class MissionService:
         trigger: str,
         vehicles: list[str],
         starts: FloatArray,
+        speeds: FloatArray | None = None,
     ) -> tuple[dict[str, Any], PlanPublic]:
         state = runtime.state
         route = body.to_enu(state.frame)
@@ -346,6 +356,7 @@ class MissionService:
             warm_start=runtime.selection,
             method=DEFAULT_METHOD,
             time_limit_s=self.settings.planner_timeout_s,
+            speeds=speeds,
         )
         data = plan_geojson(
             result,

@@ -65,6 +65,7 @@ from planner.camera import Camera
 from planner.candidates import sample_candidates
 from planner.coverage import compute_coverage
 from planner.errors import PlannerInputError
+from planner.kinematics import travel_time_s
 from planner.paths import FlightGraph
 from planner.route import validate_route
 from planner.scene import Building, Scene
@@ -365,6 +366,7 @@ class PlanningState:
         warm_start: npt.ArrayLike | None = None,
         method: str = "l1+swap",
         time_limit_s: float = 10.0,
+        speeds: npt.ArrayLike | None = None,
     ) -> PlanResult:
         """Plan one route update.
 
@@ -382,6 +384,10 @@ class PlanningState:
             Candidate indices of the previous selection.
         method, time_limit_s
             Passed to :func:`planner.solve.solve`.
+        speeds
+            ``(len(vehicles), 2)`` each vehicle's cruise speed (m/s) and acceleration (m/s²):
+            the assignment then minimises the longest flight *time*, then the total time
+            (:func:`planner.kinematics.travel_time_s`); ``None``: the longest path length.
 
         Raises
         ------
@@ -449,7 +455,13 @@ class PlanningState:
         goals = self.candidates[chosen]
         # Guards choose vehicles (rows = guards), so extra vehicles simply stay out.
         table = self.flight_graph.table(start, goals)
-        pick = bottleneck_assignment(table.lengths.T)  # (S,) vehicle of each guard
+        cost = table.lengths
+        if speeds is not None:
+            # flight times at each vehicle's own cruise speed and acceleration: in a mixed
+            # fleet a 10 m/s ArduCopter takes the long legs, a 5 m/s PX4 the short ones
+            sv = np.asarray(speeds, dtype=np.float64).reshape(-1, 2)
+            cost = travel_time_s(table.lengths, sv[:, :1], sv[:, 1:])
+        pick = bottleneck_assignment(cost.T)  # (S,) vehicle of each guard
         order = np.argsort(pick, kind="stable")  # guards in mission vehicle order
         fly = pick[order]
         guard_cols = chosen[order]

@@ -28,6 +28,7 @@ class FakeDirectory:
     fleet: set[str]
     up: set[str] = field(default_factory=set)
     positions: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    cruise: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def available(self) -> set[str]:
         return set(self.up)
@@ -37,6 +38,9 @@ class FakeDirectory:
 
     def known(self) -> set[str]:
         return set(self.fleet)
+
+    def speeds(self, vehicle_id: str) -> tuple[float, float] | None:
+        return self.cruise.get(vehicle_id)
 
 
 @dataclass

@@ -114,6 +114,19 @@ def test_more_vehicles_than_robots_flies_the_nearest() -> None:
     assert result.flight_m.max() < 1.0
 
 
+def test_assignment_minimises_the_longest_flight_time_with_vehicle_speeds() -> None:
+    """Two vehicles at one spot: with their speeds, the fast one (20 m/s) takes the farther
+    guard and the formation completes sooner than the other way round."""
+    _, state = _report_state(n=256)
+    route = _instance(5)
+    start = np.array([[0.0, 0.0], [0.0, 0.0]])
+    first = state.plan(route, ["a", "b"], start, 2)
+    for speeds, fast in (([[2.0, 1.0], [20.0, 3.0]], "b"), ([[20.0, 3.0], [2.0, 1.0]], "a")):
+        timed = state.plan(route, ["a", "b"], start, 2, speeds=np.array(speeds))
+        assert sorted(timed.flight_m.tolist()) == pytest.approx(sorted(first.flight_m.tolist()))
+        assert timed.vehicles[int(np.argmax(timed.flight_m))] == fast
+
+
 def test_zero_robots_is_an_empty_plan() -> None:
     """No vehicle available: no guards, every route point at coverage 0."""
     _, state = _report_state(n=64)
