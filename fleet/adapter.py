@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 from fleet.types import Autopilot, GotoTarget, Performance, StatusText, Telemetry
@@ -44,5 +45,9 @@ class VehicleAdapter(Protocol):
     async def return_to_launch(self) -> None: ...
 
     async def set_return_altitude(self, alt_rel_m: float) -> None: ...
+
+    async def set_fence(
+        self, polygon: Sequence[tuple[float, float]] | None, ceiling_rel_m: float = 0.0
+    ) -> None: ...
 
     async def land(self) -> None: ...

@@ -130,6 +130,13 @@ class Flavour:
     rtl_alt_param
         ``(name, units per metre, integer)`` of the return altitude above home (PX4
         ``RTL_RETURN_ALT`` m, float; ArduCopter ``RTL_ALT`` cm, int32); empty: unknown.
+    fence_ceiling_param
+        The parameter of the fence's ceiling above home, metres (PX4 ``GF_MAX_VER_DIST``,
+        ArduCopter ``FENCE_ALT_MAX``).
+    fence_enable_params
+        ``(name, on, off)`` integer parameters that switch the uploaded fence on and off
+        (ArduCopter: ``FENCE_TYPE`` 5 = ceiling + polygon, not its 150 m circle round home;
+        ``FENCE_ENABLE``); PX4 needs none (an uploaded fence is active, GF_ACTION acts).
     """
 
     autopilot: Autopilot
@@ -143,6 +150,8 @@ class Flavour:
     default_performance: Performance = PX4_PERFORMANCE
     performance_params: tuple[tuple[str, str, float], ...] = ()
     rtl_alt_param: tuple[str, float, bool] | None = None
+    fence_ceiling_param: str | None = None
+    fence_enable_params: tuple[tuple[str, int, int], ...] = ()
 
     def mode_name(self, custom_mode: int) -> str:
         """Lower-case native flight-mode name of a HEARTBEAT ``custom_mode``."""
@@ -175,6 +184,7 @@ PX4 = Flavour(
         ("takeoff_m_s", "MPC_TKO_SPEED", 1.0),
     ),
     rtl_alt_param=("RTL_RETURN_ALT", 1.0, False),
+    fence_ceiling_param="GF_MAX_VER_DIST",
 )
 # ArduCopter 4.x (libraries/AC_WPNav/AC_WPNav.cpp): GUIDED position targets fly the waypoint
 # controller, WPNAV_SPEED / _SPEED_UP / _SPEED_DN cm/s, WPNAV_ACCEL / _ACCEL_Z cm/s/s; its
@@ -198,6 +208,8 @@ ARDUPILOT = Flavour(
         ("takeoff_m_s", "WPNAV_SPEED_UP", 0.01),
     ),
     rtl_alt_param=("RTL_ALT", 100.0, True),
+    fence_ceiling_param="FENCE_ALT_MAX",
+    fence_enable_params=(("FENCE_TYPE", 5, 5), ("FENCE_ENABLE", 1, 0)),
 )
 # Anything else: assume the MAVLink standard (PX4-like) and request streams to be safe.
 GENERIC = Flavour(

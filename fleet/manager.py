@@ -541,6 +541,20 @@ class Fleet:
             lambda a: a.set_return_altitude(alt_rel_m),
         )
 
+    async def set_fence(
+        self,
+        polygon: Sequence[tuple[float, float]] | None,
+        ceiling_rel_m: float = 0.0,
+        vehicles: str | Iterable[str] | None = None,
+    ) -> dict[str, CommandOutcome]:
+        """Give each vehicle its own fence (``(lat, lon)`` polygon, ceiling above home);
+        ``None`` clears it."""
+        return await self._run_many(
+            "set_fence",
+            self._select(vehicles),
+            lambda a: a.set_fence(polygon, ceiling_rel_m),
+        )
+
     async def land(self, vehicles: str | Iterable[str] | None = None) -> dict[str, CommandOutcome]:
         """Land where the vehicle is (drops the target claim)."""
         return await self._run_many(

@@ -41,7 +41,7 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -49,6 +49,9 @@ from urllib.parse import urlsplit
 
 import mavsdk
 from mavsdk.plugins.action import Action, ActionError, ActionResult
+from mavsdk.plugins.geofence import FenceType, Geofence, GeofenceData, GeofenceError
+from mavsdk.plugins.geofence import Point as FencePoint
+from mavsdk.plugins.geofence import Polygon as FencePolygon
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectResult, MavlinkMessage
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FixType, Telemetry
@@ -451,6 +454,7 @@ class MavsdkVehicle:
         self._heartbeat: _Heartbeat | None = None
         self._arm_acked: tuple[float, bool] | None = None  # (when, armed) of the last ACK
         self._param: Param | None = None
+        self._geofence: Geofence | None = None
         self._performance: Performance = self._flavour.default_performance
         self._texts: list[StatusText] = []
         self._text_seq = 0
@@ -589,9 +593,16 @@ class MavsdkVehicle:
         # MAVSDK just (re)discovered it, i.e. a heartbeat has just arrived; the mode fields
         # follow with the next one through the subscription below.
         self._heartbeat = _Heartbeat(time.monotonic(), None, None)
-        self._action, self._telemetry, self._direct, self._param = await self._hub.run(
-            lambda: (Action(system), Telemetry(system), MavlinkDirect(system), Param(system))
+        plugins = await self._hub.run(
+            lambda: (
+                Action(system),
+                Telemetry(system),
+                MavlinkDirect(system),
+                Param(system),
+                Geofence(system),
+            )
         )
+        self._action, self._telemetry, self._direct, self._param, self._geofence = plugins
         self._subscribe()
 
     async def _after_attach(self, end: float) -> None:
@@ -816,13 +827,13 @@ class MavsdkVehicle:
     async def _detach(self) -> None:
         for task in list(self._tasks):
             task.cancel()
-        for plugin in (self._param, self._direct, self._telemetry, self._action):
+        for plugin in (self._geofence, self._param, self._direct, self._telemetry, self._action):
             if plugin is not None:
                 self._hub.retire(plugin)
                 with contextlib.suppress(Exception):
                     plugin.destroy()
         self._direct = self._telemetry = self._action = None
-        self._param = None
+        self._param = self._geofence = None
         if self._system is not None:
             with contextlib.suppress(Exception):
                 self._system.destroy()
@@ -1244,6 +1255,43 @@ class MavsdkVehicle:
 
     async def return_to_launch(self) -> None:
         await self._action_call("return_to_launch", lambda a, cb: a.return_to_launch_async(cb))
+
+    async def set_fence(
+        self, polygon: Sequence[tuple[float, float]] | None, ceiling_rel_m: float = 0.0
+    ) -> None:
+        """Upload ``polygon`` (``(lat, lon)`` vertices) as the vehicle's own inclusion fence
+        with a ceiling ``ceiling_rel_m`` above home, and switch it on; ``None`` clears it
+        (and switches it off). The autopilot's fence action (PX4 ``GF_ACTION``, ArduCopter
+        ``FENCE_ACTION``: RTL by default) is a failsafe the service then respects."""
+        self._check_alive("set_fence")
+        fence, param = self._geofence, self._param
+        flavour = self._flavour
+        if fence is None or param is None or flavour.fence_ceiling_param is None:
+            raise CommandError(self.vehicle_id, "set_fence", "UNSUPPORTED")
+        ceiling = flavour.fence_ceiling_param
+
+        def apply() -> None:
+            if polygon is None:
+                for name, _, off in flavour.fence_enable_params[::-1]:
+                    param.set_param_int(name, off)
+                fence.clear_geofence()
+                if flavour.autopilot is Autopilot.PX4:
+                    param.set_param_float(ceiling, 0.0)  # 0: no ceiling
+                return
+            points = [FencePoint(lat, lon) for lat, lon in polygon]
+            fence.upload_geofence(GeofenceData([FencePolygon(points, FenceType.INCLUSION)], []))
+            param.set_param_float(ceiling, float(ceiling_rel_m))
+            for name, on, _ in flavour.fence_enable_params:
+                param.set_param_int(name, on)
+
+        try:
+            await asyncio.wait_for(_in_daemon_thread(apply), 3 * self.command_timeout_s)
+        except (GeofenceError, ParamError) as exc:
+            raise CommandError(self.vehicle_id, "set_fence", str(exc.result)) from exc
+        except TimeoutError as exc:
+            raise CommandTimeout(
+                self.vehicle_id, "set_fence", 3 * self.command_timeout_s, 1
+            ) from exc
 
     async def set_return_altitude(self, alt_rel_m: float) -> None:
         """Set the altitude above home the vehicle returns at (its RTL, the operator's or a

@@ -378,6 +378,8 @@ def fleet_extension(
         finally:
             remove()
             await link.close()
+            # the missions end with the service: their fences come off the vehicles
+            await dispatcher.clear_fences()
             await dispatcher.close()
             await fleet.close()
             hub.close()

@@ -49,6 +49,7 @@ CMD_GET_MESSAGE_INTERVAL = 510
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+MISSION_TYPE_FENCE = 1
 
 # Message ids streamed (or sent on request).
 MSG_HEARTBEAT = 0
@@ -133,6 +134,7 @@ class VehicleLink(asyncio.DatagramProtocol):
         self._reset_streams()
         self.params = self._make_params()
         self._next_heartbeat = 0.0
+        self._fence_upload: tuple[int, list[tuple[float, float]]] | None = None
         self._last_step = self.clock()
         # The runner's loop and a test thread (fault injection: reboot) may both touch state.
         self.lock = threading.RLock()
@@ -160,6 +162,11 @@ class VehicleLink(asyncio.DatagramProtocol):
         def setter(attr: str, scale: float = 1.0) -> Callable[[float], None]:
             return lambda value: setattr(cfg, attr, value * scale)
 
+        def vehicle_setter(
+            attr: str, kind: Callable[[float], Any] = float
+        ) -> Callable[[float], None]:
+            return lambda value: setattr(v, attr, kind(value))
+
         def speed(name: str, attr: str, scale: float) -> _Param:
             # a parameter of the kinematics (None resolved by SimConfig: a float here)
             return _Param(name, float(getattr(cfg, attr)) * scale, False, setter(attr, 1 / scale))
@@ -176,6 +183,7 @@ class VehicleLink(asyncio.DatagramProtocol):
                 speed("MPC_ACC_DOWN_MAX", "accel_z_m_s2", 1.0),
                 speed("MPC_TKO_SPEED", "takeoff_rate_m_s", 1.0),
                 _Param("COM_DISARM_PRFLT", cfg.auto_disarm_s, False, setter("auto_disarm_s")),
+                _Param("GF_MAX_VER_DIST", 0.0, False, vehicle_setter("fence_ceiling_m")),
             ]
         else:
             params = [
@@ -193,6 +201,9 @@ class VehicleLink(asyncio.DatagramProtocol):
                 speed("WPNAV_ACCEL", "accel_m_s2", 100.0),
                 speed("WPNAV_ACCEL_Z", "accel_z_m_s2", 100.0),
                 _Param("DISARM_DELAY", cfg.auto_disarm_s, True, setter("auto_disarm_s")),
+                _Param("FENCE_ALT_MAX", 100.0, False, vehicle_setter("fence_ceiling_m")),
+                _Param("FENCE_TYPE", 7.0, True),
+                _Param("FENCE_ENABLE", 0.0, True, vehicle_setter("fence_enabled", bool)),
             ]
         return {p.name: p for p in params}
 
@@ -298,11 +309,21 @@ class VehicleLink(asyncio.DatagramProtocol):
                 )
             )
         elif kind == "MISSION_CLEAR_ALL":
+            if msg.mission_type == MISSION_TYPE_FENCE:
+                self.vehicle.fence = None
             self._send(
                 self.mav.mission_ack_encode(
                     msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
                 )
             )
+        elif kind == "MISSION_COUNT" and msg.mission_type == MISSION_TYPE_FENCE:
+            # a fence upload: ask for each vertex in turn, then ACK (the mission protocol)
+            self._fence_upload = (int(msg.count), [])
+            self._next_fence_item(msg)
+        elif kind == "MISSION_ITEM_INT" and msg.mission_type == MISSION_TYPE_FENCE:
+            if self._fence_upload is not None and msg.seq == len(self._fence_upload[1]):
+                self._fence_upload[1].append((msg.x / 1e7, msg.y / 1e7))
+                self._next_fence_item(msg)
         elif kind == "PING" and msg.target_system == 0:
             self._send(
                 self.mav.ping_encode(
@@ -311,6 +332,18 @@ class VehicleLink(asyncio.DatagramProtocol):
             )
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self._send(self.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+
+    def _next_fence_item(self, msg: Any) -> None:
+        assert self._fence_upload is not None
+        count, vertices = self._fence_upload
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if len(vertices) < count:
+            request = self.mav.mission_request_int_encode(*peer, len(vertices), MISSION_TYPE_FENCE)
+            self._send(request)
+            return
+        self.vehicle.fence = vertices or None
+        self._fence_upload = None
+        self._send(self.mav.mission_ack_encode(*peer, 0, MISSION_TYPE_FENCE))
 
     def _command(self, msg: Any, now: float, via_int: bool) -> None:
         cmd = int(msg.command)

@@ -199,6 +199,12 @@ class SimVehicle:
     #: STATUSTEXTs (severity, text) the vehicle raised on its own (a failsafe, a pilot taking
     #: over), sent by the link at its next tick
     statustexts: list[tuple[int, str]] = field(default_factory=list)
+    #: the fence uploaded to the vehicle ((lat, lon) vertices, an inclusion polygon), its
+    #: ceiling above home (0: none) and, ArduCopter, FENCE_ENABLE (PX4: active once uploaded)
+    fence: list[tuple[float, float]] | None = None
+    fence_ceiling_m: float = 0.0
+    fence_enabled: bool = False
+    fence_breached: bool = False
 
     def __post_init__(self) -> None:
         self.heading_deg = self.config.heading_deg % 360.0
@@ -527,7 +533,9 @@ class SimVehicle:
 
         if self.nav is Nav.GROUND:
             self.vel_enu = (0.0, 0.0, 0.0)
+            self.fence_breached = False
             return
+        self._check_fence()
         te, tn, tu = self._current_target()
         de, dn, du = te - self.east_m, tn - self.north_m, tu - self.up_m
         dist_h = math.hypot(de, dn)
@@ -591,6 +599,21 @@ class SimVehicle:
             self.nav = Nav.HOLD
             if self.is_px4:
                 self._set_px4_mode(ap.PX4_SUB_AUTO_LOITER)
+
+    def fence_active(self) -> bool:
+        return self.fence is not None and (self.is_px4 or self.fence_enabled)
+
+    def _check_fence(self) -> None:
+        """Outside its fence polygon or above its ceiling, the autopilot's fence failsafe
+        returns it home (once per flight, as both autopilots do by default)."""
+        if self.fence_breached or not self.fence_active() or self.nav in (Nav.RTL, Nav.LAND):
+            return
+        pos = self.position()
+        above = self.fence_ceiling_m > 0 and self.up_m - self.home_enu[2] > self.fence_ceiling_m
+        assert self.fence is not None
+        if above or not _inside(pos.lat, pos.lon, self.fence):
+            self.fence_breached = True
+            self.failsafe("geofence")
 
     # ---- someone else flies it ----------------------------------------------------------
     def take_over(self, mode: str, text: str = "", severity: int = 4) -> None:
@@ -656,6 +679,18 @@ class SimVehicle:
             self._set_px4_mode(ap.PX4_SUB_AUTO_LOITER)
         else:
             self._set_copter_mode("stabilize")
+
+
+def _inside(lat: float, lon: float, ring: list[tuple[float, float]]) -> bool:
+    """Whether ``(lat, lon)`` is inside the polygon ``ring`` (ray casting)."""
+    inside = False
+    j = len(ring) - 1
+    for i, (yi, xi) in enumerate(ring):
+        yj, xj = ring[j]
+        if (yi > lat) != (yj > lat) and lon < (xj - xi) * (lat - yi) / (yj - yi) + xi:
+            inside = not inside
+        j = i
+    return inside
 
 
 def _braking(accel: float, distance: float) -> float:

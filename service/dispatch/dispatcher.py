@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from shapely.geometry import Point, Polygon
 
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate
@@ -35,7 +36,7 @@ from fleet.types import CommandOutcome, GeoPosition, HealthState, Telemetry
 from planner.layers import plan_layers
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
-from service.dispatch.gate import Footprints, mission_gate
+from service.dispatch.gate import Footprints, mission_gate, vehicle_fence
 from service.dispatch.layers import Layers, mission_layers, return_altitudes
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
 from service.dispatch.takeover import Takeover, foreign_mode, reason_of
@@ -109,8 +110,9 @@ class Dispatcher:
         # in a HEARTBEAT older than that may predate the command's own mode change
         self._answered_s: dict[str, float] = {}
         self._text_seq: dict[str, int] = {}
-        # the return altitude (AMSL) set on each vehicle, so a dispatch sets it only on change
-        self._return_amsl: dict[str, float] = {}
+        # the return altitude, fence and ceiling set on each vehicle (only changes are sent)
+        self._limits: dict[str, tuple[float | None, tuple[tuple[float, float], ...], float]] = {}
+        self._fenced: set[str] = set()
         self._watch_task: asyncio.Task[None] | None = None
         self._background: set[asyncio.Task[None]] = set()
 
@@ -382,11 +384,13 @@ class Dispatcher:
         for order in sorted(orders, key=lambda o: o.vehicle_id not in on_layer):
             self.pilot(order.vehicle_id).assign(order)
         returns = return_altitudes(mission, self.config)
+        fence = vehicle_fence(gate.config.geofence, max(mission.min_separation_m, 5.0))
+        ceiling = mission.origin.ground_alt_amsl_m + self.config.max_alt_m + layers.spacing_m
         for order in orders:
-            alt = returns.get(order.vehicle_id)
-            if alt is not None and self._return_amsl.get(order.vehicle_id) != alt:
-                self._return_amsl[order.vehicle_id] = alt
-                task = loop.create_task(self._set_return_altitude(order, alt))
+            limits = (returns.get(order.vehicle_id), tuple(fence), ceiling)
+            if self._limits.get(order.vehicle_id) != limits:
+                self._limits[order.vehicle_id] = limits
+                task = loop.create_task(self._set_limits(order, *limits))
                 self._background.add(task)
                 task.add_done_callback(self._background.discard)
         self.history.append(record)
@@ -425,27 +429,66 @@ class Dispatcher:
             )
         return answer
 
-    async def _set_return_altitude(self, order: FlightOrder, alt_amsl_m: float) -> None:
-        """Give the vehicle its own return altitude (a second line behind the layers: a
-        failsafe's or an operator's RTL climbs there, one separation from the others')."""
+    async def _set_limits(
+        self,
+        order: FlightOrder,
+        return_amsl_m: float | None,
+        fence: Sequence[tuple[float, float]],
+        ceiling_amsl_m: float,
+    ) -> None:
+        """Second lines behind the layers and the gate, set on the vehicle itself: its own
+        return altitude (a failsafe's or an operator's RTL climbs there, one separation from
+        the others') and the mission's fence and ceiling as its own fence."""
         vid = order.vehicle_id
-        # after the order's first command: a parameter write must not delay that one (the
+        # after the order's first command: parameter writes must not delay that one (the
         # shield keeps a cancelled task from cancelling the future the dispatch waits on)
         await asyncio.shield(order.first)
         t = self.fleet.telemetry(vid)[vid]
-        home = t.home.alt_amsl_m if t.home is not None else None
-        if home is None:
-            self._return_amsl.pop(vid, None)  # try again with the next dispatch
+        if t.home is None:
+            self._limits.pop(vid, None)  # try again with the next dispatch
             return
-        alt_rel = alt_amsl_m - home
-        outcome = await self.command(
-            order,
-            "set_return_altitude",
-            {"alt_rel_m": alt_rel, "alt_amsl_m": alt_amsl_m},
-            lambda f: f.set_return_altitude(alt_rel, vid),
-        )
-        if not outcome.ok:
-            self._return_amsl.pop(vid, None)
+        home = t.home
+        ok = True
+        if return_amsl_m is not None:
+            alt_rel = return_amsl_m - home.alt_amsl_m
+            outcome = await self.command(
+                order,
+                "set_return_altitude",
+                {"alt_rel_m": alt_rel, "alt_amsl_m": return_amsl_m},
+                lambda f: f.set_return_altitude(alt_rel, vid),
+            )
+            ok = outcome.ok
+        if _inside(home, fence):
+            ceiling_rel = ceiling_amsl_m - home.alt_amsl_m
+            outcome = await self.command(
+                order,
+                "set_fence",
+                {"vertices": len(fence), "ceiling_rel_m": ceiling_rel},
+                lambda f: f.set_fence(fence, ceiling_rel, vid),
+            )
+            ok = ok and outcome.ok
+            if outcome.ok:
+                self._fenced.add(vid)
+        else:
+            logger.warning(
+                "%s: home outside mission %s's fence; no fence uploaded to the vehicle",
+                vid,
+                order.mission_id,
+                extra={"vehicle_id": vid},
+            )
+        if not ok:
+            self._limits.pop(vid, None)
+
+    async def clear_fences(self, timeout_s: float = 10.0) -> None:
+        """Take the missions' fences off the vehicles they were uploaded to (shutdown)."""
+        vids = [v for v in sorted(self._fenced) if self.fleet.health(v) is not HealthState.LOST]
+        self._fenced.clear()
+        self._limits.clear()
+        if not vids:
+            return
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout_s):
+                await self.fleet.set_fence(None, 0.0, vids)
 
     def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
         """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)
@@ -599,3 +642,8 @@ def _result_word(outcome: CommandOutcome) -> str:
         "VehicleLost": "lost",
         "UnknownVehicle": "unknown_vehicle",
     }.get(outcome.error_type or "", "error")
+
+
+def _inside(point: GeoPosition, ring: Sequence[tuple[float, float]]) -> bool:
+    """Whether ``point`` lies inside the ``(lat, lon)`` polygon ``ring``."""
+    return bool(Polygon(ring).contains(Point(point.lat, point.lon)))

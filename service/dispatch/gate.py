@@ -20,7 +20,7 @@ from fleet.types import GeoPosition
 from service.dispatch.config import DispatchConfig
 from service.schemas import MissionPublic
 
-__all__ = ["Footprints", "mission_gate"]
+__all__ = ["Footprints", "mission_gate", "vehicle_fence"]
 
 
 def mission_gate(
@@ -70,6 +70,21 @@ def mission_gate(
             vertical_separation_m=mission.min_separation_m if mission.min_separation_m else None,
         )
     )
+
+
+def vehicle_fence(
+    fence: Sequence[tuple[float, float]], margin_m: float
+) -> list[tuple[float, float]]:
+    """The fence uploaded to each vehicle, a second line behind the gate: the gate's
+    ``(lat, lon)`` ring grown by ``margin_m`` (mitred, so a square stays a square), so that
+    tracking errors near the gate's edge do not trip the autopilot's fence failsafe."""
+    lat0, lon0 = fence[0]
+    frame = local_frame(lat0, lon0)
+    grown = Polygon([frame.to_local(lat, lon) for lat, lon in fence]).buffer(
+        margin_m, join_style="mitre"
+    )
+    ring = list(grown.exterior.coords)[:-1]
+    return [frame.to_geo(x, y) for x, y in ring]
 
 
 class Footprints:

@@ -192,3 +192,52 @@ def test_chunked_statustext_and_current_mode_are_decoded(sim_home: GeoPosition) 
         assert vehicle.flight_mode == "rtl"
     finally:
         hub.close()
+
+
+async def test_fence_upload_sets_the_vehicle_fence_and_clears_it(
+    make_sim_fleet: Any, connect_vehicles: Any
+) -> None:
+    """Through MAVSDK's geofence plugin (the mission protocol, fence type): the polygon
+    arrives vertex by vertex, the ceiling parameter is set and ArduCopter's fence switched on
+    (ceiling + polygon, not its circle); clearing removes and switches it off."""
+    fleet = make_sim_fleet(2, "mixed")
+    vehicles = await connect_vehicles(fleet)
+    home = fleet[0].config.home
+    ring = [
+        (home.lat - 0.001, home.lon - 0.001),
+        (home.lat - 0.001, home.lon + 0.002),
+        (home.lat + 0.002, home.lon + 0.002),
+        (home.lat + 0.002, home.lon - 0.001),
+    ]
+    for vehicle, handle in zip(vehicles, fleet.handles, strict=True):
+        await vehicle.set_fence(ring, 160.0)
+        sim = handle.vehicle
+        assert sim.fence is not None and len(sim.fence) == len(ring)
+        flat = [c for vertex in sim.fence for c in vertex]
+        assert flat == pytest.approx([c for vertex in ring for c in vertex], abs=1e-7)
+        assert sim.fence_ceiling_m == pytest.approx(160.0)
+        assert sim.fence_active()
+        await vehicle.set_fence(None)
+        assert sim.fence is None and not sim.fence_active()
+    assert fleet[1].link.params["FENCE_TYPE"].value == 5  # ArduCopter: ceiling + polygon
+
+
+def test_leaving_the_fence_triggers_the_fence_failsafe(sim_home: GeoPosition) -> None:
+    """A vehicle that crosses its fence (or its ceiling) returns home, once, saying so."""
+    v = flying(sim_home, Autopilot.ARDUPILOT, max_speed_m_s=20.0)
+    d = 50.0 / 111_320.0
+    v.fence = [
+        (sim_home.lat - d, sim_home.lon - d),
+        (sim_home.lat - d, sim_home.lon + d),
+        (sim_home.lat + d, sim_home.lon + d),
+        (sim_home.lat + d, sim_home.lon - d),
+    ]
+    v.fence_enabled = True
+    v.target_enu = (0.0, 30.0, 10.0)
+    v.nav = Nav.GOTO
+    fly(v, 5.0)
+    assert v.mode_name == "stabilize" and not v.fence_breached  # as set up by flying()
+    v.target_enu = (0.0, 200.0, 10.0)
+    fly(v, 10.0)
+    assert v.fence_breached and v.mode_name == "rtl"
+    assert v.statustexts == [(2, "Fence Breached")]
