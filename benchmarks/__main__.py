@@ -27,6 +27,7 @@ BENCHMARKS: tuple[str, ...] = (
     "benchmarks.step_time",
     "benchmarks.quality",
     "benchmarks.service_latency",
+    "benchmarks.real_speeds",
 )
 
 

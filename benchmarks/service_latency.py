@@ -33,24 +33,17 @@ import argparse
 import asyncio
 import statistics
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import httpx
 
-from fleet.fleetfile import dump_fleet
-from fleet.health import HealthConfig
-from fleet.sim import FAST_OVERRIDES, SimFleetThread, fleet_configs
-from fleet.types import GeoPosition, HealthState, VehicleSpec
+from benchmarks.sim_service import service_on_sims, wait
+from fleet.sim import FAST_OVERRIDES, fleet_configs
+from fleet.types import GeoPosition
 from planner.scenarios import report_city
-from service.assembly import build_app
-from service.dispatch import DispatchConfig
-from service.fleet_link import FleetOptions, link_of
 from service.scenario_geojson import scenario_frame, scenario_mission_body, scenario_route_bodies
-from service.settings import Settings
 
 NAME = "service_latency"
 DESCRIPTION = "e2e POST route -> last goto sent, 12 simulated vehicles, n=2048; updates/s"
@@ -62,7 +55,6 @@ TARGET_P95_MS = 300.0
 #: How long a step waits for every vehicle's first command before it counts as incomplete.
 SENT_WAIT_S = 10.0
 _FAST_SIM: dict[str, float] = {**FAST_OVERRIDES, "auto_disarm_s": 120.0}
-_OPERATOR = "bench-operator-7d1c2b9e8f4a6c3d"
 
 
 def _percentile(values: Sequence[float], q: float) -> float:
@@ -81,52 +73,9 @@ async def _measure(quick: bool) -> dict[str, Any]:
     home = GeoPosition(lat, lon, scenario.geodetic_origin[2])
     # the overrides are SimConfig float fields; mypy cannot tell them from first_sysid: int
     configs = fleet_configs(VEHICLES, "mixed", home, spacing_m=15.0, **_FAST_SIM)  # type: ignore[arg-type]
-    sims = SimFleetThread(configs)
-    fleet_sims = sims.start()
     steps = list(range(scenario.steps)) if not quick else list(range(0, scenario.steps, 5))
-    try:
-        with tempfile.TemporaryDirectory(prefix="pg-bench-") as tmp:
-            specs = [
-                VehicleSpec(f"d{h.sysid}", h.url, h.autopilot, h.sysid, h.config.home)
-                for h in fleet_sims.handles
-            ]
-            fleet_file = Path(tmp) / "fleet.toml"
-            fleet_file.write_text(dump_fleet(specs))
-            from pydantic import SecretStr
-
-            settings = Settings(
-                db_path=Path(tmp) / "bench.db",
-                fleet_file=fleet_file,
-                tokens=SecretStr(f"{_OPERATOR}:operator"),
-            )
-            options = FleetOptions(
-                health=HealthConfig(
-                    heartbeat_timeout_s=2.0, heartbeat_late_s=1.4, poll_interval_s=0.1
-                ),
-                dispatch=DispatchConfig(airspace_wait_s=15.0, poll_s=0.05),
-                connect_timeout_s=20.0,
-                command_timeout_s=4.0,
-            )
-            app = build_app(settings, fleet_options=options)
-            headers = {"Authorization": f"Bearer {_OPERATOR}"}
-            async with app.router.lifespan_context(app):
-                link = link_of(app)
-                transport = httpx.ASGITransport(app=app)
-                async with httpx.AsyncClient(
-                    transport=transport, base_url="http://bench", timeout=60.0
-                ) as client:
-                    return await _parade(client, link, fleet_sims, scenario, steps, headers, quick)
-    finally:
-        sims.stop()
-
-
-async def _wait(predicate: Any, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        await asyncio.sleep(0.02)
-    return bool(predicate())
+    async with service_on_sims(configs) as (client, link, sims, headers):
+        return await _parade(client, link, sims, scenario, steps, headers, quick)
 
 
 async def _parade(
@@ -138,17 +87,6 @@ async def _parade(
     headers: dict[str, str],
     quick: bool,
 ) -> dict[str, Any]:
-    fleet = link.fleet
-
-    def ready() -> bool:
-        now = time.monotonic()
-        return all(h.vehicle.ekf_uses_gps(now) for h in sims.handles) and all(
-            fleet.health(v) is HealthState.CONNECTED and t.position is not None
-            for v, t in fleet.telemetry().items()
-        )
-
-    if not await _wait(ready, 30.0):
-        raise RuntimeError("the simulated fleet did not come up")
     vehicles = [f"d{i}" for i in range(1, VEHICLES + 1)]
     body = scenario_mission_body(
         scenario, vehicles=vehicles, robots=VEHICLES, candidates=CANDIDATES, auto_dispatch=True
@@ -170,7 +108,7 @@ async def _parade(
 
     # warm-up: take off and settle (not timed)
     await post(routes[0])
-    await _wait(settled, 30.0)
+    await wait(settled, 30.0)
     latencies: list[float] = []
     latencies_unhindered: list[float] = []
     waits: list[int] = []
@@ -195,7 +133,7 @@ async def _parade(
                 if rec.mission_id == mission
             )
 
-        if await _wait(sent, SENT_WAIT_S):
+        if await wait(sent, SENT_WAIT_S):
             record = next(
                 rec for rec in dispatcher.history if rec.mission_id == mission and rec.seq == seq
             )
@@ -216,7 +154,7 @@ async def _parade(
             # it out would flatter the percentiles with the worst steps removed
             incomplete += 1
             latencies.append(SENT_WAIT_S * 1000.0)
-        if await _wait(settled, 5.0):
+        if await wait(settled, 5.0):
             formation.append((time.monotonic() - start) * 1000.0)
         else:
             unsettled += 1

@@ -1,0 +1,94 @@
+"""The production app on simulated vehicles, in this process, for the service benchmarks.
+
+:func:`service_on_sims` starts the simulated fleet (in its own thread), writes its fleet file,
+builds the app (:func:`service.assembly.build_app`: SQLite on a temporary file, the planner,
+the dispatcher, MAVSDK over loopback UDP) with bench-friendly fleet options, waits until every
+vehicle is connected with a position, and yields an ASGI httpx client, the fleet link, the
+simulated fleet and the operator's headers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import tempfile
+import time
+from collections.abc import AsyncIterator, Callable, Sequence
+from pathlib import Path
+
+import httpx
+from pydantic import SecretStr
+
+from fleet.fleetfile import dump_fleet
+from fleet.health import HealthConfig
+from fleet.sim import SimConfig, SimFleet, SimFleetThread
+from fleet.types import HealthState, VehicleSpec
+from service.assembly import build_app
+from service.dispatch import DispatchConfig
+from service.fleet_link import FleetLink, FleetOptions, link_of
+from service.settings import Settings
+
+__all__ = ["service_on_sims", "wait"]
+
+OPERATOR = "bench-operator-7d1c2b9e8f4a6c3d"
+HEADERS = {"Authorization": f"Bearer {OPERATOR}"}
+
+
+async def wait(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+    """Poll ``predicate`` until true (False after ``timeout_s``)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        await asyncio.sleep(poll_s)
+    return bool(predicate())
+
+
+@contextlib.asynccontextmanager
+async def service_on_sims(
+    configs: Sequence[SimConfig],
+) -> AsyncIterator[tuple[httpx.AsyncClient, FleetLink, SimFleet, dict[str, str]]]:
+    runner = SimFleetThread(configs)
+    sims = runner.start()
+    try:
+        with tempfile.TemporaryDirectory(prefix="pg-bench-") as tmp:
+            specs = [
+                VehicleSpec(f"d{h.sysid}", h.url, h.autopilot, h.sysid, h.config.home)
+                for h in sims.handles
+            ]
+            fleet_file = Path(tmp) / "fleet.toml"
+            fleet_file.write_text(dump_fleet(specs))
+            settings = Settings(
+                db_path=Path(tmp) / "bench.db",
+                fleet_file=fleet_file,
+                tokens=SecretStr(f"{OPERATOR}:operator"),
+            )
+            options = FleetOptions(
+                health=HealthConfig(
+                    heartbeat_timeout_s=2.0, heartbeat_late_s=1.4, poll_interval_s=0.1
+                ),
+                dispatch=DispatchConfig(airspace_wait_s=15.0, poll_s=0.05),
+                connect_timeout_s=20.0,
+                command_timeout_s=4.0,
+            )
+            app = build_app(settings, fleet_options=options)
+            async with app.router.lifespan_context(app):
+                link = link_of(app)
+                fleet = link.fleet
+
+                def ready() -> bool:
+                    now = time.monotonic()
+                    return all(h.vehicle.ekf_uses_gps(now) for h in sims.handles) and all(
+                        fleet.health(v) is HealthState.CONNECTED and t.position is not None
+                        for v, t in fleet.telemetry().items()
+                    )
+
+                if not await wait(ready, 30.0):
+                    raise RuntimeError("the simulated fleet did not come up")
+                transport = httpx.ASGITransport(app=app)
+                async with httpx.AsyncClient(
+                    transport=transport, base_url="http://bench", timeout=60.0
+                ) as client:
+                    yield client, link, sims, dict(HEADERS)
+    finally:
+        runner.stop()
