@@ -130,6 +130,9 @@ class Flavour:
     rtl_alt_param
         ``(name, units per metre, integer)`` of the return altitude above home (PX4
         ``RTL_RETURN_ALT`` m, float; ArduCopter ``RTL_ALT`` cm, int32); empty: unknown.
+    max_speed
+        ``(parameter, fallback m/s)``: the fastest cruise speed the autopilot accepts (PX4
+        ``MPC_XY_VEL_MAX``; ArduCopter's ``WPNAV_SPEED`` range ends at 20 m/s).
     fence_ceiling_param
         The parameter of the fence's ceiling above home, metres (PX4 ``GF_MAX_VER_DIST``,
         ArduCopter ``FENCE_ALT_MAX``).
@@ -150,6 +153,7 @@ class Flavour:
     default_performance: Performance = PX4_PERFORMANCE
     performance_params: tuple[tuple[str, str, float], ...] = ()
     rtl_alt_param: tuple[str, float, bool] | None = None
+    max_speed: tuple[str | None, float] = (None, 20.0)
     fence_ceiling_param: str | None = None
     fence_enable_params: tuple[tuple[str, int, int], ...] = ()
 
@@ -185,6 +189,7 @@ PX4 = Flavour(
     ),
     rtl_alt_param=("RTL_RETURN_ALT", 1.0, False),
     fence_ceiling_param="GF_MAX_VER_DIST",
+    max_speed=("MPC_XY_VEL_MAX", 12.0),
 )
 # ArduCopter 4.x (libraries/AC_WPNav/AC_WPNav.cpp): GUIDED position targets fly the waypoint
 # controller, WPNAV_SPEED / _SPEED_UP / _SPEED_DN cm/s, WPNAV_ACCEL / _ACCEL_Z cm/s/s; its

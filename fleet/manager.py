@@ -541,6 +541,17 @@ class Fleet:
             lambda a: a.set_return_altitude(alt_rel_m),
         )
 
+    async def set_cruise_speed(
+        self, speed_m_s: float | None, vehicles: str | Iterable[str] | None = None
+    ) -> dict[str, CommandOutcome]:
+        """Ask each vehicle for this transit speed, within its limit (``None``: its own
+        again); :meth:`performance` then says the speed applied."""
+
+        async def one(adapter: VehicleAdapter) -> None:
+            await adapter.set_cruise_speed(speed_m_s)
+
+        return await self._run_many("set_cruise_speed", self._select(vehicles), one)
+
     async def set_fence(
         self,
         polygon: Sequence[tuple[float, float]] | None,

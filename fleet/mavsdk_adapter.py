@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -455,6 +456,7 @@ class MavsdkVehicle:
         self._arm_acked: tuple[float, bool] | None = None  # (when, armed) of the last ACK
         self._param: Param | None = None
         self._geofence: Geofence | None = None
+        self._cruise_read: float | None = None  # the cruise speed before set_cruise_speed
         self._performance: Performance = self._flavour.default_performance
         self._texts: list[StatusText] = []
         self._text_seq = 0
@@ -1292,6 +1294,44 @@ class MavsdkVehicle:
             raise CommandTimeout(
                 self.vehicle_id, "set_fence", 3 * self.command_timeout_s, 1
             ) from exc
+
+    async def set_cruise_speed(self, speed_m_s: float | None) -> float:
+        """Fly gotos at ``speed_m_s`` (within the autopilot's limit) by its cruise parameter
+        (PX4 ``MPC_XY_CRUISE``, ArduCopter ``WPNAV_SPEED``); ``None`` puts back the speed
+        read at connect. :attr:`performance` follows; the speed applied is returned."""
+        self._check_alive("set_cruise_speed")
+        param = self._param
+        flavour = self._flavour
+        entry = next((p for p in flavour.performance_params if p[0] == "cruise_m_s"), None)
+        if param is None or entry is None:
+            raise CommandError(self.vehicle_id, "set_cruise_speed", "UNSUPPORTED")
+        if self._cruise_read is None:
+            self._cruise_read = self._performance.cruise_m_s
+        _, name, scale = entry
+        limit_name, limit = flavour.max_speed
+
+        def write() -> float:
+            if speed_m_s is None:  # its own value back, as it was (no cap applies to it)
+                applied = float(self._cruise_read or 0.0)
+            else:
+                top = limit
+                if limit_name is not None:
+                    with contextlib.suppress(ParamError):
+                        top = float(param.get_param_float(limit_name))
+                applied = min(speed_m_s, top)
+            param.set_param_float(name, applied / scale)
+            return applied
+
+        try:
+            applied = await asyncio.wait_for(_in_daemon_thread(write), self.command_timeout_s)
+        except ParamError as exc:
+            raise CommandError(self.vehicle_id, "set_cruise_speed", str(exc.result)) from exc
+        except TimeoutError as exc:
+            raise CommandTimeout(
+                self.vehicle_id, "set_cruise_speed", self.command_timeout_s, 1
+            ) from exc
+        self._performance = dataclasses.replace(self._performance, cruise_m_s=applied)
+        return applied
 
     async def set_return_altitude(self, alt_rel_m: float) -> None:
         """Set the altitude above home the vehicle returns at (its RTL, the operator's or a

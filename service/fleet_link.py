@@ -378,8 +378,8 @@ def fleet_extension(
         finally:
             remove()
             await link.close()
-            # the missions end with the service: their fences come off the vehicles
-            await dispatcher.clear_fences()
+            # the missions end with the service: their fences and speeds come off the vehicles
+            await dispatcher.clear_vehicle_limits()
             await dispatcher.close()
             await fleet.close()
             hub.close()

@@ -209,6 +209,13 @@ class MissionBase(BaseModel):
     min_separation_m: float = Field(
         default=10.0, ge=0.0, le=1_000.0, description="least distance between two drones"
     )
+    cruise_speed_m_s: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=20.0,
+        description="transit speed asked of every vehicle, m/s, set on it within its own "
+        "limit (PX4 MPC_XY_VEL_MAX); absent = each vehicle's own cruise speed",
+    )
     seed: StrictInt64 = 0
     auto_dispatch: bool = False
     spacing_m: float = Field(

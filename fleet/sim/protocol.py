@@ -177,6 +177,7 @@ class VehicleLink(asyncio.DatagramProtocol):
                 _Param("MIS_TAKEOFF_ALT", cfg.takeoff_alt_m, False, setter("takeoff_alt_m")),
                 speed("RTL_RETURN_ALT", "rtl_alt_m", 1.0),
                 speed("MPC_XY_CRUISE", "max_speed_m_s", 1.0),
+                _Param("MPC_XY_VEL_MAX", max(12.0, float(cfg.max_speed_m_s or 0.0)), False),
                 speed("MPC_Z_V_AUTO_UP", "climb_rate_m_s", 1.0),
                 speed("MPC_Z_V_AUTO_DN", "descent_rate_m_s", 1.0),
                 speed("MPC_ACC_HOR", "accel_m_s2", 1.0),

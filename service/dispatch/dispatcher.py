@@ -111,8 +111,11 @@ class Dispatcher:
         self._answered_s: dict[str, float] = {}
         self._text_seq: dict[str, int] = {}
         # the return altitude, fence and ceiling set on each vehicle (only changes are sent)
-        self._limits: dict[str, tuple[float | None, tuple[tuple[float, float], ...], float]] = {}
+        self._limits: dict[
+            str, tuple[float | None, tuple[tuple[float, float], ...], float, float | None]
+        ] = {}
         self._fenced: set[str] = set()
+        self._sped: set[str] = set()  # vehicles whose cruise speed a mission changed
         self._watch_task: asyncio.Task[None] | None = None
         self._background: set[asyncio.Task[None]] = set()
 
@@ -387,7 +390,12 @@ class Dispatcher:
         fence = vehicle_fence(gate.config.geofence, max(mission.min_separation_m, 5.0))
         ceiling = mission.origin.ground_alt_amsl_m + self.config.max_alt_m + layers.spacing_m
         for order in orders:
-            limits = (returns.get(order.vehicle_id), tuple(fence), ceiling)
+            limits = (
+                returns.get(order.vehicle_id),
+                tuple(fence),
+                ceiling,
+                mission.cruise_speed_m_s,
+            )
             if self._limits.get(order.vehicle_id) != limits:
                 self._limits[order.vehicle_id] = limits
                 task = loop.create_task(self._set_limits(order, *limits))
@@ -435,10 +443,12 @@ class Dispatcher:
         return_amsl_m: float | None,
         fence: Sequence[tuple[float, float]],
         ceiling_amsl_m: float,
+        cruise_m_s: float | None,
     ) -> None:
-        """Second lines behind the layers and the gate, set on the vehicle itself: its own
-        return altitude (a failsafe's or an operator's RTL climbs there, one separation from
-        the others') and the mission's fence and ceiling as its own fence."""
+        """What the mission sets on the vehicle itself: its own return altitude (a
+        failsafe's or an operator's RTL climbs there, one separation from the others'), the
+        mission's fence and ceiling as its own fence (second lines behind the layers and the
+        gate), and the mission's transit speed, if it asks for one."""
         vid = order.vehicle_id
         # after the order's first command: parameter writes must not delay that one (the
         # shield keeps a cancelled task from cancelling the future the dispatch waits on)
@@ -458,6 +468,18 @@ class Dispatcher:
                 lambda f: f.set_return_altitude(alt_rel, vid),
             )
             ok = outcome.ok
+        if cruise_m_s is not None or vid in self._sped:
+            outcome = await self.command(
+                order,
+                "set_cruise_speed",
+                {"speed_m_s": cruise_m_s},
+                lambda f: f.set_cruise_speed(cruise_m_s, vid),
+            )
+            ok = ok and outcome.ok
+            if outcome.ok and cruise_m_s is not None:
+                self._sped.add(vid)
+            elif outcome.ok:
+                self._sped.discard(vid)
         if _inside(home, fence):
             ceiling_rel = ceiling_amsl_m - home.alt_amsl_m
             outcome = await self.command(
@@ -479,16 +501,23 @@ class Dispatcher:
         if not ok:
             self._limits.pop(vid, None)
 
-    async def clear_fences(self, timeout_s: float = 10.0) -> None:
-        """Take the missions' fences off the vehicles they were uploaded to (shutdown)."""
-        vids = [v for v in sorted(self._fenced) if self.fleet.health(v) is not HealthState.LOST]
+    async def clear_vehicle_limits(self, timeout_s: float = 10.0) -> None:
+        """The missions end (shutdown): their fences come off the vehicles and the vehicles'
+        own cruise speeds go back."""
+
+        def alive(vids: set[str]) -> list[str]:
+            return [v for v in sorted(vids) if self.fleet.health(v) is not HealthState.LOST]
+
+        fenced, sped = alive(self._fenced), alive(self._sped)
         self._fenced.clear()
+        self._sped.clear()
         self._limits.clear()
-        if not vids:
-            return
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(timeout_s):
-                await self.fleet.set_fence(None, 0.0, vids)
+                if fenced:
+                    await self.fleet.set_fence(None, 0.0, fenced)
+                if sped:
+                    await self.fleet.set_cruise_speed(None, sped)
 
     def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
         """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)

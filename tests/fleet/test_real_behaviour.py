@@ -241,3 +241,23 @@ def test_leaving_the_fence_triggers_the_fence_failsafe(sim_home: GeoPosition) ->
     fly(v, 10.0)
     assert v.fence_breached and v.mode_name == "rtl"
     assert v.statustexts == [(2, "Fence Breached")]
+
+
+async def test_cruise_speed_is_set_within_the_limit_and_restored(
+    make_sim_fleet: Any, connect_vehicles: Any
+) -> None:
+    """A transit speed goes to the cruise parameter (ArduCopter in cm/s), capped by PX4's
+    MPC_XY_VEL_MAX; ``None`` gives the vehicle its own speed back; performance follows."""
+    configs = fleet_configs(2, "mixed", GeoPosition(47.397742, 8.545594, 488.0))
+    for cfg in configs:
+        cfg.gps_fix_delay_s = cfg.ekf_origin_delay_s = cfg.ekf_gps_delay_s = 0.2
+    fleet = make_sim_fleet(configs=configs)
+    px4, ardu = await connect_vehicles(fleet)
+    assert await px4.set_cruise_speed(15.0) == 12.0  # MPC_XY_VEL_MAX
+    assert await ardu.set_cruise_speed(15.0) == 15.0
+    assert fleet[0].config.max_speed_m_s == pytest.approx(12.0)
+    assert fleet[1].link.params["WPNAV_SPEED"].value == pytest.approx(1500.0)
+    assert (px4.performance.cruise_m_s, ardu.performance.cruise_m_s) == (12.0, 15.0)
+    assert await px4.set_cruise_speed(None) == 5.0
+    assert await ardu.set_cruise_speed(None) == 10.0
+    assert fleet[1].config.max_speed_m_s == pytest.approx(10.0)

@@ -179,14 +179,15 @@ async def test_the_mission_fence_goes_to_each_vehicle_and_comes_off_at_shutdown(
     tmp_path: Path, settings: Settings
 ) -> None:
     """The first dispatch uploads the mission's geofence (grown by the separation) and its
-    ceiling to each vehicle as its own fence; flown out of it (a pilot, say) the autopilot's
-    fence failsafe takes it home and the service lets it; when the service stops the
-    fences are cleared."""
+    ceiling to each vehicle as its own fence, and sets the mission's transit speed; flown
+    out of the fence (a pilot, say) the autopilot's fence failsafe takes it home and the
+    service lets it; when the service stops the fences are cleared and the speeds restored."""
     home = scenario_home(ORIGIN, 0.0, 0.0)
     sims = start_sims(2, home, spacing_m=15.0)
     try:
         async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
-            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
+            body = {**mission_body(["d1", "d2"]), "cruise_speed_m_s": 8.0}
+            r = await client.post("/v1/missions", json=body, headers=HEADERS)
             mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
             orders = {
                 "d1": ([(0.0, 0.0), (-40.0, 20.0)], 0.0),
@@ -199,20 +200,26 @@ async def test_the_mission_fence_goes_to_each_vehicle_and_comes_off_at_shutdown(
                 return all(sims.handle(v).vehicle.fence_active() for v in orders)
 
             assert await wait_until(fenced, 10.0)
+            # the mission's transit speed is on both vehicles, and their deadlines follow it
+            assert await wait_until(
+                lambda: all(fl.fleet.performance(v).cruise_m_s == 8.0 for v in orders), 5.0
+            )
+            assert all(sims.handle(v).config.max_speed_m_s == pytest.approx(8.0) for v in orders)
             d1 = sims.handle("d1").vehicle
             assert d1.fence is not None and len(d1.fence) == 4
             # 150 m ceiling + one separation above the mission's ground (= home here)
             assert d1.fence_ceiling_m == pytest.approx(160.0, abs=0.1)
             assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 30.0)
-            # d1 flown out past the fence (FENCE 200 m east of the origin, +10 m margin)
-            east = d1.enu_to_geo(260.0, 20.0, d1.up_m)
+            # d1 flown out past the fence (FENCE 150 m west of the origin, +10 m margin)
+            west = d1.enu_to_geo(-260.0, 20.0, d1.up_m)
             d1.take_over("posctl")  # the pilot flies it...
             d1.nav = d1.nav.GOTO
-            d1.target_enu = (*d1.geo_to_en(east.lat, east.lon), d1.up_m)  # ...out east
-            assert await wait_until(lambda: d1.fence_breached, 20.0)
+            d1.target_enu = (*d1.geo_to_en(west.lat, west.lon), d1.up_m)  # ...out west
+            assert await wait_until(lambda: d1.fence_breached, 30.0)
             assert d1.mode_name == "rtl"
             assert await wait_until(lambda: "d1" in fl.dispatcher.taken_over, 3.0)
-        # the app has stopped: fences cleared
+        # the app has stopped: fences cleared, the vehicles' own speed back (FAST: 40 m/s)
         assert all(sims.handle(v).vehicle.fence is None for v in orders)
+        assert sims.handle("d2").config.max_speed_m_s == pytest.approx(40.0)
     finally:
         sims.stop()
