@@ -89,6 +89,9 @@ class Reservation:
     start: XYZ
     end: XYZ
     what: str
+    #: how far the vehicle may stray from the segment (a corner it cuts): others keep the
+    #: separation plus this
+    margin_m: float = 0.0
 
 
 class Airspace:
@@ -112,8 +115,10 @@ class Airspace:
         holds it may still fly before the airspace it blocks is free."""
         return max((math.dist(r.start, r.end) for r in self._reservations.values()), default=0.0)
 
-    def reserve(self, vehicle_id: str, start: XYZ, end: XYZ, what: str) -> None:
-        self._reservations[vehicle_id] = Reservation(vehicle_id, start, end, what)
+    def reserve(
+        self, vehicle_id: str, start: XYZ, end: XYZ, what: str, margin_m: float = 0.0
+    ) -> None:
+        self._reservations[vehicle_id] = Reservation(vehicle_id, start, end, what, margin_m)
 
     def release(self, vehicle_id: str) -> None:
         self._reservations.pop(vehicle_id, None)
@@ -148,7 +153,7 @@ class Airspace:
             if other == vehicle_id:
                 continue
             ahead = _remaining_start(res, live.get(other))
-            dist = _approach(start, end, ahead, res.end, min_separation_m)
+            dist = _approach(start, end, ahead, res.end, min_separation_m + res.margin_m)
             if dist is not None:
                 return f"{dist:.1f} m from {other}'s {res.what}"
         for other, pos in live.items():

@@ -26,6 +26,11 @@ class DispatchConfig:
         hold for being slow.
     progress_m
         What counts as progress towards a target.
+    corner_lookahead_max_m
+        Smooth paths: a leg's next goto goes when the vehicle is within a lookahead of the
+        corner (at most this, at most its stopping distance ``v^2 / 2a``, half of either leg,
+        and only where the corner's triangle keeps half the clearance from the footprints);
+        0 flies every corner stop-and-go.
     airspace_wait_s
         Longest wait for a clear segment or a goto the gate refuses for separation.
     first_command_wait_s
@@ -46,6 +51,7 @@ class DispatchConfig:
     deadline_margin_s: float = 10.0
     stall_s: float = 20.0
     progress_m: float = 1.0
+    corner_lookahead_max_m: float = 20.0
     airspace_wait_s: float = 30.0
     first_command_wait_s: float = 10.0
     poll_s: float = 0.05
@@ -69,6 +75,10 @@ class DispatchConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0, got {value}")
+        if not (math.isfinite(self.corner_lookahead_max_m) and self.corner_lookahead_max_m >= 0):
+            raise ValueError(
+                f"corner_lookahead_max_m must be >= 0, got {self.corner_lookahead_max_m}"
+            )
         if not self.min_alt_m < self.max_alt_m:
             raise ValueError("min_alt_m must be below max_alt_m")
 

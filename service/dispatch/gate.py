@@ -101,6 +101,17 @@ class Footprints:
             shapely.prepare(grown)
         self._grown = grown
 
+    def corner_is_clear(self, p: GeoPosition, c: GeoPosition, w: GeoPosition) -> bool:
+        """Whether the triangle ``p c w`` keeps half the clearance from every footprint: a
+        vehicle at ``p`` on its way to corner ``c``, sent on to ``w``, turns inside it."""
+        if self._grown is None:
+            return True
+        ring = [self._frame.to_local(x.lat, x.lon) for x in (p, c, w)]
+        triangle = Polygon(ring)
+        if triangle.area < 1e-6:  # collinear: the legs themselves
+            return not bool(self._grown.intersects(LineString(ring)))
+        return not bool(self._grown.intersects(triangle))
+
     def leg_is_clear(self, a: GeoPosition, b: GeoPosition) -> bool:
         if self._grown is None:
             return True

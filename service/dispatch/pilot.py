@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import logging
 import math
 import time
@@ -118,6 +119,10 @@ class _Motion:
     target: GeoPosition
     what: str  # "climb", "leg", "descent", "hop"
     final: bool = False
+    #: the next motion starts this far before the target (a corner flown without stopping)
+    lookahead_m: float = 0.0
+    #: how far this motion may stray from its segment (it starts inside a cut corner)
+    margin_m: float = 0.0
 
 
 class Controller(Protocol):
@@ -339,6 +344,7 @@ class Pilot:
             # whether it is clear is the hop's own first check (_move(clear="all"))
             hops = [_Motion(GeoPosition(w.lat, w.lon, order.guard_amsl_m), "hop") for w in rest]
             hops[-1].final = True
+            self._round_corners(order, here, hops)
             return hops
         layer = order.layer_amsl_m
         motions: list[_Motion] = []
@@ -350,15 +356,52 @@ class Pilot:
                 _Motion(GeoPosition(guard.lat, guard.lon, order.guard_amsl_m), "descent")
             )
         motions[-1].final = True
+        self._round_corners(order, here, motions)
         return motions
 
-    def _clear(self, order: FlightOrder, a: GeoPosition, b: GeoPosition) -> str | None:
+    def _round_corners(self, order: FlightOrder, here: GeoPosition, motions: list[_Motion]) -> None:
+        """Give each corner between two level motions a lookahead (``DispatchConfig.
+        corner_lookahead_max_m``): the vehicle turns towards the next waypoint before it
+        stops at this one. The lookahead is at most the vehicle's stopping distance at
+        cruise (so braking along the first leg would end before the corner: it turns inside
+        the triangle of the corner), half of either leg, and only where that triangle keeps
+        half the clearance from the footprints; the next motion keeps the separation plus
+        the triangle's depth from the others. Corners sharper than 90 degrees are flown
+        stop-and-go, as are all corners of a vehicle with no acceleration limit (nothing to
+        gain)."""
+        cfg = self.dispatcher.config
+        perf = self.dispatcher.fleet.performance(self.vehicle_id)
+        if cfg.corner_lookahead_max_m <= 0 or not math.isfinite(perf.accel_m_s2):
+            return
+        stop = perf.cruise_m_s**2 / (2.0 * perf.accel_m_s2)
+        previous = here
+        for motion, following in itertools.pairwise(motions):
+            start, corner, after = previous, motion.target, following.target
+            previous = corner
+            level = motion.what == following.what and motion.what in ("leg", "hop")
+            if not level:
+                continue
+            a, b = horizontal_m(start, corner), horizontal_m(corner, after)
+            if min(a, b) < 1e-6 or _turn_cos(start, corner, after) < -0.01:  # > 90 degrees
+                continue
+            lookahead = min(stop, cfg.corner_lookahead_max_m, a / 2.0, b / 2.0)
+            while lookahead >= cfg.min_step_m:
+                entry = _along(corner, start, lookahead / a)
+                if order.footprints.corner_is_clear(entry, corner, after):
+                    motion.lookahead_m = lookahead
+                    following.margin_m = _depth(entry, corner, after)
+                    break
+                lookahead /= 2.0
+
+    def _clear(
+        self, order: FlightOrder, a: GeoPosition, b: GeoPosition, margin_m: float = 0.0
+    ) -> str | None:
         d = self.dispatcher
         return d.airspace.conflict(
             self.vehicle_id,
             d.airspace.xyz(a),
             d.airspace.xyz(b),
-            order.min_separation_m,
+            order.min_separation_m + margin_m,
             d.live_positions(exclude=self.vehicle_id),
         )
 
@@ -472,7 +515,7 @@ class Pilot:
         end = time.monotonic() + patience
         while True:
             here = self._here(motion)
-            goal, why = self._clear_goal(order, here, motion.target)
+            goal, why = self._clear_goal(order, here, motion.target, motion.margin_m)
             worth = goal is not None and self._worth_commanding(here, goal, commanded, motion)
             if clear == "all" and goal is not motion.target:
                 raise _NotClear
@@ -482,7 +525,11 @@ class Pilot:
                 assert goal is not None
                 flying = d.airspace.reservation(self.vehicle_id)
                 d.airspace.reserve(
-                    self.vehicle_id, d.airspace.xyz(here), d.airspace.xyz(goal), motion.what
+                    self.vehicle_id,
+                    d.airspace.xyz(here),
+                    d.airspace.xyz(goal),
+                    motion.what,
+                    motion.margin_m,
                 )
                 outcome = await self._goto(order, motion, goal)
                 if outcome.ok:
@@ -517,11 +564,14 @@ class Pilot:
                 "AirspaceBusy",
             )
 
+        # a corner flown without stopping: done at its lookahead, where the next goto goes
+        near = max(cfg.arrive_tolerance_m, motion.lookahead_m)
+
         def arrived(t: Telemetry) -> bool:
             p = t.position
             return (
                 p is not None
-                and horizontal_m(p, motion.target) <= cfg.arrive_tolerance_m
+                and horizontal_m(p, motion.target) <= near
                 and abs(p.alt_amsl_m - motion.target.alt_amsl_m) <= cfg.arrive_alt_tolerance_m
             )
 
@@ -534,7 +584,13 @@ class Pilot:
             self._flight_time_s(start, motion.target),
         )
         point = d.airspace.xyz(motion.target)
-        d.airspace.reserve(self.vehicle_id, point, point, "position")
+        if motion.lookahead_m > 0.0:
+            # still on its way to the corner until the next goto turns it: keep the rest
+            d.airspace.reserve(
+                self.vehicle_id, d.airspace.xyz(self._here(motion)), point, motion.what
+            )
+        else:
+            d.airspace.reserve(self.vehicle_id, point, point, "position")
 
     def _here(self, motion: _Motion) -> GeoPosition:
         """Where the vehicle is, snapped to the motion's altitude on a level move (the segment
@@ -548,19 +604,19 @@ class Pilot:
         return here
 
     def _clear_goal(
-        self, order: FlightOrder, here: GeoPosition, target: GeoPosition
+        self, order: FlightOrder, here: GeoPosition, target: GeoPosition, margin_m: float = 0.0
     ) -> tuple[GeoPosition | None, str | None]:
         """``(target, None)`` when ``here -> target`` is clear; else the farthest clear point
         of it (``None`` if none) and why the rest is not clear."""
         d = self.dispatcher
-        why = self._clear(order, here, target)
+        why = self._clear(order, here, target, margin_m)
         f = 1.0
         if why is not None:
             f = d.airspace.clear_fraction(
                 self.vehicle_id,
                 d.airspace.xyz(here),
                 d.airspace.xyz(target),
-                order.min_separation_m,
+                order.min_separation_m + margin_m,
                 d.live_positions(exclude=self.vehicle_id),
             )
         if not f:
@@ -703,6 +759,32 @@ def _vertical(here: GeoPosition, alt_amsl_m: float) -> _Motion:
     """The climb or descent from ``here`` straight up or down to ``alt_amsl_m``."""
     what = "climb" if alt_amsl_m > here.alt_amsl_m else "descent"
     return _Motion(GeoPosition(here.lat, here.lon, alt_amsl_m), what)
+
+
+def _turn_cos(a: GeoPosition, b: GeoPosition, c: GeoPosition) -> float:
+    """Cosine of the heading change at ``b`` from ``a -> b`` to ``b -> c`` (1: straight on,
+    0: a right angle, < 0: sharper), in a local plane."""
+    k = math.cos(math.radians(b.lat))
+    u = ((b.lon - a.lon) * k, b.lat - a.lat)
+    v = ((c.lon - b.lon) * k, c.lat - b.lat)
+    nu, nv = math.hypot(*u), math.hypot(*v)
+    return (u[0] * v[0] + u[1] * v[1]) / (nu * nv) if nu * nv > 0 else 1.0
+
+
+def _depth(entry: GeoPosition, corner: GeoPosition, after: GeoPosition) -> float:
+    """How far the corner lies from the chord ``entry -> after``, metres: the most a vehicle
+    turning inside the triangle strays from the straight line it reserves."""
+    k = math.cos(math.radians(corner.lat))
+    m = 111_320.0
+
+    def xy(p: GeoPosition) -> tuple[float, float]:
+        return ((p.lon - corner.lon) * k * m, (p.lat - corner.lat) * m)
+
+    (x1, y1), (x2, y2) = xy(entry), xy(after)
+    dx, dy = x2 - x1, y2 - y1
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0 else max(0.0, min(1.0, -(x1 * dx + y1 * dy) / length2))
+    return math.hypot(x1 + t * dx, y1 + t * dy)
 
 
 def _along(a: GeoPosition, b: GeoPosition, f: float) -> GeoPosition:
