@@ -532,9 +532,10 @@ class Fleet:
         )
 
     async def set_return_altitude(
-        self, alt_rel_m: float, vehicles: str | Iterable[str] | None = None
+        self, alt_rel_m: float | None, vehicles: str | Iterable[str] | None = None
     ) -> dict[str, CommandOutcome]:
-        """Set the altitude above home each vehicle returns at (a parameter, no flight)."""
+        """Set the altitude above home each vehicle returns at (a parameter, no flight);
+        ``None`` gives each its own back."""
         return await self._run_many(
             "set_return_altitude",
             self._select(vehicles),

@@ -457,6 +457,7 @@ class MavsdkVehicle:
         self._param: Param | None = None
         self._geofence: Geofence | None = None
         self._cruise_read: float | None = None  # the cruise speed before set_cruise_speed
+        self._rtl_read: float | None = None  # the return altitude parameter before any change
         self._performance: Performance = self._flavour.default_performance
         self._texts: list[StatusText] = []
         self._text_seq = 0
@@ -1333,10 +1334,11 @@ class MavsdkVehicle:
         self._performance = dataclasses.replace(self._performance, cruise_m_s=applied)
         return applied
 
-    async def set_return_altitude(self, alt_rel_m: float) -> None:
+    async def set_return_altitude(self, alt_rel_m: float | None) -> None:
         """Set the altitude above home the vehicle returns at (its RTL, the operator's or a
-        failsafe's): PX4 ``RTL_RETURN_ALT`` (m), ArduCopter ``RTL_ALT`` (cm, an integer)."""
-        if not (math.isfinite(alt_rel_m) and alt_rel_m > 0):
+        failsafe's): PX4 ``RTL_RETURN_ALT`` (m), ArduCopter ``RTL_ALT`` (cm, an integer).
+        ``None`` puts back the value the vehicle had before the first change."""
+        if alt_rel_m is not None and not (math.isfinite(alt_rel_m) and alt_rel_m > 0):
             raise ValueError(f"alt_rel_m must be > 0, got {alt_rel_m}")
         self._check_alive("set_return_altitude")
         spec = self._flavour.rtl_alt_param
@@ -1344,9 +1346,13 @@ class MavsdkVehicle:
         if spec is None or param is None:
             raise CommandError(self.vehicle_id, "set_return_altitude", "UNSUPPORTED")
         name, scale, integer = spec
-        value = alt_rel_m * scale
 
         def write() -> None:
+            if self._rtl_read is None:  # the vehicle's own, for the way back
+                self._rtl_read = float(
+                    param.get_param_int(name) if integer else param.get_param_float(name)
+                )
+            value = self._rtl_read if alt_rel_m is None else alt_rel_m * scale
             if integer:
                 param.set_param_int(name, round(value))
             else:

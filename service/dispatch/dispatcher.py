@@ -116,6 +116,7 @@ class Dispatcher:
         ] = {}
         self._fenced: set[str] = set()
         self._sped: set[str] = set()  # vehicles whose cruise speed a mission changed
+        self._returning: set[str] = set()  # ... and whose return altitude
         self._watch_task: asyncio.Task[None] | None = None
         self._background: set[asyncio.Task[None]] = set()
 
@@ -468,6 +469,8 @@ class Dispatcher:
                 lambda f: f.set_return_altitude(alt_rel, vid),
             )
             ok = outcome.ok
+            if ok:
+                self._returning.add(vid)
         if cruise_m_s is not None or vid in self._sped:
             outcome = await self.command(
                 order,
@@ -502,15 +505,16 @@ class Dispatcher:
             self._limits.pop(vid, None)
 
     async def clear_vehicle_limits(self, timeout_s: float = 10.0) -> None:
-        """The missions end (shutdown): their fences come off the vehicles and the vehicles'
-        own cruise speeds go back."""
+        """The missions end (shutdown): their fences come off the vehicles, and the vehicles'
+        own cruise speeds and return altitudes go back."""
 
         def alive(vids: set[str]) -> list[str]:
             return [v for v in sorted(vids) if self.fleet.health(v) is not HealthState.LOST]
 
-        fenced, sped = alive(self._fenced), alive(self._sped)
+        fenced, sped, returning = alive(self._fenced), alive(self._sped), alive(self._returning)
         self._fenced.clear()
         self._sped.clear()
+        self._returning.clear()
         self._limits.clear()
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(timeout_s):
@@ -518,6 +522,8 @@ class Dispatcher:
                     await self.fleet.set_fence(None, 0.0, fenced)
                 if sped:
                     await self.fleet.set_cruise_speed(None, sped)
+                if returning:
+                    await self.fleet.set_return_altitude(None, returning)
 
     def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
         """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)

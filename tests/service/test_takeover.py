@@ -181,7 +181,8 @@ async def test_the_mission_fence_goes_to_each_vehicle_and_comes_off_at_shutdown(
     """The first dispatch uploads the mission's geofence (grown by the separation) and its
     ceiling to each vehicle as its own fence, and sets the mission's transit speed; flown
     out of the fence (a pilot, say) the autopilot's fence failsafe takes it home and the
-    service lets it; when the service stops the fences are cleared and the speeds restored."""
+    service lets it; when the service stops the fences are cleared and the speeds and return
+    altitudes restored."""
     home = scenario_home(ORIGIN, 0.0, 0.0)
     sims = start_sims(2, home, spacing_m=15.0)
     try:
@@ -221,5 +222,7 @@ async def test_the_mission_fence_goes_to_each_vehicle_and_comes_off_at_shutdown(
         # the app has stopped: fences cleared, the vehicles' own speed back (FAST: 40 m/s)
         assert all(sims.handle(v).vehicle.fence is None for v in orders)
         assert sims.handle("d2").config.max_speed_m_s == pytest.approx(40.0)
+        # ... and their own return altitudes (FAST: 30 m; the mission had set 40 and 50)
+        assert [sims.handle(v).config.rtl_alt_m for v in orders] == pytest.approx([30.0, 30.0])
     finally:
         sims.stop()
