@@ -405,3 +405,38 @@ def test_a_lost_vehicle_shows_red_and_its_return_is_logged(env: Env) -> None:
     expect(page.locator("#event-log li[data-kind=health]", has_text="d3 back")).to_have_count(1)
     assert errors == []
     page.context.close()
+
+
+def test_a_vehicle_taken_over_shows_why_and_is_left_alone(env: Env) -> None:
+    """A pilot moves d2's sticks (PX4: Position): the log says it was taken over and why,
+    its row's mode shows it in the alarm colour with the reason as its tooltip, the fleet
+    summary counts it; the service leaves the mode alone; ``resume`` hands it back."""
+    env.ensure_plan()
+
+    def flying_for_the_service() -> bool:
+        d2 = env.client.get("/v1/fleet/d2", headers=HEADERS).json()
+        return bool(d2["in_air"] and d2["control"] == "service")
+
+    wait_for(flying_for_the_service, 30.0, "d2 flying under the service")
+    page, errors = env.page(OBSERVER)
+    expect(page.locator("#vehicle-rows tr[data-vehicle=d2]")).to_have_count(1)
+    env.sims.handle("d2").rc_override()
+    try:
+        entry = page.locator("#event-log li[data-kind=takeover]", has_text="d2 taken over")
+        expect(entry).to_contain_text("Pilot took over using sticks", timeout=15_000)
+        mode = page.locator("#vehicle-rows tr[data-vehicle=d2] td.mode")
+        expect(mode).to_have_class(re.compile(r"\btaken-over\b"))
+        expect(mode).to_have_text("posctl")
+        expect(mode).to_have_attribute("title", re.compile("Pilot took over"))
+        expect(page.locator("#fleet-summary")).to_contain_text("1 taken over")
+        shot(page, "dashboard_vehicle_taken_over")
+        time.sleep(1.0)
+        assert env.sims.handle("d2").vehicle.mode_name == "posctl"  # not switched back
+    finally:
+        r = env.client.post("/v1/fleet/d2/commands", json={"command": "resume"}, headers=HEADERS)
+        assert r.status_code == 200, r.text
+    expect(page.locator("#vehicle-rows tr[data-vehicle=d2] td.mode")).not_to_have_class(
+        re.compile(r"\btaken-over\b"), timeout=15_000
+    )
+    assert errors == []
+    page.context.close()
