@@ -71,10 +71,10 @@ def planned_s(
 async def test_px4_and_ardupilot_at_their_default_speeds_cross_and_arrive(
     tmp_path: Path,
 ) -> None:
-    """PX4 (5 m/s, 3 m/s^2, takeoff 1.5 m/s) and ArduCopter (10 m/s, 2.5 m/s^2) swap sides:
-    the speeds come from their parameters, both arrive within 1.3x of their path flown at
-    those speeds, nothing is held for being slow, and they keep the separation on telemetry
-    (overshoot included)."""
+    """PX4 (5 m/s, 3 m/s^2, takeoff 1.5 m/s) and ArduCopter (10 m/s, 2.5 m/s^2) swap sides
+    over paths with a corner each: the speeds come from their parameters, both arrive within
+    1.3x of their path flown at those speeds, nothing is held for being slow, and they keep
+    the separation on telemetry (overshoot and cut corners included)."""
     settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
     home = scenario_home(ORIGIN, 0.0, 0.0)
     sims = start_sims(2, home, spacing_m=15.0, overrides=REAL_SIM)
@@ -89,9 +89,10 @@ async def test_px4_and_ardupilot_at_their_default_speeds_cross_and_arrive(
             r = await client.post("/v1/missions", json=body, headers=HEADERS)
             assert r.status_code == 201, r.text
             mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            # each path has a corner (flown with the lookahead) and the two cross
             orders = {
-                "d1": ([(0.0, 0.0), (40.0, 50.0)], 0.0),
-                "d2": ([(15.0, 0.0), (-25.0, 50.0)], 180.0),
+                "d1": ([(0.0, 0.0), (0.0, 25.0), (40.0, 50.0)], 0.0),
+                "d2": ([(15.0, 0.0), (15.0, 25.0), (-25.0, 50.0)], 180.0),
             }
             sampler = Sampler(sims).start()
             start = time.monotonic()
