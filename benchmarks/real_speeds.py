@@ -40,9 +40,8 @@ from typing import Any
 from benchmarks.sim_service import service_on_sims, wait
 from fleet.sim import fleet_configs
 from fleet.types import GeoPosition, Performance
-from planner.kinematics import motion_time_s
 from planner.scenarios import report_city
-from service.dispatch.pilot import FlightOrder, horizontal_m, route_from
+from service.dispatch.pilot import FlightOrder, flight_time_s, route_from
 from service.scenario_geojson import scenario_frame, scenario_mission_body, scenario_route_bodies
 
 NAME = "real_speeds"
@@ -70,18 +69,6 @@ def _configs(home: GeoPosition) -> list[Any]:
     return configs
 
 
-def _move_s(perf: Performance, a: GeoPosition, b: GeoPosition) -> float:
-    return motion_time_s(
-        horizontal_m(a, b),
-        b.alt_amsl_m - a.alt_amsl_m,
-        cruise_m_s=perf.cruise_m_s,
-        accel_m_s2=perf.accel_m_s2,
-        climb_m_s=perf.climb_m_s,
-        descent_m_s=perf.descent_m_s,
-        accel_z_m_s2=perf.accel_z_m_s2,
-    )
-
-
 def planned_s(order: FlightOrder, here: GeoPosition, perf: Performance, tol_m: float) -> float:
     """The order flown alone, stop-and-go, at the vehicle's speeds (the pilot's motions)."""
     rest = route_from(order, here, tol_m)
@@ -92,7 +79,7 @@ def planned_s(order: FlightOrder, here: GeoPosition, perf: Performance, tol_m: f
     points.extend(GeoPosition(w.lat, w.lon, alt) for w in rest)
     if not order.hop:
         points.append(GeoPosition(order.guard.lat, order.guard.lon, order.guard_amsl_m))
-    return sum(_move_s(perf, a, b) for a, b in itertools.pairwise(points))
+    return sum(flight_time_s(perf, a, b) for a, b in itertools.pairwise(points))
 
 
 async def _measure(quick: bool) -> dict[str, Any]:

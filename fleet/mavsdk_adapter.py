@@ -1287,14 +1287,7 @@ class MavsdkVehicle:
             for name, on, _ in flavour.fence_enable_params:
                 param.set_param_int(name, on)
 
-        try:
-            await asyncio.wait_for(_in_daemon_thread(apply), 3 * self.command_timeout_s)
-        except (GeofenceError, ParamError) as exc:
-            raise CommandError(self.vehicle_id, "set_fence", str(exc.result)) from exc
-        except TimeoutError as exc:
-            raise CommandTimeout(
-                self.vehicle_id, "set_fence", 3 * self.command_timeout_s, 1
-            ) from exc
+        await self._blocking_call("set_fence", apply, 3 * self.command_timeout_s)
 
     async def set_cruise_speed(self, speed_m_s: float | None) -> float:
         """Fly gotos at ``speed_m_s`` (within the autopilot's limit) by its cruise parameter
@@ -1323,14 +1316,7 @@ class MavsdkVehicle:
             param.set_param_float(name, applied / scale)
             return applied
 
-        try:
-            applied = await asyncio.wait_for(_in_daemon_thread(write), self.command_timeout_s)
-        except ParamError as exc:
-            raise CommandError(self.vehicle_id, "set_cruise_speed", str(exc.result)) from exc
-        except TimeoutError as exc:
-            raise CommandTimeout(
-                self.vehicle_id, "set_cruise_speed", self.command_timeout_s, 1
-            ) from exc
+        applied = await self._blocking_call("set_cruise_speed", write, self.command_timeout_s)
         self._performance = dataclasses.replace(self._performance, cruise_m_s=applied)
         return applied
 
@@ -1358,14 +1344,17 @@ class MavsdkVehicle:
             else:
                 param.set_param_float(name, float(value))
 
+        await self._blocking_call("set_return_altitude", write, self.command_timeout_s)
+
+    async def _blocking_call(self, command: str, fn: Callable[[], T], timeout_s: float) -> T:
+        """A blocking MAVSDK parameter / geofence call on a daemon thread, within
+        ``timeout_s``: its plugin error becomes :class:`CommandError` (the result's name)."""
         try:
-            await asyncio.wait_for(_in_daemon_thread(write), self.command_timeout_s)
-        except ParamError as exc:
-            raise CommandError(self.vehicle_id, "set_return_altitude", str(exc.result)) from exc
+            return await asyncio.wait_for(_in_daemon_thread(fn), timeout_s)
+        except (GeofenceError, ParamError) as exc:
+            raise CommandError(self.vehicle_id, command, str(exc.result)) from exc
         except TimeoutError as exc:
-            raise CommandTimeout(
-                self.vehicle_id, "set_return_altitude", self.command_timeout_s, 1
-            ) from exc
+            raise CommandTimeout(self.vehicle_id, command, timeout_s, 1) from exc
 
     async def land(self) -> None:
         """Land in place (ArduCopter then stays in LAND, disarmed on touchdown)."""

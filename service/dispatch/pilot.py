@@ -29,7 +29,14 @@ from fleet.altitude import distance_m
 from fleet.errors import SafetyViolation
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate, SafetyRule
-from fleet.types import CommandOutcome, GeoPosition, GotoTarget, HealthState, Telemetry
+from fleet.types import (
+    CommandOutcome,
+    GeoPosition,
+    GotoTarget,
+    HealthState,
+    Performance,
+    Telemetry,
+)
 from planner.kinematics import motion_time_s, travel_time_s
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
@@ -41,6 +48,7 @@ __all__ = [
     "DispatchRecord",
     "FlightOrder",
     "Pilot",
+    "flight_time_s",
     "horizontal_m",
     "route_from",
 ]
@@ -676,16 +684,7 @@ class Pilot:
 
     def _flight_time_s(self, a: GeoPosition, b: GeoPosition) -> float:
         """How long the vehicle takes from ``a`` to ``b`` at its own speeds."""
-        perf = self.dispatcher.fleet.performance(self.vehicle_id)
-        return motion_time_s(
-            horizontal_m(a, b),
-            b.alt_amsl_m - a.alt_amsl_m,
-            cruise_m_s=perf.cruise_m_s,
-            accel_m_s2=perf.accel_m_s2,
-            climb_m_s=perf.climb_m_s,
-            descent_m_s=perf.descent_m_s,
-            accel_z_m_s2=perf.accel_z_m_s2,
-        )
+        return flight_time_s(self.dispatcher.fleet.performance(self.vehicle_id), a, b)
 
     async def _wait_for(
         self,
@@ -759,6 +758,19 @@ def _vertical(here: GeoPosition, alt_amsl_m: float) -> _Motion:
     """The climb or descent from ``here`` straight up or down to ``alt_amsl_m``."""
     what = "climb" if alt_amsl_m > here.alt_amsl_m else "descent"
     return _Motion(GeoPosition(here.lat, here.lon, alt_amsl_m), what)
+
+
+def flight_time_s(perf: Performance, a: GeoPosition, b: GeoPosition) -> float:
+    """A straight move ``a -> b`` at a vehicle's speeds and accelerations, seconds."""
+    return motion_time_s(
+        horizontal_m(a, b),
+        b.alt_amsl_m - a.alt_amsl_m,
+        cruise_m_s=perf.cruise_m_s,
+        accel_m_s2=perf.accel_m_s2,
+        climb_m_s=perf.climb_m_s,
+        descent_m_s=perf.descent_m_s,
+        accel_z_m_s2=perf.accel_z_m_s2,
+    )
 
 
 def _turn_cos(a: GeoPosition, b: GeoPosition, c: GeoPosition) -> float:
