@@ -143,6 +143,8 @@ async def _measure(quick: bool) -> dict[str, Any]:
             if left > 0:
                 await wait(lambda: False, left, poll_s=0.1)
         holds = [c for c in dispatcher.store.commands(mission_id=mission) if c.command == "hold"]
+        for hold in holds:  # each says why its order failed
+            print(f"  hold {hold.vehicle}: {hold.payload}")
         takeovers: dict[str, dict[str, Any]] = {}
         for vid, change in (("d1", "rc_override"), (f"d{VEHICLES}", "battery")):
             t0_wall, t0 = datetime.now(UTC), time.monotonic()

@@ -131,6 +131,8 @@ class _Motion:
     lookahead_m: float = 0.0
     #: how far this motion may stray from its segment (it starts inside a cut corner)
     margin_m: float = 0.0
+    #: the corner it cuts (the previous motion's target), when ``margin_m`` > 0
+    corner: GeoPosition | None = None
 
 
 class Controller(Protocol):
@@ -398,6 +400,7 @@ class Pilot:
                 if order.footprints.corner_is_clear(entry, corner, after):
                     motion.lookahead_m = lookahead
                     following.margin_m = _depth(entry, corner, after)
+                    following.corner = corner
                     break
                 lookahead /= 2.0
 
@@ -524,6 +527,12 @@ class Pilot:
         while True:
             here = self._here(motion)
             goal, why = self._clear_goal(order, here, motion.target, motion.margin_m)
+            if motion.corner is not None and commanded is None and goal is not motion.target:
+                # the cut corner is not clear with its margin: finish the corner instead (the
+                # vehicle is still flying to it) and fly this leg plainly from there
+                await self._reach_corner(order, motion.corner)
+                motion.margin_m, motion.corner = 0.0, None
+                continue
             worth = goal is not None and self._worth_commanding(here, goal, commanded, motion)
             if clear == "all" and goal is not motion.target:
                 raise _NotClear
@@ -599,6 +608,21 @@ class Pilot:
             )
         else:
             d.airspace.reserve(self.vehicle_id, point, point, "position")
+
+    async def _reach_corner(self, order: FlightOrder, corner: GeoPosition) -> None:
+        """Wait for the vehicle to arrive at the corner its last goto sent it to."""
+        cfg = self.dispatcher.config
+
+        def there(t: Telemetry) -> bool:
+            p = t.position
+            return p is not None and horizontal_m(p, corner) <= cfg.arrive_tolerance_m
+
+        here = self._telemetry().position or corner
+        await self._wait_for(
+            order, there, "goto", "reach a corner", corner, self._flight_time_s(here, corner)
+        )
+        point = self.dispatcher.airspace.xyz(corner)
+        self.dispatcher.airspace.reserve(self.vehicle_id, point, point, "position")
 
     def _here(self, motion: _Motion) -> GeoPosition:
         """Where the vehicle is, snapped to the motion's altitude on a level move (the segment
