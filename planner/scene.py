@@ -1,4 +1,4 @@
-"""Scene geometry: building footprints (optionally with a height) inside rectangular bounds.
+"""Scene geometry: building footprints (optionally with a height and courtyards) inside bounds.
 
 Everything is in local ENU metres: ``x`` east, ``y`` north, heights up from the ground.
 """
@@ -6,6 +6,7 @@ Everything is in local ENU metres: ``x`` east, ``y`` north, heights up from the 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -73,30 +74,43 @@ def as_polygon_vertices(vertices: npt.ArrayLike, name: str) -> tuple[tuple[float
 
 @dataclass(frozen=True)
 class Building:
-    """A building: a simple polygon footprint, optionally extruded to a height.
+    """A building: a polygon footprint, optionally with holes, optionally extruded to a height.
 
     Parameters
     ----------
     footprint
-        ``(k, 2)`` vertices in ENU metres, any orientation, convex or concave, rotated or not;
-        a repeated closing vertex is allowed. Stored as a counter-clockwise tuple of ``(x, y)``
-        pairs without the closing vertex.
+        ``(k, 2)`` exterior vertices in ENU metres, any orientation, convex or concave, rotated
+        or not; a repeated closing vertex is allowed. Stored as a counter-clockwise tuple of
+        ``(x, y)`` pairs without the closing vertex.
     height_m
         Roof height above the ground in metres, or ``None`` for "unknown / tall": such a
         building occludes every sight line whose ground projection crosses it (2D occlusion).
         With a height the building is the prism ``footprint x [0, height_m]``.
+    holes
+        Inner rings (courtyards), each ``(k, 2)`` like ``footprint``; a courtyard is free space,
+        so the prism is the footprint minus its holes. Stored clockwise.
 
     Raises
     ------
     PlannerInputError
-        ``footprint`` not a simple non-degenerate polygon; ``height_m`` not finite or ``<= 0``.
+        ``footprint`` or a hole not a simple non-degenerate polygon, the holes not inside the
+        footprint or touching each other (the polygon with its holes not valid); ``height_m``
+        not finite or ``<= 0``.
     """
 
     footprint: npt.ArrayLike
     height_m: float | None = None
+    holes: Sequence[npt.ArrayLike] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "footprint", as_polygon_vertices(self.footprint, "footprint"))
+        holes = tuple(as_polygon_vertices(h, f"holes[{i}]")[::-1] for i, h in enumerate(self.holes))
+        object.__setattr__(self, "holes", holes)
+        if holes:
+            poly = Polygon(self.footprint, holes)
+            if not poly.is_valid:
+                reason = shapely.is_valid_reason(poly)
+                raise PlannerInputError("holes", f"not inside the footprint ({reason})")
         if self.height_m is not None:
             h = float(self.height_m)
             if not math.isfinite(h) or h <= 0:
@@ -105,15 +119,27 @@ class Building:
 
     @cached_property
     def vertices(self) -> npt.NDArray[np.float64]:
-        """``(k, 2)`` counter-clockwise footprint vertices."""
+        """``(k, 2)`` counter-clockwise exterior vertices."""
         out = np.array(self.footprint, dtype=np.float64)
         out.setflags(write=False)
         return out
 
     @cached_property
+    def rings(self) -> tuple[npt.NDArray[np.float64], ...]:
+        """Every boundary ring, ``(k, 2)`` each without the closing vertex: the exterior
+        (counter-clockwise) first, then the holes (clockwise), so the interior is on the left
+        of every edge."""
+        out = [self.vertices]
+        for h in self.holes:
+            arr = np.array(h, dtype=np.float64)
+            arr.setflags(write=False)
+            out.append(arr)
+        return tuple(out)
+
+    @cached_property
     def polygon(self) -> Polygon:
-        """The footprint as a (prepared) shapely polygon."""
-        poly = Polygon(self.vertices)
+        """The footprint (with its holes) as a (prepared) shapely polygon."""
+        poly = Polygon(self.vertices, [np.asarray(h) for h in self.holes])
         shapely.prepare(poly)
         return poly
 
@@ -194,7 +220,9 @@ class Scene:
         """Union of every footprint (an empty polygon when there are no buildings)."""
         return shapely.union_all([b.polygon for b in self.buildings])
 
-    def inflated(self, clearance_m: float) -> shapely.geometry.base.BaseGeometry:
+    def inflated(
+        self, clearance_m: float, *, above_m: float | None = None
+    ) -> shapely.geometry.base.BaseGeometry:
         r"""Union of the footprints grown by ``clearance_m``.
 
         Each footprint is buffered with mitred joins (mitre limit 2, bevelled beyond), which
@@ -206,11 +234,20 @@ class Scene:
         ----------
         clearance_m
             Finite ``>= 0``; ``0`` returns the plain union.
+        above_m
+            If given, only the buildings an aircraft at this altitude would not clear by
+            ``clearance_m``: those whose :attr:`Building.occlusion_height_m` exceeds
+            ``above_m - clearance_m`` (unknown heights always count). ``None``: every building.
         """
         c = float(clearance_m)
         if not math.isfinite(c) or c < 0:
             raise PlannerInputError("clearance_m", f"must be finite and >= 0, got {clearance_m}")
-        return _inflate(self, c)
+        if above_m is None:
+            return _inflate(self, c, -math.inf)
+        a = float(above_m)
+        if math.isnan(a):
+            raise PlannerInputError("above_m", "must be a number or None")
+        return _inflate(self, c, a - c)
 
     def free_region(self, clearance_m: float = 0.0) -> shapely.geometry.base.BaseGeometry:
         """Bounds (within the geofence) minus the footprints inflated by ``clearance_m``."""
@@ -228,16 +265,17 @@ class Scene:
         Returns
         -------
         segments : ``(E, 2, 2)`` array
-            ``segments[e] = [[ax, ay], [bx, by]]`` for every edge of every footprint.
+            ``segments[e] = [[ax, ay], [bx, by]]`` for every edge of every ring of every
+            footprint (:attr:`Building.rings` order, building by building).
         heights : ``(E,)`` array
             The edge's building :attr:`Building.occlusion_height_m` (``inf`` when unknown).
         """
         segs: list[npt.NDArray[np.float64]] = []
         hs: list[npt.NDArray[np.float64]] = []
         for b in self.buildings:
-            v = b.vertices
-            segs.append(np.stack([v, np.roll(v, -1, axis=0)], axis=1))
-            hs.append(np.full(len(v), b.occlusion_height_m))
+            for v in b.rings:
+                segs.append(np.stack([v, np.roll(v, -1, axis=0)], axis=1))
+                hs.append(np.full(len(v), b.occlusion_height_m))
         if segs:
             out = (np.concatenate(segs), np.concatenate(hs))
         else:
@@ -247,19 +285,24 @@ class Scene:
         return out
 
 
-def _inflate(scene: Scene, clearance_m: float) -> shapely.geometry.base.BaseGeometry:
-    """Memoized on the scene instance (the scene is immutable)."""
-    memo: dict[float, shapely.geometry.base.BaseGeometry] = scene.__dict__.setdefault(
+def _inflate(
+    scene: Scene, clearance_m: float, taller_than_m: float
+) -> shapely.geometry.base.BaseGeometry:
+    """The buildings taller than ``taller_than_m``, inflated; memoized on the scene instance
+    (the scene is immutable)."""
+    memo: dict[tuple[float, float], shapely.geometry.base.BaseGeometry] = scene.__dict__.setdefault(
         "_inflated_memo", {}
     )
-    if clearance_m not in memo:
+    key = (clearance_m, taller_than_m)
+    if key not in memo:
         polys = [
             b.polygon.buffer(clearance_m, join_style="mitre", mitre_limit=2.0)
             if clearance_m > 0
             else b.polygon
             for b in scene.buildings
+            if b.occlusion_height_m > taller_than_m
         ]
-        out = shapely.union_all(polys)
+        out = shapely.union_all(polys) if polys else Polygon()
         shapely.prepare(out)
-        memo[clearance_m] = out
-    return memo[clearance_m]
+        memo[key] = out
+    return memo[key]
