@@ -9,8 +9,11 @@ Rules, checked in this order (a target reports the first rule it breaks):
     the target's horizontal position is inside the geofence polygon (its boundary counts as
     inside).
 ``keep_out``
-    the target is not inside, nor on the edge of, any keep-out polygon (building footprints).
-    Keep-outs are 2-D: a target above a building is still refused.
+    the target is not inside, nor on the edge of, any keep-out polygon (building footprints)
+    below the keep-out's ceiling. A keep-out without a ceiling (a building of unknown height)
+    is 2-D: a target above it is refused whatever its altitude; with a ceiling (a building's
+    roof plus a clearance) a target above the ceiling is allowed, since a real city's low
+    buildings are overflown on the way to a guard.
 ``min_altitude`` / ``max_altitude``
     the target's altitude **above the site's ground reference** ``ground_amsl_m`` (one AMSL
     altitude for the whole operating area, converted with :func:`fleet.altitude.
@@ -75,13 +78,18 @@ def _check_ring(name: str, ring: Sequence[LatLon]) -> tuple[LatLon, ...]:
 
 @dataclass(frozen=True)
 class KeepOut:
-    """A named no-fly polygon, vertices as ``(lat, lon)`` degrees (e.g. a building footprint)."""
+    """A named no-fly volume: a polygon, vertices as ``(lat, lon)`` degrees (e.g. a building
+    footprint), from the ground up to ``ceiling_amsl_m`` (``None``: every altitude)."""
 
     name: str
     polygon: tuple[LatLon, ...]
+    ceiling_amsl_m: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "polygon", _check_ring(f"keep-out {self.name!r}", self.polygon))
+        c = self.ceiling_amsl_m
+        if c is not None and not math.isfinite(c):
+            raise ValueError(f"keep-out {self.name!r}: ceiling_amsl_m must be finite, got {c}")
 
 
 @dataclass(frozen=True)
@@ -151,10 +159,12 @@ class SafetyGate:
         )
         self._geofence = self._polygon("geofence", config.geofence)
         self._keep_outs = [
-            (k.name, self._polygon(f"keep-out {k.name!r}", k.polygon)) for k in config.keep_outs
+            self._polygon(f"keep-out {k.name!r}", k.polygon) for k in config.keep_outs
         ]
-        for geometry in (self._geofence, *(p for _, p in self._keep_outs)):
+        for geometry in (self._geofence, *self._keep_outs):
             shapely.prepare(geometry)
+        # a city has thousands of footprints: only those near a target are tested
+        self._keep_out_index = shapely.STRtree(self._keep_outs)
 
     def _polygon(self, name: str, ring: Sequence[LatLon]) -> Polygon:
         polygon = Polygon([self._frame.to_local(lat, lon) for lat, lon in ring])
@@ -178,15 +188,19 @@ class SafetyGate:
                 f"target ({position.lat:.6f}, {position.lon:.6f}) is {outside:.1f} m outside "
                 "the geofence",
             )
-        for name, polygon in self._keep_outs:
-            if polygon.intersects(point):
-                depth = polygon.exterior.distance(point)
-                return SafetyViolation(
-                    vehicle_id,
-                    SafetyRule.KEEP_OUT,
-                    f"target ({position.lat:.6f}, {position.lon:.6f}) is {depth:.1f} m inside "
-                    f"keep-out {name!r}",
-                )
+        for k in sorted(self._keep_out_index.query(point, predicate="intersects").tolist()):
+            keep_out = self.config.keep_outs[k]
+            ceiling = keep_out.ceiling_amsl_m
+            if ceiling is not None and position.alt_amsl_m > ceiling:
+                continue
+            depth = self._keep_outs[k].exterior.distance(point)
+            above = "" if ceiling is None else f" below its ceiling {ceiling:.1f} m AMSL"
+            return SafetyViolation(
+                vehicle_id,
+                SafetyRule.KEEP_OUT,
+                f"target ({position.lat:.6f}, {position.lon:.6f}) is {depth:.1f} m inside "
+                f"keep-out {keep_out.name!r}{above}",
+            )
         return self.check_altitude(vehicle_id, position.alt_amsl_m)
 
     def check_altitude(self, vehicle_id: str, alt_amsl_m: float) -> SafetyViolation | None:

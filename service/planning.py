@@ -90,10 +90,6 @@ MAX_ROUTE_SAMPLES = 5_000
 MAX_MATRIX_ENTRIES = 4_000_000
 #: The sight cache is restarted when its rows would exceed this many bytes.
 MAX_CACHE_BYTES = 64 * 2**20
-#: Most footprint vertices of a mission: the planner's flight graph (all pairs of obstacle
-#: corners, each leg checked against every edge) takes ~7 s at 400 corners and grows as
-#: their cube, so a larger city would stall mission creation.
-MAX_BUILDING_VERTICES = 400
 #: Most expected pairs of candidates closer than ``min_separation_m`` (the conflict graph).
 MAX_CONFLICT_PAIRS = 2_000_000
 #: Lattice points closer than this to a vertex are merged into it, metres.
@@ -250,20 +246,12 @@ class PlanningState:
             )
         except PlannerInputError as exc:
             raise spec_error(exc) from None
-        rings = spec.buildings_enu(self.frame)
-        corners = sum(len(ring) - 1 for ring, _ in rings)
-        if corners > MAX_BUILDING_VERTICES:
-            raise FieldError(
-                "body.buildings",
-                f"{corners} footprint vertices; the flight planner handles at most "
-                f"{MAX_BUILDING_VERTICES} per mission (simplify the footprints or split the area)",
-            )
         buildings: list[Building] = []
-        for b, (ring, height) in enumerate(rings):
+        for fp in spec.footprints(self.frame):
             try:
-                buildings.append(Building(ring, height))
+                buildings.append(Building(fp.exterior, fp.height_m, fp.holes))
             except PlannerInputError as exc:
-                where = f"body.buildings.features.{b}.geometry.coordinates"
+                where = f"body.buildings.features.{fp.feature}.geometry.coordinates"
                 raise spec_error(exc, where) from None
         fence = spec.geofence_enu(self.frame)
         try:

@@ -1,7 +1,8 @@
 """The pydantic models at the API edge: one schema family per resource.
 
 Coordinates are WGS84 in GeoJSON order, ``(lon, lat)`` or ``(lon, lat, alt)``, degrees.
-Altitudes: building ``properties.height`` is metres above the mission's ground;
+Altitudes: building ``properties.height`` is metres above the mission's ground (a number, or a
+length with a unit as OSM writes it; ``building:levels`` x ``storey_height_m`` when absent);
 ``camera.altitude_m`` is metres above that ground; every altitude the service *returns*
 (guards, paths) is metres AMSL, ``origin.ground_alt_amsl_m + camera.altitude_m``.
 Headings are compass degrees: 0 = north, 90 = east, clockwise, in ``[0, 360)``.
@@ -15,13 +16,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Any, Literal, Self
 
 import numpy as np
 import shapely
-from geojson_pydantic import Feature, FeatureCollection, LineString, Point, Polygon
+from geojson_pydantic import Feature, FeatureCollection, LineString, MultiPolygon, Point, Polygon
 from geojson_pydantic.types import Position
 from pydantic import (
     AfterValidator,
@@ -37,13 +39,17 @@ from shapely.validation import explain_validity
 from fleet.types import Autopilot, CommandOutcome, GpsFix, HealthState, Telemetry
 from service.errors import FieldError
 from service.frames import FloatArray, LocalFrame, Origin
+from service.heights import STOREY_M, parse_length_m, resolve_height
 
 # -- limits ---------------------------------------------------------------------------------
 
 #: Most vertices in one route LineString.
 MAX_ROUTE_POINTS = 10_000
-#: Most building footprints in one mission.
-MAX_BUILDINGS = 10_000
+#: Most building features in one mission (an OSM city centre has a few thousand).
+MAX_BUILDINGS = 20_000
+#: Most footprint vertices of all the buildings of one mission (the flight planner and the
+#: sight lines are built for 50,000).
+MAX_BUILDING_VERTICES = 100_000
 #: Most vertices in one polygon ring (buildings, geofence).
 MAX_RING_POINTS = 2_000
 #: Most vehicles in one mission.
@@ -74,29 +80,51 @@ def _check_positions(positions: Sequence[Position], field: str) -> None:
             raise FieldError(f"{field}.{i}.1", f"latitude {lat} is outside [-90, 90]")
 
 
-def _valid_polygon(polygon: Polygon) -> Polygon:
-    """A simple polygon (one ring, no holes: what the planner models), valid, lon/lat in range."""
-    rings = polygon.coordinates
+def _valid_rings(rings: Sequence[Sequence[Position]], field: str) -> shapely.Polygon:
+    """Rings (exterior, then holes) of at most MAX_RING_POINTS positions in range, forming a
+    valid polygon of non-zero area; ``field`` prefixes the error."""
     if not rings:
-        raise FieldError("coordinates", "a polygon needs an exterior ring")
-    if len(rings) > 1:
-        raise FieldError(
-            "coordinates",
-            f"polygons with holes are not supported ({len(rings) - 1} interior rings);"
-            " give the outer ring only",
-        )
+        raise FieldError(field, "a polygon needs an exterior ring")
     for r, ring in enumerate(rings):
         if len(ring) > MAX_RING_POINTS:
             raise FieldError(
-                f"coordinates.{r}", f"at most {MAX_RING_POINTS} positions, got {len(ring)}"
+                f"{field}.{r}", f"at most {MAX_RING_POINTS} positions, got {len(ring)}"
             )
-        _check_positions(ring, f"coordinates.{r}")
-    shape = shapely.Polygon([(p[0], p[1]) for p in rings[0]])
+        _check_positions(ring, f"{field}.{r}")
+    shape = shapely.Polygon(
+        [(p[0], p[1]) for p in rings[0]], [[(p[0], p[1]) for p in ring] for ring in rings[1:]]
+    )
     if not shape.is_valid:
-        raise FieldError("coordinates", f"invalid polygon: {explain_validity(shape)}")
+        raise FieldError(field, f"invalid polygon: {explain_validity(shape)}")
     if shape.area <= 0.0:
-        raise FieldError("coordinates", "polygon has zero area")
+        raise FieldError(field, "polygon has zero area")
+    return shape
+
+
+def _valid_polygon(polygon: Polygon) -> Polygon:
+    """A valid polygon, holes (courtyards) allowed, lon/lat in range."""
+    _valid_rings(polygon.coordinates, "coordinates")
     return polygon
+
+
+def _valid_multipolygon(multi: MultiPolygon) -> MultiPolygon:
+    """Every polygon of a MultiPolygon valid, as :func:`_valid_polygon`."""
+    if not multi.coordinates:
+        raise FieldError("coordinates", "a MultiPolygon needs at least one polygon")
+    for i, rings in enumerate(multi.coordinates):
+        _valid_rings(rings, f"coordinates.{i}")
+    return multi
+
+
+def _simple_polygon(polygon: Polygon) -> Polygon:
+    """A valid polygon without holes (a geofence is one area)."""
+    if len(polygon.coordinates) > 1:
+        raise FieldError(
+            "coordinates",
+            f"a geofence has no holes ({len(polygon.coordinates) - 1} interior rings);"
+            " give the outer ring and put the no-fly areas in buildings",
+        )
+    return _valid_polygon(polygon)
 
 
 def _valid_route_line(line: LineString) -> LineString:
@@ -112,6 +140,8 @@ def _valid_route_line(line: LineString) -> LineString:
 
 
 ValidPolygon = Annotated[Polygon, AfterValidator(_valid_polygon)]
+ValidMultiPolygon = Annotated[MultiPolygon, AfterValidator(_valid_multipolygon)]
+FencePolygon = Annotated[Polygon, AfterValidator(_simple_polygon)]
 RouteLine = Annotated[LineString, AfterValidator(_valid_route_line)]
 
 
@@ -148,7 +178,15 @@ class CameraIn(BaseModel):
 
 
 class BuildingProperties(BaseModel):
-    """A footprint's properties; other members are kept as they are."""
+    """A footprint's properties; other members (OSM tags, names) are kept as they are.
+
+    ``height`` may be a number (metres) or a length as OSM writes it (``"12 m"``, ``"40 ft"``,
+    ``"12,5"``); it is stored as metres. Without it, ``building:height`` is read the same way,
+    then ``building:levels`` (+ ``roof:levels``) x the mission's ``storey_height_m``
+    (:func:`service.heights.resolve_height`). A tag it would use that is not a height is
+    refused, naming it (clean a raw export with ``paradeguard buildings``, which drops such
+    values with a warning). Still unknown: the mission's ``unknown_height_m`` policy applies.
+    """
 
     model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
@@ -156,20 +194,56 @@ class BuildingProperties(BaseModel):
         default=None,
         gt=0.0,
         le=1_000.0,
-        description="height above ground, m; absent = unknown: occludes every sight line"
-        " crossing it and is never overflown",
+        description="height above ground, m (a number, or a length with a unit: '12 m', "
+        "'40 ft'); absent = from building:height / building:levels, else unknown",
     )
 
+    @field_validator("height", mode="before")
+    @classmethod
+    def _length(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            try:
+                return parse_length_m(value)
+            except ValueError as exc:
+                raise FieldError("", str(exc)) from None
+        return value
 
-class BuildingFeature(Feature[ValidPolygon, BuildingProperties]):
-    """One building footprint: a GeoJSON Feature with a valid Polygon."""
+    @model_validator(mode="after")
+    def _other_tags(self) -> Self:
+        if self.height is None:
+            # the tags resolve_height would use must be heights: refuse, do not guess
+            ignored = resolve_height(self.model_extra or {}).ignored
+            if ignored:
+                key, reason = ignored[0].split(": ", 1)
+                raise FieldError(key, reason)
+        return self
 
-    geometry: ValidPolygon
+    def resolved_height_m(self, storey_m: float) -> float | None:
+        """``height``, else from the other tags, else ``None`` (unknown)."""
+        if self.height is not None:
+            return self.height
+        return resolve_height(self.model_extra or {}, storey_m).height_m
+
+
+BuildingGeometry = Annotated[ValidPolygon | ValidMultiPolygon, Field(discriminator="type")]
+
+
+class BuildingFeature(Feature[BuildingGeometry, BuildingProperties]):
+    """One building (or building part): a GeoJSON Feature with a valid Polygon or
+    MultiPolygon; holes are courtyards (free space)."""
+
+    geometry: BuildingGeometry
     properties: BuildingProperties | None = None
+
+    def polygons(self) -> list[list[list[Position]]]:
+        """The feature's polygons, each its rings (exterior first)."""
+        if isinstance(self.geometry, MultiPolygon):
+            return [list(p) for p in self.geometry.coordinates]
+        return [list(self.geometry.coordinates)]
 
 
 class BuildingCollection(FeatureCollection[BuildingFeature]):
-    """Buildings as a GeoJSON FeatureCollection of Polygon features."""
+    """Buildings as a GeoJSON FeatureCollection of Polygon / MultiPolygon features."""
 
     type: Literal["FeatureCollection"] = "FeatureCollection"
     features: list[BuildingFeature] = Field(default_factory=list, max_length=MAX_BUILDINGS)
@@ -180,7 +254,53 @@ class BuildingCollection(FeatureCollection[BuildingFeature]):
         # before validation: a huge collection is refused without validating every polygon
         if isinstance(features, list) and len(features) > MAX_BUILDINGS:
             raise FieldError("", f"at most {MAX_BUILDINGS} buildings, got {len(features)}")
+        if isinstance(features, list):
+            vertices = sum(_count_positions(f) for f in features)
+            if vertices > MAX_BUILDING_VERTICES:
+                raise FieldError(
+                    "",
+                    f"{vertices} footprint vertices; at most {MAX_BUILDING_VERTICES} per "
+                    "mission (split the area, or keep the buildings near the route: "
+                    "paradeguard buildings --bbox)",
+                )
         return features
+
+
+def _count_positions(feature: Any) -> int:
+    """Positions in a raw feature's rings, 0 when it is not shaped like one."""
+    try:
+        geometry = feature["geometry"]
+        coords = geometry["coordinates"]
+        if geometry["type"] == "Polygon":
+            return sum(len(r) for r in coords)
+        if geometry["type"] == "MultiPolygon":
+            return sum(len(r) for p in coords for r in p)
+    except (KeyError, TypeError):
+        pass
+    return 0
+
+
+@dataclass(frozen=True)
+class FootprintEnu:
+    """One polygon of a mission's building, in ENU metres (see :meth:`MissionBase.footprints`).
+
+    Attributes
+    ----------
+    feature
+        Index of the building feature it belongs to.
+    exterior
+        ``(k, 2)`` closed exterior ring.
+    holes
+        ``(k_i, 2)`` closed rings of its courtyards.
+    height_m
+        Height above ground: the feature's, or the mission's ``unknown_height_m``; ``None``
+        when unknown (occludes every sight line and is never overflown).
+    """
+
+    feature: int
+    exterior: FloatArray
+    holes: tuple[FloatArray, ...]
+    height_m: float | None
 
 
 class MissionBase(BaseModel):
@@ -191,7 +311,20 @@ class MissionBase(BaseModel):
     name: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=200)]
     origin: OriginIn
     buildings: BuildingCollection = Field(default_factory=BuildingCollection)
-    geofence: ValidPolygon | None = Field(
+    unknown_height_m: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=1_000.0,
+        description="height assumed for buildings without one, m; absent = such buildings "
+        "occlude every sight line and are never overflown",
+    )
+    storey_height_m: float = Field(
+        default=STOREY_M,
+        gt=0.0,
+        le=20.0,
+        description="height of a storey, m, for buildings with building:levels only",
+    )
+    geofence: FencePolygon | None = Field(
         default=None,
         description="where drones may fly; absent = anywhere within 50 km of the origin",
     )
@@ -239,34 +372,61 @@ class MissionBase(BaseModel):
                 "robots", f"{self.robots} robots but only {len(self.vehicles)} vehicles listed"
             )
         frame = self.origin.frame()
-        self.buildings_enu(frame)  # raises FieldError for a footprint far from the origin
+        self.footprints(frame)  # raises FieldError for a footprint far from the origin
         self.geofence_enu(frame)
         return self
 
-    def buildings_enu(
-        self, frame: LocalFrame | None = None
-    ) -> list[tuple[FloatArray, float | None]]:
-        """Each building as ``(ring, height_m)``: its closed exterior ring ``(k, 2)`` in ENU
-        metres and its height above ground (``None`` = unknown), in feature order.
+    def building_heights(self) -> list[float | None]:
+        """Each building feature's height above ground under the mission's policy: its own
+        (``height``, ``building:height``, levels x ``storey_height_m``), else
+        ``unknown_height_m`` (``None`` when that is absent too)."""
+        out: list[float | None] = []
+        for f in self.buildings.features:
+            h = (
+                None
+                if f.properties is None
+                else f.properties.resolved_height_m(self.storey_height_m)
+            )
+            out.append(self.unknown_height_m if h is None else h)
+        return out
 
-        One vectorized conversion for all footprints. Raises :class:`FieldError` naming
-        ``buildings.features.<b>.geometry.coordinates.0.<i>`` for a vertex too far away.
+    def footprints(self, frame: LocalFrame | None = None) -> list[FootprintEnu]:
+        """Every polygon of every building in ENU metres, with its height, in feature order.
+
+        One vectorized conversion for all rings. Raises :class:`FieldError` naming
+        ``buildings.features.<b>.geometry.coordinates...<i>`` for a vertex too far away.
         """
         features = self.buildings.features
         if not features:
             return []
         frame = frame or self.origin.frame()
-        rings = [np.array([p[:2] for p in f.geometry.coordinates[0]]) for f in features]
+        rings: list[np.ndarray] = []
+        where: list[tuple[int, str]] = []  # (feature, path of the ring in its coordinates)
+        shape: list[tuple[int, int]] = []  # (feature, rings) per polygon
+        for b, f in enumerate(features):
+            multi = isinstance(f.geometry, MultiPolygon)
+            for p, polygon in enumerate(f.polygons()):
+                shape.append((b, len(polygon)))
+                for r, ring in enumerate(polygon):
+                    rings.append(np.array([q[:2] for q in ring], dtype=np.float64))
+                    where.append((b, f"{p}.{r}" if multi else f"{r}"))
         starts = np.cumsum([0] + [len(r) for r in rings])
         try:
             enu = frame.to_enu(np.concatenate(rings), field="v")
         except FieldError as exc:
             index = int(exc.field.rsplit(".", 1)[1])
-            b = int(np.searchsorted(starts, index, side="right")) - 1
-            where = f"buildings.features.{b}.geometry.coordinates.0.{index - starts[b]}"
-            raise FieldError(where, exc.reason) from None
-        heights = [None if f.properties is None else f.properties.height for f in features]
-        return [(enu[starts[b] : starts[b + 1]], heights[b]) for b in range(len(features))]
+            k = int(np.searchsorted(starts, index, side="right")) - 1
+            b, path = where[k]
+            field = f"buildings.features.{b}.geometry.coordinates.{path}.{index - starts[k]}"
+            raise FieldError(field, exc.reason) from None
+        heights = self.building_heights()
+        out: list[FootprintEnu] = []
+        k = 0
+        for b, count in shape:
+            parts = [enu[starts[k + i] : starts[k + i + 1]] for i in range(count)]
+            out.append(FootprintEnu(b, parts[0], tuple(parts[1:]), heights[b]))
+            k += count
+        return out
 
     def geofence_enu(self, frame: LocalFrame | None = None) -> FloatArray | None:
         """The geofence's closed ring ``(k, 2)`` in ENU metres, or ``None``."""
@@ -634,4 +794,6 @@ def error_details(errors: Iterable[Mapping[str, Any]]) -> list[ErrorDetail]:
     return details
 
 
-_UNION_TAGS = frozenset({"Position2D", "Position3D", "GuardFeature", "RoutePointFeature"})
+_UNION_TAGS = frozenset(
+    {"Position2D", "Position3D", "GuardFeature", "RoutePointFeature", "Polygon", "MultiPolygon"}
+)

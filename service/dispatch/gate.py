@@ -30,10 +30,17 @@ def mission_gate(
 ) -> SafetyGate:
     """The safety gate of a mission (module docstring); ``extra_points`` (plan, vehicles)
     widen the default fence when the mission has no geofence."""
-    keep_outs = tuple(
-        KeepOut(f"building {i}", tuple((p[1], p[0]) for p in feature.geometry.coordinates[0]))
-        for i, feature in enumerate(mission.buildings.features)
-    )
+    ground = mission.origin.ground_alt_amsl_m
+    keep_outs: list[KeepOut] = []
+    for i, (feature, height) in enumerate(
+        zip(mission.buildings.features, mission.building_heights(), strict=True)
+    ):
+        polygons = feature.polygons()
+        # a building of known height is a volume: overflown a clearance above its roof
+        ceiling = None if height is None else ground + height + mission.clearance_m
+        for k, rings in enumerate(polygons):
+            name = f"building {i}" if len(polygons) == 1 else f"building {i}.{k}"
+            keep_outs.append(KeepOut(name, tuple((p[1], p[0]) for p in rings[0]), ceiling))
     if mission.geofence is not None:
         fence = tuple((p[1], p[0]) for p in mission.geofence.coordinates[0])
     else:
@@ -64,7 +71,7 @@ def mission_gate(
             min_alt_m=config.min_alt_m,
             max_alt_m=config.max_alt_m,
             min_separation_m=mission.min_separation_m,
-            keep_outs=keep_outs,
+            keep_outs=tuple(keep_outs),
             # transit layers are min_separation_m apart and every move is reserved in 3-D
             # (Airspace), so a target on another layer is not a conflict
             vertical_separation_m=mission.min_separation_m if mission.min_separation_m else None,
@@ -88,13 +95,18 @@ def vehicle_fence(
 
 
 class Footprints:
-    """The mission's footprints grown by half the clearance, to test a shortcut leg."""
+    """The footprints a vehicle at the guard altitude does not clear (the flight planner's
+    obstacles: taller than that altitude less the clearance, or of unknown height), grown by
+    half the clearance, to test a shortcut leg."""
 
     def __init__(self, mission: MissionPublic) -> None:
         self._frame = local_frame(mission.origin.lat, mission.origin.lon)
+        lowest = mission.camera.altitude_m - mission.clearance_m
         polygons = [
-            Polygon([self._frame.to_local(p[1], p[0]) for p in f.geometry.coordinates[0]])
-            for f in mission.buildings.features
+            Polygon([self._frame.to_local(p[1], p[0]) for p in rings[0]])
+            for f, h in zip(mission.buildings.features, mission.building_heights(), strict=True)
+            if h is None or h > lowest
+            for rings in f.polygons()
         ]
         grown = shapely.union_all(polygons).buffer(mission.clearance_m / 2.0) if polygons else None
         if grown is not None:

@@ -59,11 +59,7 @@ def return_altitudes(mission: MissionPublic, config: DispatchConfig) -> dict[str
     fleet under a low ceiling: the top ones share it)."""
     ground = mission.origin.ground_alt_amsl_m
     spacing = max(mission.min_separation_m, 1.0)
-    heights = [
-        f.properties.height
-        for f in mission.buildings.features
-        if f.properties is not None and f.properties.height is not None
-    ]
+    heights = [h for h in mission.building_heights() if h is not None]
     base = max([*heights, mission.camera.altitude_m]) + spacing
     top = config.max_alt_m
     return {v: ground + min(base + k * spacing, top) for k, v in enumerate(mission.vehicles)}

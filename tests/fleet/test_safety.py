@@ -97,6 +97,25 @@ def test_static_violations_are_refused_with_rule_and_margin(
     assert str(violation).startswith(f"d4: goto refused by safety gate ({rule.value})")
 
 
+def test_a_keep_out_with_a_ceiling_is_overflown_above_it_only() -> None:
+    """A low building (ceiling 25 m above ground) may be overflown at 30 m, not at 20 m; a
+    building without a ceiling is refused at any altitude; among thousands, the right one is
+    named."""
+    low = KeepOut("low", square(60.0, -60.0, 20.0), ceiling_amsl_m=GROUND.alt_amsl_m + 25.0)
+    many = tuple(KeepOut(f"b{i}", square(-150.0 + 3.0 * i, -150.0, 1.0)) for i in range(2000))
+    gate = SafetyGate(config(keep_outs=(KeepOut("tall", square(60.0, 60.0, 20.0)), low, *many)))
+    assert gate.check("d1", goto(60.0, -60.0, 30.0)) is None
+    refused = gate.check("d1", goto(60.0, -60.0, 20.0))
+    assert refused is not None and refused.rule == SafetyRule.KEEP_OUT
+    assert "keep-out 'low' below its ceiling" in refused.reason
+    tall = gate.check("d1", goto(60.0, 60.0, 110.0))
+    assert tall is not None and "keep-out 'tall'" in tall.reason
+    far = gate.check("d1", goto(-150.0 + 3.0 * 1234, -150.0, 30.0))
+    assert far is not None  # outside the geofence, past every keep-out
+    inside = gate.check("d1", goto(-150.0 + 3.0 * 77, -150.0, 30.0))
+    assert inside is not None and "keep-out 'b77'" in inside.reason
+
+
 def test_altitude_limits_are_above_the_ground_reference_not_amsl() -> None:
     """30 m above a 488 m ground is 518 m AMSL: allowed, whereas 518 m above ground is not."""
     assert GATE.check_altitude("d1", 518.0) is None

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from service.schemas import PlanPublic
+from service.schemas import MAX_BUILDING_VERTICES, PlanPublic
 from service.settings import Settings
 from tests.service.conftest import BUILDING, ROUTE
 from tests.service.mission_helpers import FakeDirectory, MissionApp, fields, mission_app
@@ -250,22 +250,20 @@ async def test_unknown_mission_and_vehicle(
 async def test_mission_limits(
     settings: Settings, operator: dict[str, str], mission_body: Body
 ) -> None:
-    """A city beyond the flight planner's corner limit and a candidate count whose conflict
-    graph would not fit are refused up front, naming the field."""
+    """A city beyond the mission's footprint-vertex limit and a candidate count whose
+    conflict graph would not fit are refused up front, naming the field."""
     async with mission_app(settings) as ctx:
         feature = mission_body()["buildings"]["features"][0]
         lon0, lat0 = BUILDING[0]
-        many = []
-        for i in range(101):
-            ring = [[lon0 + 1e-4 * i, lat0 + d] for d in (0.0, 1e-5)]
-            ring += [[lon0 + 1e-4 * i + 5e-5, lat0 + 1e-5], [lon0 + 1e-4 * i + 5e-5, lat0]]
-            many.append(
-                {**feature, "geometry": {"type": "Polygon", "coordinates": [[*ring, ring[0]]]}}
-            )
-        body = mission_body(buildings={"type": "FeatureCollection", "features": many})
+        angles = np.linspace(0.0, 2 * np.pi, 1000, endpoint=False)
+        circle = [[lon0 + 1e-4 * np.cos(a), lat0 + 1e-4 * np.sin(a)] for a in angles]
+        big = {**feature, "geometry": {"type": "Polygon", "coordinates": [[*circle, circle[0]]]}}
+        copies = MAX_BUILDING_VERTICES // 1001 + 1
+        body = mission_body(buildings={"type": "FeatureCollection", "features": [big] * copies})
         response = await ctx.client.post("/v1/missions", json=body, headers=operator)
         assert response.status_code == 422
-        assert "404 footprint vertices" in fields(response)["body.buildings"]
+        reason = fields(response)["body.buildings.features"]
+        assert f"{copies * 1001} footprint vertices; at most {MAX_BUILDING_VERTICES}" in reason
         dense = mission_body(candidates=100_000, min_separation_m=50.0)
         response = await ctx.client.post("/v1/missions", json=dense, headers=operator)
         assert response.status_code == 422

@@ -44,7 +44,7 @@ def ring(points: list[tuple[float, float]]) -> list[list[float]]:
     return lonlat([*points, points[0]])
 
 
-def mission_body(vehicles: list[str]) -> dict[str, Any]:
+def mission_body(vehicles: list[str], height_m: float = 20.0) -> dict[str, Any]:
     return {
         "name": "dispatch test",
         "origin": {"lat": ORIGIN[0], "lon": ORIGIN[1], "ground_alt_amsl_m": ORIGIN[2]},
@@ -54,7 +54,7 @@ def mission_body(vehicles: list[str]) -> dict[str, Any]:
                 {
                     "type": "Feature",
                     "geometry": {"type": "Polygon", "coordinates": [ring(BLOCK)]},
-                    "properties": {"height": 20.0},
+                    "properties": {"height": height_m},
                 }
             ],
         },
@@ -214,15 +214,16 @@ async def test_crossing_paths_fly_waypoints_in_order_and_keep_separation(
 async def test_safety_gate_refusals_are_per_vehicle_results_and_logged(
     tmp_path: Path, settings: Settings
 ) -> None:
-    """A guard inside a building and one outside the geofence are refused by the gate with the
-    rule and reason in their results; the third vehicle flies; the log says "refused"."""
+    """A guard inside a building it does not clear and one outside the geofence are refused
+    by the gate with the rule and reason in their results; the third vehicle flies; the log
+    says "refused"."""
     home = scenario_home(ORIGIN, 0.0, 0.0)
     sims = start_sims(3, home, spacing_m=15.0)
     try:
         async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
-            r = await client.post(
-                "/v1/missions", json=mission_body(["d1", "d2", "d3"]), headers=HEADERS
-            )
+            # 28 m + 5 m clearance: the 30 m guard altitude does not clear the roof
+            body = mission_body(["d1", "d2", "d3"], height_m=28.0)
+            r = await client.post("/v1/missions", json=body, headers=HEADERS)
             assert r.status_code == 201, r.text
             mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
             # first up: every vehicle to a guard just south of its home

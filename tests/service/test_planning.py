@@ -216,11 +216,11 @@ def test_scenario_bodies_round_trip() -> None:
     body = scenario_mission_body(scenario, vehicles=["d1"], robots=1, candidates=16)
     spec = MissionCreate.model_validate(body)
     frame = scenario_frame(scenario)
-    rings = spec.buildings_enu(frame)
-    assert len(rings) == len(scenario.buildings)
-    for (ring, height), b in zip(rings, scenario.buildings, strict=True):
-        assert np.allclose(ring[:-1], b.vertices, atol=1e-6)
-        assert height == b.height_m
+    footprints = spec.footprints(frame)
+    assert len(footprints) == len(scenario.buildings)
+    for fp, b in zip(footprints, scenario.buildings, strict=True):
+        assert np.allclose(fp.exterior[:-1], b.vertices, atol=1e-6)
+        assert fp.height_m == b.height_m and fp.holes == ()
     routes = scenario_route_bodies(scenario, steps=[0, 30])
     assert [r["properties"]["seq"] for r in routes] == [1, 2]
     for route, k in zip(routes, (0, 30), strict=True):

@@ -16,6 +16,7 @@ from fleet.types import CommandOutcome, GeoPosition, HealthState, Telemetry
 from service.errors import FieldError
 from service.frames import LocalFrame
 from service.schemas import (
+    MAX_BUILDING_VERTICES,
     MAX_BUILDINGS,
     MAX_ROUTE_POINTS,
     CommandIn,
@@ -142,8 +143,8 @@ def test_valid_mission_round_trips(mission_body: Callable[..., Body]) -> None:
         (
             f"{FEATURE0}.geometry",
             {"type": "LineString", "coordinates": [[2.32, 48.86], [2.33, 48.86]]},
-            f"{FEATURE0}.geometry.type",
-            "'Polygon'",
+            f"{FEATURE0}.geometry",
+            "'Polygon', 'MultiPolygon'",
         ),
         (f"{FEATURE0}.geometry", None, f"{FEATURE0}.geometry", "valid dictionary"),
         (
@@ -178,7 +179,28 @@ def test_too_many_buildings_is_refused_before_validating_them(
     feature = body["buildings"]["features"][0]
     body["buildings"]["features"] = [feature] * (MAX_BUILDINGS + 1)
     fields = _fields(MissionCreate, body)
-    assert fields == {"buildings.features": f"at most {MAX_BUILDINGS} buildings, got 10001"}
+    assert fields == {
+        "buildings.features": f"at most {MAX_BUILDINGS} buildings, got {MAX_BUILDINGS + 1}"
+    }
+
+
+def test_too_many_footprint_vertices_are_refused_before_validating_them(
+    mission_body: Callable[..., Body],
+) -> None:
+    """More vertices than a mission may hold: one error on the collection, with the count."""
+    body = mission_body()
+    feature = copy.deepcopy(body["buildings"]["features"][0])
+    lon0, lat0 = feature["geometry"]["coordinates"][0][0]
+    angles = np.linspace(0.0, 2 * math.pi, 1000, endpoint=False)
+    ring = [[lon0 + 1e-4 * math.cos(a), lat0 + 1e-4 * math.sin(a)] for a in angles]
+    feature["geometry"]["coordinates"] = [[*ring, ring[0]]]
+    copies = MAX_BUILDING_VERTICES // 1001 + 1
+    body["buildings"]["features"] = [feature] * copies
+    fields = _fields(MissionCreate, body)
+    assert list(fields) == ["buildings.features"]
+    assert f"{copies * 1001} footprint vertices; at most {MAX_BUILDING_VERTICES}" in (
+        fields["buildings.features"]
+    )
 
 
 def test_building_without_height_or_properties_is_accepted(
@@ -197,29 +219,107 @@ def test_building_without_height_or_properties_is_accepted(
     assert mission.buildings.features[1].properties is None
 
 
-def test_polygon_with_hole_is_refused(mission_body: Callable[..., Body]) -> None:
-    """Holes are refused: the planner models simple footprints only."""
+def test_polygon_with_a_courtyard_and_multipolygons_are_accepted(
+    mission_body: Callable[..., Body],
+) -> None:
+    """A courtyard (hole) is kept, a MultiPolygon gives one footprint per polygon, both with
+    the feature's height and index."""
     body = mission_body()
     outer = _ring((2.3210, 48.8655), (2.3240, 48.8655), (2.3240, 48.8670), (2.3210, 48.8670))
     hole = _ring((2.3220, 48.8660), (2.3225, 48.8660), (2.3225, 48.8665), (2.3220, 48.8665))
     body["buildings"]["features"][0]["geometry"]["coordinates"] = [outer, hole]
+    east = _ring((2.3250, 48.8655), (2.3260, 48.8655), (2.3260, 48.8660), (2.3250, 48.8660))
+    body["buildings"]["features"].append(
+        {
+            "type": "Feature",
+            "geometry": {"type": "MultiPolygon", "coordinates": [[outer], [east]]},
+            "properties": {"height": "12 m"},
+        }
+    )
+    mission = MissionCreate.model_validate(body)
+    fps = mission.footprints()
+    assert [(f.feature, len(f.holes), f.height_m) for f in fps] == [
+        (0, 1, 20.0),
+        (1, 0, 12.0),
+        (1, 0, 12.0),
+    ]
+    frame = mission.origin.frame()
+    np.testing.assert_allclose(fps[0].holes[0], frame.to_enu(hole), atol=1e-9)
+    np.testing.assert_allclose(fps[2].exterior, frame.to_enu(east), atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("properties", "unknown", "expected"),
+    [
+        ({"height": "12 m"}, None, 12.0),
+        ({"height": "40 ft"}, None, 12.192),
+        ({"height": 7.5}, None, 7.5),
+        ({"building:height": "9,5"}, None, 9.5),
+        ({"building:levels": "4"}, None, 12.0),
+        ({"building:levels": 4, "roof:levels": 1}, None, 15.0),
+        ({"height": 8, "building:levels": 10}, None, 8.0),
+        ({"name": "no height"}, None, None),
+        ({"name": "no height"}, 18.0, 18.0),
+        (None, 18.0, 18.0),
+    ],
+)
+def test_building_heights_follow_the_tags_and_the_unknown_height_policy(
+    mission_body: Callable[..., Body],
+    properties: dict[str, Any] | None,
+    unknown: float | None,
+    expected: float | None,
+) -> None:
+    """Heights with units, building:height, levels x storey (+ roof levels), and the
+    mission's assumed height for buildings without one."""
+    body = mission_body(unknown_height_m=unknown)
+    body["buildings"]["features"][0]["properties"] = properties
+    mission = MissionCreate.model_validate(body)
+    got = mission.building_heights()[0]
+    assert got == (None if expected is None else pytest.approx(expected))
+    assert mission.footprints()[0].height_m == got
+
+
+@pytest.mark.parametrize(
+    ("properties", "field", "reason"),
+    [
+        ({"height": "tall"}, "properties.height", "not a length"),
+        ({"height": "-3 m"}, "properties.height", "> 0"),
+        ({"building:height": "abc"}, "properties.building:height", "not a length"),
+        ({"building:levels": "many"}, "properties.building:levels", "not a level count"),
+    ],
+)
+def test_bad_height_tags_are_refused_naming_the_tag(
+    mission_body: Callable[..., Body], properties: dict[str, Any], field: str, reason: str
+) -> None:
+    """A height tag the service would use but cannot read is a 422 on that tag."""
+    body = mission_body()
+    body["buildings"]["features"][0]["properties"] = properties
     fields = _fields(MissionCreate, body)
-    assert "holes are not supported" in fields[f"{FEATURE0}.geometry.coordinates"]
+    assert reason in fields[f"{FEATURE0}.{field}"], fields
 
 
-def test_buildings_enu_converts_all_footprints_with_heights(
+def test_geofence_with_a_hole_is_refused(mission_body: Callable[..., Body]) -> None:
+    """A geofence is one area: holes are refused with a hint."""
+    outer = _ring((2.3210, 48.8655), (2.3240, 48.8655), (2.3240, 48.8670), (2.3210, 48.8670))
+    hole = _ring((2.3220, 48.8660), (2.3225, 48.8660), (2.3225, 48.8665), (2.3220, 48.8665))
+    body = mission_body(geofence={"type": "Polygon", "coordinates": [outer, hole]})
+    fields = _fields(MissionCreate, body)
+    assert "no holes" in fields["geofence.coordinates"]
+
+
+def test_footprints_convert_all_buildings_with_heights(
     mission_body: Callable[..., Body],
 ) -> None:
-    """buildings_enu gives each closed ring in metres at the origin, with its height."""
+    """footprints() gives each closed ring in metres at the origin, with its height."""
     body = mission_body()
     second = copy.deepcopy(body["buildings"]["features"][0])
     second["properties"] = None
     body["buildings"]["features"].append(second)
     mission = MissionCreate.model_validate(body)
     frame = mission.origin.frame()
-    footprints = mission.buildings_enu()
-    assert [h for _, h in footprints] == [20.0, None]
-    ring, _ = footprints[0]
+    footprints = mission.footprints()
+    assert [f.height_m for f in footprints] == [20.0, None]
+    ring = footprints[0].exterior
     assert ring.shape == (5, 2) and (ring[0] == ring[-1]).all()
     lonlat = body["buildings"]["features"][0]["geometry"]["coordinates"][0]
     np.testing.assert_allclose(ring, frame.to_enu(lonlat), atol=1e-9)
