@@ -284,6 +284,24 @@ class Scene:
             arr.setflags(write=False)
         return out
 
+    @cached_property
+    def edge_buildings(self) -> npt.NDArray[np.intp]:
+        """``(E,)`` index into :attr:`buildings` of the building each of :attr:`edges` bounds."""
+        counts = [sum(len(v) for v in b.rings) for b in self.buildings]
+        out = np.repeat(np.arange(len(counts), dtype=np.intp), counts)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def edge_tree(self) -> shapely.STRtree:
+        """An R-tree over :attr:`edges` (tree index = edge index), for box queries."""
+        return shapely.STRtree(shapely.linestrings(self.edges[0]))
+
+    @cached_property
+    def building_tree(self) -> shapely.STRtree:
+        """An R-tree over the buildings' polygons (tree index = building index)."""
+        return shapely.STRtree([b.polygon for b in self.buildings])
+
 
 def _inflate(
     scene: Scene, clearance_m: float, taller_than_m: float

@@ -31,51 +31,36 @@ proper edge crossing, and the condition is equivalent to *some* crossed edge hav
 :math:`t_e = |d_P| / (|d_P| + |d_G|)`, so the height test is the division-free
 :math:`h |d_P| < H (|d_P| + |d_G|)`.
 
+Courtyards (:attr:`~planner.scene.Building.holes`) are not part of :math:`F`: a sight line over
+or out of a courtyard is blocked only by the walls round it.
+
 Algorithm
 ---------
-All signed areas are affine in the guard position, so for every (point, vertex) pair the
-orientation :math:`\operatorname{orient}(p_i, g_j, v) = a\,g_x + b\,g_y + c` is evaluated for
-all guards at once from three coefficient arrays. Signs are taken with a tolerance ``tol = 1e-9
-L^2`` (``L`` the scene scale, coordinates centred first); a proper crossing of edge :math:`ab`
-is then ``sign(o_a) * sign(o_b) == -1`` and ``sign(d_P) * sign(d_G) == -1``, broadcast over
-guards x points x edges. Guards are grouped in square tiles; a tile only meets the points within
-``max_distance_m`` of it and the buildings whose bounding box meets the tile-and-points box, and
-large tiles are cut into chunks to bound memory. A batch of at most ``POINT_BLOCKS`` points (the
-one or two new points of a parade step) is cast point by point instead, each building against
-the guards within reach whose sight line's box meets its box. The guard-dependent half (edge
-sides of the guards, tiles) is kept by :class:`SightCache`, so new points cost only their own
-half. Pairs whose answer the signs cannot decide robustly -- a vertex within the tolerance band
-of the segment, an endpoint on (or within the band of) an edge, a point inside a footprint, a
-height test within the band, a drone straight above the point -- are recomputed exactly with
-shapely (``relate_pattern(F, segment, "T********")`` on the part of the segment below the
-roof). In general position there are none, so the result agrees with the definition above
-everywhere.
+:mod:`planner.sightlines` tests each sight line only against the edges that can meet its ground
+segment: an R-tree over the edges gives those within reach of the route point, and the angular
+interval each edge subtends from the point keeps, per edge, only the guards in its direction
+(guards sorted by angle, so a run per edge). The triples left are decided by signed-area sign
+tests with a tolerance ``1e-9 L^2`` (coordinates centred, ``L`` their scale), under which every
+non-zero sign is exact: a proper crossing below the roof blocks; a triple whose signs cannot
+tell a crossing from none (a vertex on or near the sight line, an endpoint on an edge, a wall
+along the line, a height test within the band) sends its pair to an exact shapely test
+(``relate_pattern(F, segment, "T********")`` on the part of the segment below the roof) against
+the buildings of its undecided triples. Points strictly inside a footprint are hidden outright.
+The cost follows the edges near each sight line, not the size of the city.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
-from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-import shapely
 
 from planner.errors import PlannerInputError
 from planner.scene import Scene
+from planner.sightlines import blocked_pairs, pairs_within
 
 __all__ = ["SightCache", "line_of_sight", "validate_points"]
-
-#: Relative tolerance of the sign tests (signed areas below ``TOL_REL * L**2`` are "zero").
-TOL_REL = 1e-9
-#: Target number of elements per (guards x points x edges) chunk.
-CHUNK_ELEMENTS = 1_500_000
-#: Target number of guards per spatial tile.
-TILE_GUARDS = 128
-#: Batches of at most this many points are ray-cast point by point instead of by tile.
-POINT_BLOCKS = 8
 
 
 def validate_points(points: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
@@ -100,10 +85,13 @@ def _validate_altitude(altitude_m: float) -> float:
     return h
 
 
-def _sign(values: npt.NDArray[np.float64], tol: float) -> npt.NDArray[np.int8]:
-    out: npt.NDArray[np.int8] = (values > tol).astype(np.int8)
-    out -= (values < -tol).astype(np.int8)
-    return out
+def _validate_distance(max_distance_m: float | None) -> float | None:
+    if max_distance_m is None:
+        return None
+    md = float(max_distance_m)
+    if math.isnan(md) or md < 0:
+        raise PlannerInputError("max_distance_m", f"must be >= 0 or None, got {max_distance_m}")
+    return md
 
 
 def line_of_sight(
@@ -136,375 +124,27 @@ def line_of_sight(
     ``(m, n)`` bool array
         ``out[i, j]`` is true iff point ``i`` is visible from a drone at ``guards[j]`` (and,
         with ``max_distance_m``, within that distance).
-
-    Notes
-    -----
-    Guards are processed in square tiles (about ``TILE_GUARDS`` each); for each tile only the
-    points within ``max_distance_m`` of it and the buildings whose bounding box meets the
-    tile-and-points box take part, which cuts the work several-fold in a city.
     """
     pts = validate_points(points, "points")
     gds = validate_points(guards, "guards")
     h = _validate_altitude(altitude_m)
-    m, n = len(pts), len(gds)
-    if max_distance_m is not None:
-        md = float(max_distance_m)
-        if math.isnan(md) or md < 0:
-            raise PlannerInputError("max_distance_m", f"must be >= 0 or None, got {max_distance_m}")
-    if m == 0 or n == 0 or not scene.buildings:
-        out = np.ones((m, n), dtype=bool)
-        if max_distance_m is not None:
-            out &= np.hypot(*(pts[:, None, :] - gds[None, :, :]).transpose(2, 0, 1)) <= md
-        return out
-
-    prep = _GuardSet(scene, gds)
-    return prep.line_of_sight(pts, h, max_distance_m)
+    return _cast(scene, pts, gds, h, _validate_distance(max_distance_m))
 
 
-class _GuardSet:
-    """The scene- and guard-dependent half of :func:`line_of_sight`, reusable across calls.
-
-    Coordinates are centred on the scene bounds; the sign tolerance is set from the extent of
-    the bounds, the guards and the footprints (a call with points beyond it rebuilds).
-    """
-
-    def __init__(self, scene: Scene, gds: npt.NDArray[np.float64], extent: float = 0.0) -> None:
-        self.scene = scene
-        self.gds = gds
-        segs, self.heights = scene.edges
-        x0, y0, x1, y1 = scene.bounds
-        self.origin = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-        G = gds - self.origin
-        A = segs[:, 0] - self.origin
-        B = segs[:, 1] - self.origin
-        self.scale = max(
-            1.0,
-            extent,
-            (x1 - x0) / 2,
-            (y1 - y0) / 2,
-            float(np.abs(G).max()),
-            float(np.abs(A).max()),
-        )
-        tol = self.tol = TOL_REL * self.scale * self.scale
-        self.G, self.A = G, A
-        # Vertices: edges of a building are consecutive, edge e runs from vertex e to next(e).
-        counts = [len(b.vertices) for b in scene.buildings]
-        first = np.concatenate([[0], np.cumsum(counts)]).astype(np.intp)
-        self.nxt = np.empty(len(A), dtype=np.intp)
-        self.b_lo = np.empty((len(counts), 2))
-        self.b_hi = np.empty((len(counts), 2))
-        for b, (s0, s1) in enumerate(itertools.pairwise(first)):
-            self.nxt[s0:s1] = np.roll(np.arange(s0, s1), -1)
-            self.b_lo[b] = A[s0:s1].min(axis=0)
-            self.b_hi[b] = A[s0:s1].max(axis=0)
-        self.b_edges = [np.arange(s0, s1) for s0, s1 in itertools.pairwise(first)]
-        self.AB = AB = B - A
-        self.edge_len2 = np.einsum("ij,ij->i", AB, AB)
-        # Signed areas of the guards against each edge line: (n, E).
-        dG = AB[None, :, 0] * (G[:, None, 1] - A[None, :, 1]) - AB[None, :, 1] * (
-            G[:, None, 0] - A[None, :, 0]
-        )
-        self.sG = _sign(dG, tol)
-        self.adG = np.abs(dG)
-        # edges x guards copies for the one-point casts (numpy's inner loops over guards)
-        self.sGT = np.ascontiguousarray(self.sG.T)
-        self.adGT = np.ascontiguousarray(self.adG.T)
-        self.GT = np.ascontiguousarray(G.T)
-        self.exact_cols = self._on_edge_band(G, self.sG)
-        self.tiles = _tiles(G)
-        self.tile_lo = np.array([G[t].min(axis=0) for t in self.tiles])
-        self.tile_hi = np.array([G[t].max(axis=0) for t in self.tiles])
-
-    def _on_edge_band(
-        self, X: npt.NDArray[np.float64], s: npt.NDArray[np.int8]
-    ) -> npt.NDArray[np.bool_]:
-        """Rows of ``X`` within the tolerance band of some edge (not only of its line)."""
-        near = s == 0
-        if not near.any():
-            return np.zeros(len(X), dtype=bool)
-        r, e = np.nonzero(near)
-        proj = np.einsum("ij,ij->i", X[r] - self.A[e], self.AB[e]) / self.edge_len2[e]
-        slack = 1e-6 + math.sqrt(self.tol) / np.sqrt(self.edge_len2[e])
-        hit = (proj >= -slack) & (proj <= 1 + slack)
-        out = np.zeros(len(X), dtype=bool)
-        out[r[hit]] = True
-        return out
-
-    def line_of_sight(
-        self, pts: npt.NDArray[np.float64], h: float, max_distance_m: float | None
-    ) -> npt.NDArray[np.bool_]:
-        """``(m, n)`` line of sight of validated points at altitude ``h``."""
-        P = pts - self.origin
-        if len(P) and float(np.abs(P).max()) > self.scale:
-            wider = _GuardSet(self.scene, self.gds, extent=float(np.abs(P).max()))
-            return wider.line_of_sight(pts, h, max_distance_m)
-        scene, G, A, AB, tol = self.scene, self.G, self.A, self.AB, self.tol
-        heights = self.heights
-        m, n, E = len(P), len(G), len(A)
-        verts = A
-
-        # Signed areas of the points against each edge line: (m, E).
-        dP = AB[None, :, 0] * (P[:, None, 1] - A[None, :, 1]) - AB[None, :, 1] * (
-            P[:, None, 0] - A[None, :, 0]
-        )
-        sP = _sign(dP, tol)
-        adP = np.abs(dP)
-
-        # Height test for edges of buildings lower than the drone: |dG| > k |dP|, k = (h - H) / H.
-        k_all = np.where(heights < h, (h - heights) / np.where(heights < h, heights, 1.0), 0.0)
-
-        # Rows to recompute exactly: points inside or on a footprint / within an edge's band.
-        exact_rows = self._on_edge_band(P, sP)
-        exact_rows |= shapely.intersects_xy(scene.footprints, pts[:, 0], pts[:, 1])
-
-        # orient(p_i, g, v) = g_x (v_y - p_y) - g_y (v_x - p_x) + (p_y v_x - p_x v_y): affine in g.
-        coef = np.empty((3, m, E))
-        coef[0] = verts[None, :, 1] - P[:, None, 1]
-        coef[1] = -(verts[None, :, 0] - P[:, None, 0])
-        coef[2] = P[:, None, 1] * verts[None, :, 0] - P[:, None, 0] * verts[None, :, 1]
-
-        maxd = math.inf if max_distance_m is None else float(max_distance_m)
-        blocked = np.zeros((n, m), dtype=bool)
-        exact_pairs: list[tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]] = []
-        cast = _Cast(P, coef, sP, adP, k_all, blocked, exact_pairs)
-        if m <= POINT_BLOCKS:
-            for i in range(m):
-                self._cast_point(cast, i, maxd)
-        else:
-            for guards, isub, near_b in self._tile_blocks(P, maxd):
-                self._cast_block(cast, guards, isub, near_b)
-
-        # Exact recomputation of the undecided pairs.
-        pair_mask = np.zeros((n, m), dtype=bool)
-        for jj, ii in exact_pairs:
-            pair_mask[jj, ii] = True
-        pair_mask[:, exact_rows] = True
-        pair_mask[self.exact_cols, :] = True
-        within: npt.NDArray[np.bool_] | None = None
-        if math.isfinite(maxd):
-            dx = G[:, None, 0] - P[None, :, 0]
-            dy = G[:, None, 1] - P[None, :, 1]
-            within = dx * dx + dy * dy <= maxd * maxd
-            pair_mask &= within
-        if pair_mask.any():
-            jj, ii = np.nonzero(pair_mask)
-            blocked[jj, ii] = exact_blocked(scene, pts[ii], self.gds[jj], h)
-        vis = ~blocked
-        if within is not None:
-            vis &= within
-        return np.ascontiguousarray(vis.T)
-
-    def _tile_blocks(
-        self, P: npt.NDArray[np.float64], maxd: float
-    ) -> Iterator[tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.intp]]]:
-        """``(guards, points, buildings)`` per guard tile: the points within ``maxd`` of the
-        tile and the buildings whose box meets the tile-and-points box."""
-        m = len(P)
-        if math.isfinite(maxd):
-            # (tiles, m): squared distance from each tile's box to each point.
-            gap = np.maximum(
-                np.maximum(self.tile_lo[:, None, :] - P[None], P[None] - self.tile_hi[:, None, :]),
-                0.0,
-            )
-            reach = np.einsum("tij,tij->ti", gap, gap) <= maxd * maxd
-        for t, tile in enumerate(self.tiles):
-            isub = np.flatnonzero(reach[t]) if math.isfinite(maxd) else np.arange(m)
-            if len(isub) == 0:
-                continue
-            Pt = P[isub]
-            lo = np.minimum(self.tile_lo[t], Pt.min(axis=0))
-            hi = np.maximum(self.tile_hi[t], Pt.max(axis=0))
-            near_b = np.flatnonzero(np.all((self.b_lo <= hi) & (self.b_hi >= lo), axis=1))
-            if len(near_b):
-                yield tile, isub, near_b
-
-    def _cast_point(self, cast: _Cast, i: int, maxd: float) -> None:
-        """:meth:`_cast_block` for point ``i`` alone, building by building.
-
-        A parade step brings one or two new points; by tile they would cost a pass over
-        every tile and every nearby edge. Here a building is tested only against the
-        guards (within ``maxd``) whose sight line's box meets its box -- widened far past
-        the sign tests' band, so no vertex a tile would flag is missed -- and the arrays
-        run edges x guards, so numpy's inner loops go over the many guards rather than the
-        few edges. The arithmetic is the tiles', term for term.
-        """
-        G = self.G
-        p = cast.P[i]
-        guards = np.arange(len(G))
-        if math.isfinite(maxd):
-            d = G - p
-            guards = np.flatnonzero(np.einsum("ij,ij->i", d, d) <= maxd * maxd)
-        if len(guards) == 0:
-            return
-        gx, gy = self.GT[0, guards], self.GT[1, guards]
-        # (buildings, guards): the sight line's box meets the building's box
-        slack = 1e-4 * self.scale
-        meets = np.minimum(gx, p[0])[None, :] <= self.b_hi[:, 0:1] + slack
-        meets &= np.maximum(gx, p[0])[None, :] >= self.b_lo[:, 0:1] - slack
-        meets &= np.minimum(gy, p[1])[None, :] <= self.b_hi[:, 1:2] + slack
-        meets &= np.maximum(gy, p[1])[None, :] >= self.b_lo[:, 1:2] - slack
-        for b in np.flatnonzero(meets.any(axis=1)):
-            cols = np.flatnonzero(meets[b])
-            self._cast_point_building(cast, i, int(b), guards[cols], gx[cols], gy[cols])
-
-    def _cast_point_building(
-        self,
-        cast: _Cast,
-        i: int,
-        b: int,
-        jg: npt.NDArray[np.intp],
-        gx: npt.NDArray[np.float64],
-        gy: npt.NDArray[np.float64],
-    ) -> None:
-        """Sign tests of the sight lines from point ``i`` to guards ``jg`` (at ``gx, gy``)
-        against building ``b``'s edges, edges x guards."""
-        tol = self.tol
-        eb = self.b_edges[b]
-        nxt_l = self.nxt[eb] - eb[0]  # a building's edges are consecutive
-        c0, c1, c2 = cast.coef[0, i, eb], cast.coef[1, i, eb], cast.coef[2, i, eb]
-        orient = gx[None, :] * c0[:, None] + gy[None, :] * c1[:, None] + c2[:, None]
-        sO = _sign(orient, tol)  # (edges, guards); vertex e starts edge e
-        cross = (sO * sO[nxt_l]) == -1
-        cross &= (self.sGT[eb][:, jg] * cast.sP[i, eb][:, None]) == -1
-        k = float(cast.k_all[eb[0]])  # one height per building
-        if k > 0:
-            lhs = self.adGT[eb][:, jg]
-            adP_low = (k * cast.adP[i, eb])[:, None]
-            band = cross & (np.abs(lhs - adP_low) <= tol * (1.0 + k))
-            cross &= lhs > adP_low
-            if band.any():
-                cast.exact_pairs.append((jg[np.nonzero(band)[1]], np.full(1, i)))
-        cast.blocked[jg[cross.any(axis=0)], i] = True
-
-        # Vertices within the band of the sight line, between its endpoints.
-        vv, jj = np.nonzero(sO == 0)
-        if len(jj):
-            Pt = cast.P[i : i + 1]
-            d = self.G[jg[jj]] - Pt
-            dd = np.einsum("ij,ij->i", d, d)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                proj = np.einsum("ij,ij->i", self.A[eb[vv]] - Pt, d) / dd
-            slack = 1e-6 + np.sqrt(tol / np.maximum(dd, tol))
-            hit = ~(dd > tol) | ((proj >= -slack) & (proj <= 1 + slack))
-            cast.exact_pairs.append((jg[jj[hit]], np.full(1, i)))
-
-    def _cast_block(
-        self,
-        cast: _Cast,
-        guards: npt.NDArray[np.intp],
-        isub: npt.NDArray[np.intp],
-        near_b: npt.NDArray[np.intp],
-    ) -> None:
-        """Sign tests of the sight lines from ``isub`` to ``guards`` against the edges of
-        the buildings ``near_b``: fills ``cast.blocked`` and ``cast.exact_pairs``."""
-        G, A, tol, nxt = self.G, self.A, self.tol, self.nxt
-        sG, adG, verts = self.sG, self.adG, self.A
-        Pt = cast.P[isub]
-        eidx = np.concatenate([self.b_edges[b] for b in near_b])
-        loc = np.empty(len(A), dtype=np.intp)
-        loc[eidx] = np.arange(len(eidx))
-        nxt_l = loc[nxt[eidx]]
-        ms, es = len(isub), len(eidx)
-        coef_t = cast.coef[:, isub][:, :, eidx].reshape(3, ms * es)
-        sP_t = cast.sP[isub][:, eidx]
-        low_l = np.flatnonzero(cast.k_all[eidx] > 0)
-        k_low = cast.k_all[eidx[low_l]]
-        adP_low = k_low * cast.adP[isub][:, eidx[low_l]]
-        chunk = max(1, CHUNK_ELEMENTS // (ms * es))
-        for c0 in range(0, len(guards), chunk):
-            jg = guards[c0 : c0 + chunk]
-            Gc = G[jg]
-            orient = Gc[:, 0:1] * coef_t[0] + Gc[:, 1:2] * coef_t[1] + coef_t[2]
-            sO = _sign(orient, tol).reshape(len(jg), ms, es)
-            cross = (sO * sO[:, :, nxt_l]) == -1
-            cross &= (sG[jg][:, eidx][:, None, :] * sP_t[None, :, :]) == -1
-            if len(low_l):
-                lhs = adG[jg][:, eidx[low_l]][:, None, :]
-                sub = cross[:, :, low_l]
-                cross[:, :, low_l] = sub & (lhs > adP_low)
-                band = sub & (np.abs(lhs - adP_low) <= tol * (1.0 + k_low))
-                if band.any():
-                    jj, ii, _ = np.nonzero(band)
-                    cast.exact_pairs.append((jg[jj], isub[ii]))
-            cast.blocked[jg[:, None], isub[None, :]] = cross.any(axis=2)
-
-            # Vertices within the band of the sight line, between its endpoints.
-            jj, ii, vv = np.nonzero(sO == 0)
-            if len(jj):
-                d = Gc[jj] - Pt[ii]
-                dd = np.einsum("ij,ij->i", d, d)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    proj = np.einsum("ij,ij->i", verts[eidx[vv]] - Pt[ii], d) / dd
-                slack = 1e-6 + np.sqrt(tol / np.maximum(dd, tol))
-                hit = ~(dd > tol) | ((proj >= -slack) & (proj <= 1 + slack))
-                cast.exact_pairs.append((jg[jj[hit]], isub[ii[hit]]))
-            # A drone straight above the point: every orientation is zero, caught above.
-
-
-@dataclass(frozen=True, eq=False)
-class _Cast:
-    """The point-dependent arrays of one :meth:`_GuardSet.line_of_sight` call, and its
-    outputs (filled block by block)."""
-
-    P: npt.NDArray[np.float64]
-    coef: npt.NDArray[np.float64]
-    sP: npt.NDArray[np.int8]
-    adP: npt.NDArray[np.float64]
-    k_all: npt.NDArray[np.float64]
-    blocked: npt.NDArray[np.bool_]
-    exact_pairs: list[tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]]
-
-
-def _tiles(G: npt.NDArray[np.float64]) -> list[npt.NDArray[np.intp]]:
-    """Guards grouped by square tiles of about ``TILE_GUARDS`` guards each (index arrays)."""
-    n = len(G)
-    lo, hi = G.min(axis=0), G.max(axis=0)
-    area = max(float(np.prod(np.maximum(hi - lo, 1.0))), 1.0)
-    side = max(1.0, math.sqrt(area * TILE_GUARDS / n))
-    cell = np.floor((G - lo) / side).astype(np.int64)
-    key = cell[:, 0] * (int(cell[:, 1].max()) + 1) + cell[:, 1]
-    order = np.argsort(key, kind="stable")
-    cuts = np.flatnonzero(np.diff(key[order])) + 1
-    return np.split(order, cuts)
-
-
-def exact_blocked(
+def _cast(
     scene: Scene,
-    points: npt.NDArray[np.float64],
-    guards: npt.NDArray[np.float64],
-    altitude_m: float,
+    pts: npt.NDArray[np.float64],
+    gds: npt.NDArray[np.float64],
+    h: float,
+    md: float | None,
 ) -> npt.NDArray[np.bool_]:
-    """Exact (shapely) occlusion of ``k`` sight lines, point ``i`` to guard ``i``.
-
-    Used by :func:`line_of_sight` for the few pairs its sign tests cannot decide.
-
-    Parameters
-    ----------
-    points, guards
-        ``(k, 2)`` paired endpoints.
-    altitude_m
-        Drone altitude.
-
-    Returns
-    -------
-    ``(k,)`` bool array, true where the sight line is blocked.
-    """
-    k = len(points)
-    blocked = np.zeros(k, dtype=bool)
-    if k == 0:
-        return blocked
-    d = guards - points
-    vertical = np.all(d == 0, axis=1)
-    for b in scene.buildings:
-        t_roof = min(1.0, b.occlusion_height_m / altitude_m)
-        ends = points + t_roof * d
-        lines = shapely.linestrings(np.stack([points, ends], axis=1)[~vertical])
-        blocked[~vertical] |= shapely.relate_pattern(b.polygon, lines, "T********")
-        if vertical.any():
-            blocked[vertical] |= shapely.contains_xy(
-                b.polygon, points[vertical, 0], points[vertical, 1]
-            )
-    return blocked
+    """:func:`line_of_sight` of validated arguments."""
+    within, pairs = pairs_within(pts, gds, md)
+    if len(pairs.i) == 0 or not scene.buildings:
+        return within
+    blocked = blocked_pairs(scene, pts, gds, pairs, h)
+    within[pairs.i[blocked], pairs.j[blocked]] = False
+    return within
 
 
 class SightCache:
@@ -530,7 +170,9 @@ class SightCache:
 
     Notes
     -----
-    Memory is ``n`` bytes per distinct point seen (4 kB per point at ``n = 4096``).
+    Memory is ``n`` bytes per distinct point seen (4 kB per point at ``n = 4096``). Nothing
+    guard-side is precomputed (the scene's R-trees are built once per scene), so a cache is
+    cheap to create and :meth:`extend` costs only the new columns.
     """
 
     def __init__(
@@ -543,9 +185,7 @@ class SightCache:
         max_distance_m: float | None = None,
     ) -> None:
         self.scene = scene
-        if max_distance_m is not None and not float(max_distance_m) >= 0:
-            raise PlannerInputError("max_distance_m", f"must be >= 0 or None, got {max_distance_m}")
-        self.max_distance_m = None if max_distance_m is None else float(max_distance_m)
+        self.max_distance_m = _validate_distance(max_distance_m)
         gds = validate_points(guards, "guards").copy()
         gds.setflags(write=False)
         self.guards: npt.NDArray[np.float64] = gds
@@ -554,9 +194,10 @@ class SightCache:
         if not math.isfinite(q) or q <= 0:
             raise PlannerInputError("quantum_m", f"must be finite and > 0, got {quantum_m}")
         self.quantum_m = q
-        self._prep: _GuardSet | None = None
         self._index: dict[tuple[int, int], int] = {}
         self._rows = np.zeros((64, len(gds)), dtype=bool)
+        # the point each row was computed for (the first seen in its quantum cell)
+        self._points = np.zeros((64, 2))
         self.hits = 0
         self.misses = 0
 
@@ -591,25 +232,48 @@ class SightCache:
                 self.hits += 1
             idx[r] = row
         if new_points:
-            if not self.scene.buildings or len(self.guards) == 0:
-                rows = line_of_sight(
-                    self.scene,
-                    pts[new_points],
-                    self.guards,
-                    self.altitude_m,
-                    max_distance_m=self.max_distance_m,
-                )
-            else:
-                if self._prep is None:
-                    self._prep = _GuardSet(self.scene, self.guards)
-                rows = self._prep.line_of_sight(
-                    pts[new_points], self.altitude_m, self.max_distance_m
-                )
-            need = len(self._index) + len(new_points)
-            if need > len(self._rows):
-                grown = np.zeros((max(need, 2 * len(self._rows)), len(self.guards)), dtype=bool)
-                grown[: len(self._index)] = self._rows[: len(self._index)]
-                self._rows = grown
-            self._rows[len(self._index) : need] = rows
+            fresh = pts[new_points]
+            rows = _cast(self.scene, fresh, self.guards, self.altitude_m, self.max_distance_m)
+            start = len(self._index)
+            self._reserve(start + len(new_points), len(self.guards))
+            self._rows[start : start + len(new_points)] = rows
+            self._points[start : start + len(new_points)] = fresh
             self._index.update(new_keys)
         return self._rows[idx]
+
+    def extend(self, guards: npt.ArrayLike) -> None:
+        """Append guards: their ids are ``n, n + 1, ...`` after the ``n`` already held.
+
+        Rows already cached gain the new guards' columns, computed now for the points they
+        were computed for; the old columns are kept as they are. Afterwards :attr:`guards` is
+        the old array followed by ``guards`` and :meth:`visible` returns ``(m, n + k)``.
+
+        Parameters
+        ----------
+        guards
+            ``(k, 2)`` new drone positions.
+        """
+        new = validate_points(guards, "guards")
+        if len(new) == 0:
+            return
+        n, count = len(self.guards), len(self._index)
+        cols = _cast(self.scene, self._points[:count], new, self.altitude_m, self.max_distance_m)
+        self._reserve(len(self._rows), n + len(new))
+        self._rows[:count, n:] = cols
+        gds = np.concatenate([self.guards, new])
+        gds.setflags(write=False)
+        self.guards = gds
+
+    def _reserve(self, rows: int, cols: int) -> None:
+        """Grow the row buffer to hold ``rows`` points (doubling) and ``cols`` guards."""
+        have_rows, have_cols = self._rows.shape
+        if rows <= have_rows and cols == have_cols:
+            return
+        new_rows = max(rows, 2 * have_rows) if rows > have_rows else have_rows
+        count = len(self._index)
+        grown = np.zeros((new_rows, cols), dtype=bool)
+        grown[:count, :have_cols] = self._rows[:count]
+        self._rows = grown
+        pts = np.zeros((new_rows, 2))
+        pts[:count] = self._points[:count]
+        self._points = pts

@@ -21,11 +21,34 @@ from planner.camera import Camera
 from planner.scene import Scene
 
 
-def sight_blocked(scene: Scene, p: tuple[float, float], g: tuple[float, float], h: float) -> bool:
-    """True iff the sight line from ground point ``p`` to the drone at ``(g, h)`` is blocked."""
-    for b in scene.buildings:
-        poly = Polygon(b.footprint)
-        height = math.inf if b.height_m is None else b.height_m
+def _prisms(scene: Scene) -> tuple[list[tuple[Polygon, float]], npt.NDArray[np.float64]]:
+    """Each building as (footprint polygon with its holes, height), and ``(B, 4)`` bounds."""
+    prisms = [
+        (Polygon(b.footprint, b.holes), math.inf if b.height_m is None else b.height_m)
+        for b in scene.buildings
+    ]
+    bounds = np.array([poly.bounds for poly, _ in prisms]).reshape(-1, 4)
+    return prisms, bounds
+
+
+def sight_blocked(
+    scene: Scene,
+    p: tuple[float, float],
+    g: tuple[float, float],
+    h: float,
+    prisms: tuple[list[tuple[Polygon, float]], npt.NDArray[np.float64]] | None = None,
+) -> bool:
+    """True iff the sight line from ground point ``p`` to the drone at ``(g, h)`` is blocked.
+
+    ``prisms`` (from ``_prisms(scene)``) saves rebuilding the polygons pair after pair; a
+    building whose bounding box misses the box of the segment ``p g`` cannot block it.
+    """
+    polys, bounds = prisms if prisms is not None else _prisms(scene)
+    x0, x1 = min(p[0], g[0]), max(p[0], g[0])
+    y0, y1 = min(p[1], g[1]), max(p[1], g[1])
+    near = (bounds[:, 0] <= x1) & (bounds[:, 2] >= x0) & (bounds[:, 1] <= y1) & (bounds[:, 3] >= y0)
+    for b in np.flatnonzero(near):
+        poly, height = polys[b]
         if p == g:
             if poly.contains(Point(p)):
                 return True
@@ -41,11 +64,12 @@ def visible_matrix(
     scene: Scene, points: npt.NDArray[np.float64], guards: npt.NDArray[np.float64], h: float
 ) -> npt.NDArray[np.bool_]:
     """``(m, n)`` line of sight, one shapely call per pair and building."""
+    prisms = _prisms(scene)
     out = np.zeros((len(points), len(guards)), dtype=bool)
     for i, p in enumerate(points):
         for j, g in enumerate(guards):
             out[i, j] = not sight_blocked(
-                scene, (float(p[0]), float(p[1])), (float(g[0]), float(g[1])), h
+                scene, (float(p[0]), float(p[1])), (float(g[0]), float(g[1])), h, prisms
             )
     return out
 

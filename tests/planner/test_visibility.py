@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -61,15 +60,17 @@ def test_max_distance_only_drops_far_pairs(
 @given(
     st.one_of(general_case(), grid_case()),
     st.sampled_from([None, 20.0, 300.0]),
-    st.sampled_from([0, 10_000]),
+    st.booleans(),
 )
-def test_point_by_point_and_tile_casts_match_the_oracle(
-    case: tuple[Scene, np.ndarray, np.ndarray], max_distance: float | None, point_blocks: int
+def test_without_the_edge_filters_the_answer_is_the_same(
+    case: tuple[Scene, np.ndarray, np.ndarray], max_distance: float | None, brute: bool
 ) -> None:
-    """Point by point (few points) or by tile (many): the oracle's answer either way."""
+    """Every edge tested for every guard (no angular filter) or the filtered triples: the
+    oracle's answer either way."""
     scene, pts, gds = case
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr("planner.visibility.POINT_BLOCKS", point_blocks)
+        if brute:
+            mp.setattr("planner.sightlines.NEAR", 1e9)
         got = line_of_sight(scene, pts, gds, ALTITUDE, max_distance_m=max_distance)
     want = oracle.visible_matrix(scene, pts, gds, ALTITUDE)
     if max_distance is not None:
@@ -77,46 +78,22 @@ def test_point_by_point_and_tile_casts_match_the_oracle(
     np.testing.assert_array_equal(got, want)
 
 
-def test_one_point_cast_matches_tiles_in_a_city() -> None:
-    """The report's city: one new point at a time gives the tiles' rows, bit for bit."""
+def test_one_point_at_a_time_matches_the_batch_in_a_city() -> None:
+    """The report's city: one new point at a time gives the batch's rows, bit for bit."""
     sc = report_city()
     timeline = ParadeTimeline(
         scene_from_scenario(sc), TimelineOptions(robots=4, candidates=1024), route=sc.route
     )
     cam = timeline.camera
     pts = np.vstack([timeline.route_points(inst)[[0, -1]] for inst in sc.instances[::4]])
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr("planner.visibility.POINT_BLOCKS", 0)
-        tiles = line_of_sight(
-            timeline.scene, pts, timeline.candidates, cam.altitude_m, max_distance_m=cam.reach_m
-        )
+    batch = line_of_sight(
+        timeline.scene, pts, timeline.candidates, cam.altitude_m, max_distance_m=cam.reach_m
+    )
     for i, p in enumerate(pts):
         one = line_of_sight(
             timeline.scene, p[None], timeline.candidates, cam.altitude_m, max_distance_m=cam.reach_m
         )
-        np.testing.assert_array_equal(one[0], tiles[i])
-
-
-def test_tiles_and_culling_do_not_change_the_result(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Many small tiles (heavy building culling) give the same matrix as one tile."""
-    rng = np.random.default_rng(8)
-    blocks = tuple(
-        Building([(x, y), (x + 8, y), (x + 8, y + 8), (x, y + 8)], height_m=float(h))
-        for x, y, h in zip(range(-45, 45, 15), range(-40, 40, 13), range(2, 60, 9), strict=False)
-    )
-    scene = _scene(*blocks)
-    pts = rng.uniform(-50, 50, (9, 2))
-    gds = rng.uniform(-50, 50, (300, 2))
-    gds = gds[~shapely.intersects_xy(scene.footprints, gds[:, 0], gds[:, 1])]
-    monkeypatch.setattr("planner.visibility.TILE_GUARDS", 4)
-    small = line_of_sight(scene, pts, gds, 30.0, max_distance_m=40.0)
-    monkeypatch.setattr("planner.visibility.TILE_GUARDS", 10_000)
-    np.testing.assert_array_equal(line_of_sight(scene, pts, gds, 30.0, max_distance_m=40.0), small)
-    np.testing.assert_array_equal(
-        small,
-        oracle.visible_matrix(scene, pts, gds, 30.0)
-        & (np.hypot(*(pts[:, None, :] - gds[None, :, :]).transpose(2, 0, 1)) <= 40.0),
-    )
+        np.testing.assert_array_equal(one[0], batch[i])
 
 
 def test_wall_blocks_and_open_side_does_not() -> None:
@@ -177,6 +154,102 @@ def test_point_inside_footprint_is_hidden() -> None:
     assert vis.tolist() == [[False, False]]
 
 
+def _square(x0: float, y0: float, x1: float, y1: float) -> list[tuple[float, float]]:
+    return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+
+#: A 40 m block, 10 m high, round a 20 m courtyard.
+COURTYARD = Building(_square(-20, -20, 20, 20), height_m=10.0, holes=[_square(-10, -10, 10, 10)])
+
+
+def _check(
+    scene: Scene, pts: list[tuple[float, float]], gds: list[tuple[float, float]]
+) -> list[list[bool]]:
+    """The line of sight, checked against the oracle."""
+    got = line_of_sight(scene, pts, gds, 30.0)
+    want = oracle.visible_matrix(scene, np.array(pts, float), np.array(gds, float), 30.0)
+    np.testing.assert_array_equal(got, want)
+    return [[bool(v) for v in row] for row in got]
+
+
+@pytest.mark.parametrize(
+    ("point", "guard", "visible"),
+    [
+        ((0.0, 0.0), (0.0, 0.0), True),  # straight above the courtyard
+        ((0.0, 0.0), (5.0, 5.0), True),  # drone over the courtyard
+        ((0.0, 0.0), (15.0, 0.0), True),  # over the wall: 20 m high at x = 10
+        ((0.0, 0.0), (50.0, 0.0), False),  # 6 m high at the wall: blocked
+        ((-9.0, 0.0), (40.0, 0.0), True),  # low over the courtyard, over the far wall at 11.6 m
+        ((-9.0, 0.0), (60.0, 0.0), False),  # 8.9 m at the far wall
+        ((10.0, 0.0), (40.0, 0.0), False),  # from the courtyard's wall into the block
+        ((10.0, 0.0), (-5.0, 0.0), True),  # from the courtyard's wall into the courtyard
+        ((-40.0, 0.0), (0.0, 0.0), True),  # into the courtyard over the wall, 15 m at x = -20
+        ((-25.0, 0.0), (0.0, 0.0), False),  # 6 m at the outer wall
+        ((-40.0, -10.0), (40.0, -10.0), False),  # along the courtyard's wall, inside the block
+        ((-40.0, -20.0), (40.0, -20.0), True),  # along the outer wall
+        ((15.0, 0.0), (15.0, 0.0), False),  # a point inside the block is hidden
+    ],
+)
+def test_courtyard(point: tuple[float, float], guard: tuple[float, float], visible: bool) -> None:
+    """A courtyard is free space: lines out of it are blocked only by the walls round it."""
+    assert _check(_scene(COURTYARD), [point], [guard]) == [[visible]]
+
+
+def test_courtyard_of_unknown_height_and_a_building_inside_it() -> None:
+    """Unknown height: only drones over the courtyard see into it; a building standing in the
+    courtyard is an obstacle of its own; two courtyards are separate."""
+    tall = Building(
+        _square(-30, -20, 30, 20),
+        holes=[_square(-25, -10, -5, 10), _square(5, -10, 25, 10)],
+    )
+    kiosk = Building(_square(-18, -2, -12, 2), height_m=9.0)
+    scene = _scene(tall, kiosk)
+    # two points in the west courtyard, either side of the kiosk, one in the east courtyard
+    pts = [(-20.0, 0.0), (-8.0, 0.0), (15.0, 0.0)]
+    # over the west courtyard (three), over the east one, outside
+    gds = [(-20.0, 5.0), (-24.0, 0.0), (-10.0, 0.0), (10.0, 0.0), (40.0, 0.0)]
+    assert _check(scene, pts, gds) == [
+        [True, True, False, False, False],  # (-10, 0): 6 m at the kiosk
+        [True, False, True, False, False],  # (-20, 5): 10 m at the kiosk; (-24, 0): 7.5 m
+        [False, False, False, True, False],
+    ]
+
+
+@st.composite
+def courtyard_case(draw: st.DrawFn) -> tuple[Scene, np.ndarray, np.ndarray]:
+    """Grid blocks with one or two courtyards (walls, corners and vertices on sight lines)."""
+    buildings: list[Building] = []
+    for _ in range(draw(st.integers(1, 3))):
+        x, y = draw(st.integers(0, 30)), draw(st.integers(0, 30))
+        w, d = draw(st.integers(6, 14)), draw(st.integers(6, 14))
+        holes = [_square(x + 2, y + 2, x + w // 2, y + d - 2)]
+        if w >= 9 and draw(st.booleans()):
+            holes.append(_square(x + w // 2 + 1, y + 2, x + w - 2, y + d - 2))
+        h = draw(st.one_of(st.none(), st.integers(1, 40).map(float)))
+        block = Building(_square(x, y, x + w, y + d), height_m=h, holes=holes)
+        if not any(block.polygon.intersects(b.polygon) for b in buildings):
+            buildings.append(block)
+    point = st.tuples(st.integers(-5, 50), st.integers(-5, 50))
+    pts = np.array(draw(st.lists(point, min_size=1, max_size=8)), dtype=np.float64)
+    gds = np.array(draw(st.lists(point, min_size=1, max_size=12)), dtype=np.float64)
+    if draw(st.booleans()):  # off the grid: general position
+        rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+        pts = pts + rng.uniform(-0.5, 0.5, pts.shape)
+        gds = gds + rng.uniform(-0.5, 0.5, gds.shape)
+    return Scene(tuple(buildings), (-10.0, -10.0, 60.0, 60.0)), pts, gds
+
+
+@settings(max_examples=80, deadline=None)
+@given(courtyard_case(), st.sampled_from([ALTITUDE, 8.0]))
+def test_courtyards_match_the_oracle(
+    case: tuple[Scene, np.ndarray, np.ndarray], altitude: float
+) -> None:
+    """Blocks with courtyards, on the grid and off it: exact agreement with shapely."""
+    scene, pts, gds = case
+    got = line_of_sight(scene, pts, gds, altitude)
+    np.testing.assert_array_equal(got, oracle.visible_matrix(scene, pts, gds, altitude))
+
+
 def test_no_buildings_sees_everything() -> None:
     """Without buildings every pair is visible."""
     scene = Scene((), (0.0, 0.0, 10.0, 10.0))
@@ -184,12 +257,12 @@ def test_no_buildings_sees_everything() -> None:
 
 
 def test_chunking_does_not_change_the_result(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Tiny chunks give the same matrix as one big chunk."""
+    """Batches of one triple give the same matrix as one big batch."""
     rng = np.random.default_rng(3)
     scene = _scene(WALL, Building([(-20, 10), (-10, 10), (-15, 20)], height_m=8.0))
     pts, gds = rng.uniform(-50, 50, (7, 2)), rng.uniform(-50, 50, (50, 2))
     whole = line_of_sight(scene, pts, gds, 30.0)
-    monkeypatch.setattr("planner.visibility.CHUNK_ELEMENTS", 1)
+    monkeypatch.setattr("planner.sightlines.CHUNK_TRIPLES", 1)
     np.testing.assert_array_equal(line_of_sight(scene, pts, gds, 30.0), whole)
 
 
