@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import itertools
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from planner import sightlines
 from planner.errors import PlannerInputError
 from planner.scenarios import report_city
 from planner.scene import Building, Scene
@@ -76,6 +80,26 @@ def test_without_the_edge_filters_the_answer_is_the_same(
     if max_distance is not None:
         want &= np.hypot(*(pts[:, None, :] - gds[None, :, :]).transpose(2, 0, 1)) <= max_distance
     np.testing.assert_array_equal(got, want)
+
+
+def test_walls_across_every_direction_from_the_point() -> None:
+    """Walls seen across the -x axis (the angle wraps at pi), all round the point, and one
+    passing a hair from it: each guard direction finds its wall."""
+    walls = (
+        Building(_square(-12, -6, -10, 6), height_m=20.0),  # west: spans the +-pi direction
+        Building(_square(10, -1, 12, 1), height_m=20.0),  # east, narrow
+        Building([(-3, 8), (3, 8), (0, 10)], height_m=20.0),  # north
+        Building(_square(-30, -0.5, 30, -1e-7), height_m=1.0),  # low, 0.1 um below the point
+    )
+    scene = _scene(*walls)
+    ang = np.linspace(-np.pi, np.pi, 73)
+    gds = np.vstack([np.stack([r * np.cos(ang), r * np.sin(ang)], 1) for r in (5.0, 15.0, 40.0)])
+    pts = [(0.0, 0.0), (0.5, 0.3)]
+    got = line_of_sight(scene, pts, gds, 30.0)
+    np.testing.assert_array_equal(got, oracle.visible_matrix(scene, np.array(pts), gds, 30.0))
+    west = [2 * 73, 3 * 73 - 1]  # 40 m due west, at -pi and at pi: 7.5 m high at the wall
+    assert not got[0, west].any()
+    assert not got[0, 2 * 73 + 18]  # due south: into the 1 m wall a hair from the point
 
 
 def test_one_point_at_a_time_matches_the_batch_in_a_city() -> None:
@@ -250,6 +274,92 @@ def test_courtyards_match_the_oracle(
     np.testing.assert_array_equal(got, oracle.visible_matrix(scene, pts, gds, altitude))
 
 
+def _city(seed: int) -> Scene:
+    """About 1,100 buildings: a grid of 60 x 40 m blocks (streets 15 m) cut into terraced
+    houses sharing walls, courtyard blocks, and rotated towers off the grid."""
+    rng = np.random.default_rng(seed)
+    buildings: list[Building] = []
+
+    def height() -> float | None:
+        return None if rng.random() < 0.3 else float(rng.choice([4.0, 9.0, 12.0, 30.0, 45.0]))
+
+    for bx in range(24):
+        for by in range(18):
+            x0, y0 = bx * 75.0, by * 55.0
+            kind = rng.choice(["terrace", "terrace", "courtyard", "tower"])
+            if kind == "terrace":  # 3-5 houses side by side, walls shared exactly
+                cuts = np.linspace(x0, x0 + 60, int(rng.integers(3, 6)) + 1)
+                for a, b in itertools.pairwise(cuts):
+                    buildings.append(Building(_square(a, y0, b, y0 + 40), height_m=height()))
+            elif kind == "courtyard":
+                buildings.append(
+                    Building(
+                        _square(x0, y0, x0 + 60, y0 + 40),
+                        height_m=height(),
+                        holes=[_square(x0 + 12, y0 + 10, x0 + 48, y0 + 30)],
+                    )
+                )
+            else:  # two rotated towers in general position
+                for cx in (x0 + 15, x0 + 45):
+                    ang = rng.uniform(0, np.pi)
+                    c, s_ = np.cos(ang), np.sin(ang)
+                    base = np.array([[-9, -7], [9, -7], [9, 7], [-9, 7]], dtype=float)
+                    ring = base @ np.array([[c, s_], [-s_, c]]) + [cx, y0 + 20]
+                    buildings.append(Building(ring, height_m=height()))
+    return Scene(tuple(buildings), (-20.0, -20.0, 1820.0, 1000.0))
+
+
+def _near_edges(scene: Scene, rng: np.random.Generator, k: int) -> np.ndarray:
+    """``k`` points on and near the walls: vertices, midpoints, a hair off a corner, on the
+    lines of the walls (streets edges), and a metre off."""
+    segs = scene.edges[0]
+    e = rng.integers(0, len(segs), k)
+    a, b = segs[e, 0], segs[e, 1]
+    kind = rng.integers(0, 5, k)[:, None]
+    along = a + (b - a) * rng.uniform(-2.0, 3.0, (k, 1))
+    return np.select(
+        [kind == 0, kind == 1, kind == 2, kind == 3],
+        [a, (a + b) / 2, a + rng.normal(0, 1e-9, (k, 2)), along],
+        a + rng.normal(0, 1.0, (k, 2)),
+    )
+
+
+@pytest.mark.parametrize("altitude", [30.0, 12.0])
+def test_city_of_a_thousand_buildings_matches_the_oracle(
+    altitude: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A city of 1,100 buildings (shared walls, courtyards, unknown heights): random pairs,
+    and pairs from and to walls and corners, agree with the oracle one by one."""
+    scene = _city(3)
+    assert len(scene.buildings) >= 1000
+    rng = np.random.default_rng(4)
+    x0, y0, x1, y1 = scene.bounds
+    pts = np.vstack([rng.uniform((x0, y0), (x1, y1), (150, 2)), _near_edges(scene, rng, 150)])
+    gds = np.vstack([rng.uniform((x0, y0), (x1, y1), (1200, 2)), _near_edges(scene, rng, 600)])
+    exact = []
+    real_exact = sightlines.exact_blocked
+
+    def counting(*args: Any) -> np.ndarray:
+        exact.append(len(args[1]))
+        return real_exact(*args)
+
+    monkeypatch.setattr(sightlines, "exact_blocked", counting)
+    vis = line_of_sight(scene, pts, gds, altitude, max_distance_m=150.0)
+    dist = np.hypot(*(pts[:, None, :] - gds[None, :, :]).transpose(2, 0, 1))
+    assert not vis[dist > 150.0].any()
+    ii, jj = np.nonzero(dist <= 150.0)
+    short = np.flatnonzero(dist[ii, jj] <= 30.0)  # more of them visible, round corners
+    pick = np.union1d(rng.choice(len(ii), 1500, replace=False), rng.choice(short, 1000))
+    prisms = oracle._prisms(scene)
+    want = [
+        not oracle.sight_blocked(scene, tuple(pts[i]), tuple(gds[j]), altitude, prisms)
+        for i, j in zip(ii[pick], jj[pick], strict=True)
+    ]
+    np.testing.assert_array_equal(vis[ii[pick], jj[pick]], want)
+    assert 0.1 < np.mean(want) < 0.9, np.mean(want)
+    assert sum(exact) > 0  # the degenerate pairs did reach the exact fallback
+
+
 def test_no_buildings_sees_everything() -> None:
     """Without buildings every pair is visible."""
     scene = Scene((), (0.0, 0.0, 10.0, 10.0))
@@ -295,6 +405,33 @@ def test_cache_grows_past_its_initial_capacity() -> None:
     for chunk in np.array_split(pts, 5):
         cache.visible(chunk)
     np.testing.assert_array_equal(cache.visible(pts), line_of_sight(scene, pts, gds, 30.0))
+
+
+def test_cache_extend_appends_guards_and_keeps_rows_valid() -> None:
+    """Guards appended later get the next ids; rows cached before gain their columns, so
+    every row equals a direct call on all the guards; the points are not recomputed."""
+    rng = np.random.default_rng(12)
+    scene = _scene(WALL, COURTYARD)
+    first, later = rng.uniform(-50, 50, (30, 2)), rng.uniform(-50, 50, (17, 2))
+    cache = SightCache(scene, first, 30.0, max_distance_m=60.0)
+    a = rng.uniform(-50, 50, (70, 2))  # past the initial 64 rows, so the buffer grows too
+    cache.visible(a)
+    cache.extend(later)
+    cache.extend(np.zeros((0, 2)))
+    every = np.vstack([first, later])
+    np.testing.assert_array_equal(cache.guards, every)
+    assert (cache.misses, len(cache)) == (70, 70)
+    b = np.vstack([a[::2], rng.uniform(-50, 50, (5, 2))])
+    want = line_of_sight(scene, b, every, 30.0, max_distance_m=60.0)
+    np.testing.assert_array_equal(cache.visible(b), want)
+    np.testing.assert_array_equal(
+        want,
+        oracle.visible_matrix(scene, b, every, 30.0)
+        & (np.hypot(*(b[:, None, :] - every[None, :, :]).transpose(2, 0, 1)) <= 60.0),
+    )
+    assert (cache.misses, len(cache)) == (75, 75)
+    with pytest.raises(PlannerInputError):
+        cache.extend([(0.0, np.nan)])
 
 
 @pytest.mark.parametrize(
