@@ -31,7 +31,9 @@ STOREY_M = 3.0
 #: Largest height accepted, metres (taller than any building).
 MAX_HEIGHT_M = 1000.0
 
-HeightSource = Literal["height", "building:height", "levels", "unknown"]
+#: Where a height came from. ``"parts"`` is never returned by :func:`resolve_height`: the OSM
+#: importer gives it to an outline with no height of its own that takes its tallest part's.
+HeightSource = Literal["height", "building:height", "levels", "parts", "unknown"]
 
 _FEET_INCHES = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*'\s*(?:(\d+(?:\.\d+)?)\s*(?:\"|''))?\s*$")
 _NUMBER_UNIT = re.compile(r"^\s*([-+]?\d+(?:[.,]\d+)?|[-+]?[.,]\d+)\s*([a-zA-Z]*)\s*$")
@@ -117,7 +119,7 @@ def resolve_height(tags: Mapping[str, object], storey_m: float = STOREY_M) -> Re
         if tags.get(key) is None:
             continue
         try:
-            return ResolvedHeight(parse_length_m(tags[key]), key, tuple(ignored))  # type: ignore[arg-type]
+            return ResolvedHeight(parse_length_m(tags[key]), key, tuple(ignored))
         except ValueError as exc:
             ignored.append(f"{key}: {exc}")
     if tags.get("building:levels") is not None:
