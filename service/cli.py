@@ -15,6 +15,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim-fleet": ("fleet.sim.cli", "start N simulated MAVLink vehicles on loopback"),
     "serve": ("service.serve", "run the mission service (FastAPI on uvicorn)"),
     "demo": ("service.demo", "service + simulated fleet + the report's parade, on loopback"),
+    "buildings": ("service.osm", "OSM (.osm.pbf, .osm) or GeoJSON buildings -> mission GeoJSON"),
 }
 
 
