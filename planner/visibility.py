@@ -62,6 +62,9 @@ from planner.sightlines import blocked_pairs, pairs_within
 
 __all__ = ["SightCache", "line_of_sight", "validate_points"]
 
+#: Points x guards per batch of :func:`line_of_sight` (bounds memory to about 100 MB).
+BATCH_PAIRS = 2_000_000
+
 
 def validate_points(points: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
     """Return ``points`` as a finite ``(k, 2)`` float array or raise naming ``name``."""
@@ -138,7 +141,14 @@ def _cast(
     h: float,
     md: float | None,
 ) -> npt.NDArray[np.bool_]:
-    """:func:`line_of_sight` of validated arguments."""
+    """:func:`line_of_sight` of validated arguments, points in batches of about
+    ``BATCH_PAIRS`` pairs (the distance test holds three floats a pair)."""
+    m, n = len(pts), len(gds)
+    step = max(1, BATCH_PAIRS // max(n, 1))
+    if m > step:
+        return np.concatenate(
+            [_cast(scene, pts[i : i + step], gds, h, md) for i in range(0, m, step)]
+        )
     within, pairs = pairs_within(pts, gds, md)
     if len(pairs.i) == 0 or not scene.buildings:
         return within

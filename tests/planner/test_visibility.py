@@ -367,12 +367,14 @@ def test_no_buildings_sees_everything() -> None:
 
 
 def test_chunking_does_not_change_the_result(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Batches of one triple give the same matrix as one big batch."""
+    """Batches of one triple, or of two points, give the same matrix as one big batch."""
     rng = np.random.default_rng(3)
     scene = _scene(WALL, Building([(-20, 10), (-10, 10), (-15, 20)], height_m=8.0))
     pts, gds = rng.uniform(-50, 50, (7, 2)), rng.uniform(-50, 50, (50, 2))
     whole = line_of_sight(scene, pts, gds, 30.0)
     monkeypatch.setattr("planner.sightlines.CHUNK_TRIPLES", 1)
+    np.testing.assert_array_equal(line_of_sight(scene, pts, gds, 30.0), whole)
+    monkeypatch.setattr("planner.visibility.BATCH_PAIRS", 120)  # two points a batch
     np.testing.assert_array_equal(line_of_sight(scene, pts, gds, 30.0), whole)
 
 
