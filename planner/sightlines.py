@@ -275,8 +275,8 @@ class _Cast:
         wrap_low = start < -math.pi
         start = np.where(wrap_low, start + 2 * math.pi, start)
         end = np.where(wrap_low, end + 2 * math.pi, end)
-        # Rounding of the float keys is below 1e-15 * KEY_STRIDE * m: far inside the slack
-        # when m < 1e6, and the 8 - 2 pi gap keeps each range within its own point's keys.
+        # Rounding of the float keys is below 2.2e-16 * KEY_STRIDE * m: inside the slack for
+        # m below ten million points, and the 8 - 2 pi gap keeps each range within its point.
         base = pt * KEY_STRIDE + math.pi
         lo = base + start
         hi = base + np.minimum(end, math.pi)

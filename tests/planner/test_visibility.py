@@ -219,6 +219,18 @@ def test_courtyard(point: tuple[float, float], guard: tuple[float, float], visib
     assert _check(_scene(COURTYARD), [point], [guard]) == [[visible]]
 
 
+def test_scene_indexes_every_ring() -> None:
+    """Edges of every ring, each with its building; the R-trees index edges and buildings."""
+    scene = _scene(WALL, COURTYARD, Building(ELL, height_m=3.0))
+    segs, heights = scene.edges
+    assert len(segs) == 4 + 8 + 6
+    assert scene.edge_buildings.tolist() == [0] * 4 + [1] * 8 + [2] * 6
+    np.testing.assert_array_equal(heights[4:12], 10.0)
+    # each ring closes on itself: the courtyard's last edge ends at its first vertex
+    np.testing.assert_array_equal(segs[11, 1], segs[8, 0])
+    assert len(scene.edge_tree) == len(segs) and len(scene.building_tree) == 3
+
+
 def test_courtyard_of_unknown_height_and_a_building_inside_it() -> None:
     """Unknown height: only drones over the courtyard see into it; a building standing in the
     courtyard is an obstacle of its own; two courtyards are separate."""
