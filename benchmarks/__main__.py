@@ -29,6 +29,7 @@ BENCHMARKS: tuple[str, ...] = (
     "benchmarks.service_latency",
     "benchmarks.real_speeds",
     "benchmarks.sight",
+    "benchmarks.paths",
 )
 
 

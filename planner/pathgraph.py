@@ -1,0 +1,301 @@
+r"""Free-space triangulation, visibility by triangular expansion, exact leg tests.
+
+Helpers of :mod:`planner.paths`, pure numpy/shapely.
+
+**Mesh.** The free region (a domain -- the geofence, or a box well beyond the obstacles --
+minus the inflated obstacles) is cut into triangles by a constrained Delaunay triangulation
+(GEOS, no Steiner points: every triangle vertex is a vertex of the region). Triangle edges on
+the region's boundary are *constrained* (an obstacle wall or the fence); the others are
+*portals* between two triangles.
+
+**Triangular expansion** (Bungiu, Hemmer, Hershberger, Huang, Kröller, "Efficient computation
+of visibility polygons", EuroCG 2014). What a source point ``p`` sees is found by walking from
+its triangle through portals with an angular *window* -- the directions from ``p`` that reach
+the portal unobstructed, two rays ``p -> R`` and ``p -> L`` (counter-clockwise from ``R`` to
+``L``, less than half a turn). Entering a triangle through a portal, its third vertex ``w``
+is seen when it lies in the window, and the window is split at ``w`` between the triangle's
+two other edges; constrained edges stop it. Every source is expanded in lock step, one
+triangle per step for all of them, so the work is numpy over the whole front.
+
+Windows are kept exactly (clipped at vertices); only the classification uses a tolerance, an
+angle of :data:`EPS` radians: a vertex within it of a window ray is reported as an
+*uncertain* hit and the window on that side is kept (closed, possibly of zero width), so the
+expansion reports a superset of what is visible, with every *certain* hit truly visible
+(strictly inside every window it passed). Uncertain pairs -- a sight line grazing a corner,
+running along a wall -- are settled by :class:`LegTester`.
+
+Every (triangle, source, window) the expansion passes is an *entry*: a point ``q`` in that
+triangle is visible from the source iff it lies in the window, so the entries of the graph's
+nodes, indexed by triangle, answer "which nodes does ``q`` see" with one vectorized wedge test.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+__all__ = ["EPS", "Expansion", "LegTester", "Mesh", "expand", "in_wedge", "triangulate"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+#: Angular tolerance (radians) of the orientation tests: within it a point is "on" a ray.
+EPS = 1e-9
+#: Next and previous local edge of a triangle: edge ``k`` runs from ``tri[k]`` to ``tri[k+1]``.
+_NEXT = np.array([1, 2, 0], dtype=np.int64)
+_PREV = np.array([2, 0, 1], dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """A triangulated region.
+
+    Attributes
+    ----------
+    xy
+        ``(NV, 2)`` vertices.
+    tri
+        ``(NT, 3)`` vertex ids of each triangle, counter-clockwise.
+    nbr
+        ``(NT, 3)`` triangle across edge ``k`` (``tri[k] -> tri[k+1]``), ``-1`` if constrained.
+    nbe
+        ``(NT, 3)`` local index of that edge in the neighbour.
+    tree
+        STRtree of the triangles (polygons) for point location.
+    """
+
+    xy: FloatArray
+    tri: IntArray
+    nbr: IntArray
+    nbe: IntArray
+    tree: shapely.STRtree
+
+    def locate(self, pts: FloatArray) -> tuple[IntArray, IntArray]:
+        """Every (point, triangle) with the point in the closed triangle; ``(m,)`` each."""
+        if len(pts) == 0 or len(self.tri) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        pi, ti = self.tree.query(shapely.points(pts), predicate="intersects")
+        return pi.astype(np.int64), ti.astype(np.int64)
+
+
+def triangulate(region: BaseGeometry) -> Mesh:
+    """Constrained Delaunay triangulation of a (multi)polygon, with triangle adjacency."""
+    polys = shapely.get_parts(shapely.constrained_delaunay_triangles(region))
+    polys = polys[~shapely.is_empty(polys)]
+    if len(polys) == 0:
+        z = np.zeros((0, 3), dtype=np.int64)
+        return Mesh(np.zeros((0, 2)), z, z, z, shapely.STRtree(polys))
+    c = shapely.get_coordinates(polys).reshape(-1, 4, 2)[:, :3]
+    area2 = (c[:, 1, 0] - c[:, 0, 0]) * (c[:, 2, 1] - c[:, 0, 1]) - (c[:, 1, 1] - c[:, 0, 1]) * (
+        c[:, 2, 0] - c[:, 0, 0]
+    )
+    cw = area2 < 0
+    c[cw] = c[cw][:, ::-1]
+    xy, inv = np.unique(c.reshape(-1, 2), axis=0, return_inverse=True)
+    tri = inv.reshape(-1, 3).astype(np.int64)
+    nt, nv = len(tri), len(xy)
+    a, b = tri, tri[:, _NEXT]
+    key = (np.minimum(a, b) * nv + np.maximum(a, b)).ravel()
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    same = np.flatnonzero(sk[1:] == sk[:-1])
+    i, j = order[same], order[same + 1]
+    nbr = np.full(nt * 3, -1, dtype=np.int64)
+    nbe = np.zeros(nt * 3, dtype=np.int64)
+    nbr[i], nbe[i] = j // 3, j % 3
+    nbr[j], nbe[j] = i // 3, i % 3
+    return Mesh(xy, tri, nbr.reshape(nt, 3), nbe.reshape(nt, 3), shapely.STRtree(polys))
+
+
+def in_wedge(
+    p: FloatArray, r: FloatArray, ell: FloatArray, q: FloatArray
+) -> tuple[BoolArray, BoolArray]:
+    """Whether ``q`` is in the window from ``p`` between rays to ``r`` and ``ell``.
+
+    All ``(k, 2)``. Returns ``(inside, certain)``: inside within the angular tolerance, and
+    inside by more than it. A ``q`` equal to ``p`` is certainly inside.
+    """
+    qx, qy = q[:, 0] - p[:, 0], q[:, 1] - p[:, 1]
+    rx, ry = r[:, 0] - p[:, 0], r[:, 1] - p[:, 1]
+    lx, ly = ell[:, 0] - p[:, 0], ell[:, 1] - p[:, 1]
+    o_r = rx * qy - ry * qx
+    o_l = qx * ly - qy * lx
+    nq = np.hypot(qx, qy)
+    t_r = EPS * np.hypot(rx, ry) * nq
+    t_l = EPS * np.hypot(lx, ly) * nq
+    at_p = nq == 0
+    inside = ((o_r >= -t_r) & (o_l >= -t_l)) | at_p
+    certain = ((o_r > t_r) & (o_l > t_l)) | at_p
+    return inside, certain
+
+
+@dataclass
+class Expansion:
+    """What a triangular expansion saw.
+
+    Attributes
+    ----------
+    hit_src, hit_vertex, hit_certain
+        ``(h,)`` each: source ``hit_src[i]`` sees mesh vertex ``hit_vertex[i]`` (certainly, or
+        within the tolerance). Pairs may repeat.
+    entry_tri, entry_src, entry_r, entry_l
+        ``(e,)`` each (only with ``keep_entries``): source ``entry_src[i]`` sees the part of
+        triangle ``entry_tri[i]`` inside its window, rays to ray points ``entry_r[i]`` and
+        ``entry_l[i]``.
+    """
+
+    hit_src: IntArray
+    hit_vertex: IntArray
+    hit_certain: BoolArray
+    entry_tri: IntArray
+    entry_src: IntArray
+    entry_r: IntArray
+    entry_l: IntArray
+
+
+def expand(
+    mesh: Mesh,
+    ray_xy: FloatArray,
+    src_xy: FloatArray,
+    state: tuple[IntArray, IntArray, IntArray, IntArray, IntArray],
+    *,
+    keep_entries: bool,
+    keep_vertex: BoolArray | None = None,
+) -> Expansion:
+    """Triangular expansion of many sources in lock step.
+
+    Parameters
+    ----------
+    mesh
+        The triangulation.
+    ray_xy
+        ``(NR, 2)`` points the window rays aim at: the mesh vertices first (``NR >= NV``, the
+        expansion clips windows at vertices), then any extra points the initial windows use.
+    src_xy
+        ``(S, 2)`` sources.
+    state
+        Initial states ``(src, tri, edge, r, l)``, ``(k,)`` each: source ``src`` looks out of
+        triangle ``tri`` through its local edge ``edge`` (a portal) within the window of rays
+        to ``ray_xy[r]`` and ``ray_xy[l]``.
+    keep_entries
+        Record every triangle entered with its window (see :class:`Expansion`).
+    keep_vertex
+        ``(NV,)`` which vertices' hits to report (default all).
+    """
+    s, t, k, r, ell = state
+    hs: list[IntArray] = []
+    hv: list[IntArray] = []
+    hc: list[BoolArray] = []
+    es: list[IntArray] = []
+    et: list[IntArray] = []
+    er: list[IntArray] = []
+    el: list[IntArray] = []
+    xy, tri, nbr, nbe = mesh.xy, mesh.tri, mesh.nbr, mesh.nbe
+    while len(s):
+        t2 = nbr[t, k]
+        k2 = nbe[t, k]
+        if keep_entries:
+            et.append(t2)
+            es.append(s)
+            er.append(r)
+            el.append(ell)
+        w = tri[t2, _PREV[k2]]
+        p = src_xy[s]
+        px, py = p[:, 0], p[:, 1]
+        wx, wy = xy[w, 0] - px, xy[w, 1] - py
+        rp, lp = ray_xy[r], ray_xy[ell]
+        rx, ry = rp[:, 0] - px, rp[:, 1] - py
+        lx, ly = lp[:, 0] - px, lp[:, 1] - py
+        o_r = rx * wy - ry * wx
+        o_l = wx * ly - wy * lx
+        nw = np.hypot(wx, wy)
+        t_r = EPS * np.hypot(rx, ry) * nw
+        t_l = EPS * np.hypot(lx, ly) * nw
+        in_r = o_r >= -t_r
+        in_l = o_l >= -t_l
+        vis = in_r & in_l
+        if keep_vertex is not None:
+            vis &= keep_vertex[w]
+        if vis.any():
+            hs.append(s[vis])
+            hv.append(w[vis])
+            hc.append((o_r[vis] > t_r[vis]) & (o_l[vis] > t_l[vis]))
+        # The right child looks through edge (a, w), the left one through (w, b); each keeps
+        # the part of the window on its side of w, clamped to zero width when w is within the
+        # tolerance outside the window (never inverted).
+        kr, kl = _NEXT[k2], _PREV[k2]
+        go_r = in_r & (nbr[t2, kr] >= 0)
+        go_l = in_l & (nbr[t2, kl] >= 0)
+        l_r = np.where(o_r < 0, r, np.where(o_l >= 0, w, ell))
+        r_l = np.where(o_l < 0, ell, np.where(o_r >= 0, w, r))
+        s = np.concatenate([s[go_r], s[go_l]])
+        t = np.concatenate([t2[go_r], t2[go_l]])
+        k = np.concatenate([kr[go_r], kl[go_l]])
+        r = np.concatenate([r[go_r], r_l[go_l]])
+        ell = np.concatenate([l_r[go_r], ell[go_l]])
+
+    def cat(parts: list[IntArray]) -> IntArray:
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+
+    return Expansion(
+        hit_src=cat(hs),
+        hit_vertex=cat(hv),
+        hit_certain=np.concatenate(hc) if hc else np.zeros(0, dtype=bool),
+        entry_tri=cat(et),
+        entry_src=cat(es),
+        entry_r=cat(er),
+        entry_l=cat(el),
+    )
+
+
+class LegTester:
+    """Exact test of straight legs against obstacles and a geofence (shapely).
+
+    A leg is **free** when it does not meet the interior of the obstacles and, with a fence,
+    lies in the closed fence: legs along an obstacle's boundary, or grazing a corner, are
+    free. Only the legs the expansion cannot decide come here, so shapely's exact predicates
+    (on the prepared obstacles) are fast enough.
+
+    Parameters
+    ----------
+    obstacles
+        Prepared (multi)polygon of the obstacles.
+    fence
+        Optional polygon the legs must stay in.
+    """
+
+    def __init__(self, obstacles: BaseGeometry, fence: BaseGeometry | None) -> None:
+        self.obstacles = obstacles
+        self.fence = fence
+
+    def free_points(self, pts: FloatArray) -> BoolArray:
+        """``(k,)`` points in the closed free region: not inside an obstacle, in the fence."""
+        ok: BoolArray = ~np.asarray(
+            shapely.contains_xy(self.obstacles, pts[:, 0], pts[:, 1]), dtype=bool
+        )
+        if self.fence is not None:
+            ok &= np.asarray(shapely.intersects_xy(self.fence, pts[:, 0], pts[:, 1]), dtype=bool)
+        return ok
+
+    def free(self, a: FloatArray, b: FloatArray) -> BoolArray:
+        """Whether each leg ``a[i] -> b[i]`` (``(k, 2)`` each) is free; ``(k,)``.
+
+        A zero-length leg is free iff its point is; any other is blocked iff it meets the
+        obstacles' interior (``relate_pattern`` ``T********``) or leaves the fence.
+        """
+        ok = np.zeros(len(a), dtype=bool)
+        zero = np.all(a == b, axis=1)
+        ok[zero] = self.free_points(a[zero])
+        nz = np.flatnonzero(~zero)
+        if len(nz):
+            lines = shapely.linestrings(np.stack([a[nz], b[nz]], axis=1))
+            free = ~shapely.relate_pattern(self.obstacles, lines, "T********")
+            if self.fence is not None:
+                free &= shapely.covers(self.fence, lines)
+            ok[nz] = free
+        return ok
