@@ -66,7 +66,8 @@ def jagged_city(
     Every building is a square whose sides are cut by ``per_side - 1`` points pushed up to
     6 m inwards (a saw-tooth facade, less where the teeth are close), coordinates jittered
     by 1 mm (general position); every ``courtyard_every``-th block is one building with a
-    courtyard instead. 30 % of the heights are unknown. The default is 2,500 buildings and 50,000 footprint vertices.
+    courtyard instead. 30 % of the heights are unknown. The default: about 2,200 buildings,
+    50,000 footprint vertices.
     """
     rng = np.random.default_rng(seed)
     out: list[Building] = []

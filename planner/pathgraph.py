@@ -1,6 +1,8 @@
-r"""Free-space triangulation, visibility by triangular expansion, exact leg tests.
+r"""Helpers of :mod:`planner.paths` (pure numpy/shapely): corners and tangents, free-space
+triangulation, visibility by triangular expansion, exact leg tests, a bounded cache.
 
-Helpers of :mod:`planner.paths`, pure numpy/shapely.
+**Corners.** :class:`Corners` holds the convex corners of the obstacles and the reflex
+corners of the fence, and tells which lines through a corner are tangent there.
 
 **Mesh.** The free region (a domain -- the geofence, or a box well beyond the obstacles --
 minus the inflated obstacles) is cut into triangles by a constrained Delaunay triangulation
@@ -31,24 +33,153 @@ nodes, indexed by triangle, answer "which nodes does ``q`` see" with one vectori
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 import shapely
 from shapely.geometry.base import BaseGeometry
+from shapely.geometry.polygon import orient
 
-__all__ = ["EPS", "Expansion", "LegTester", "Mesh", "expand", "in_wedge", "triangulate"]
+__all__ = [
+    "EPS",
+    "BoundedCache",
+    "Corners",
+    "Expansion",
+    "LegTester",
+    "Mesh",
+    "cross",
+    "expand",
+    "in_wedge",
+    "spans",
+    "triangulate",
+]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
+
+T = TypeVar("T")
 
 #: Angular tolerance (radians) of the orientation tests: within it a point is "on" a ray.
 EPS = 1e-9
 #: Next and previous local edge of a triangle: edge ``k`` runs from ``tri[k]`` to ``tri[k+1]``.
 _NEXT = np.array([1, 2, 0], dtype=np.int64)
 _PREV = np.array([2, 0, 1], dtype=np.int64)
+
+
+def cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``(k,)`` cross products of the rows of ``a`` and ``b`` (``(k, 2)`` each)."""
+    out: FloatArray = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _turns(ring: FloatArray) -> FloatArray:
+    """``(k,)`` cross product ``(v - prev) x (next - v)`` at each vertex of a closed ring."""
+    return cross(ring - np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0) - ring)
+
+
+@dataclass(frozen=True)
+class Corners:
+    """The corners a shortest path can bend round, and which lines are tangent there.
+
+    A corner is a convex corner of the obstacles (either ring orientation) or a reflex corner
+    of the fence, in the free region. Its blocked cone (the obstacle, or the outside of the
+    fence, next to it) runs counter-clockwise from ``c1 - p`` to ``c2 - p``, ``c1`` and
+    ``c2`` being its ring neighbours. Where obstacles touch at a corner, its node has one
+    *instance* per ring.
+
+    Attributes
+    ----------
+    nodes
+        ``(V, 2)`` distinct corner points.
+    c1, c2
+        ``(I, 2)`` each instance's neighbours.
+    inst
+        ``(R, V)``: the ``r``-th instance of each node, ``-1`` past its last.
+    """
+
+    nodes: FloatArray
+    c1: FloatArray
+    c2: FloatArray
+    inst: IntArray
+
+    @classmethod
+    def of(
+        cls,
+        obstacles: BaseGeometry,
+        fence: BaseGeometry | None,
+        free_points: Callable[[FloatArray], BoolArray],
+    ) -> Corners:
+        """The corners of ``obstacles`` and ``fence`` for which ``free_points`` holds."""
+        xy: list[FloatArray] = [np.zeros((0, 2))]
+        c1: list[FloatArray] = [np.zeros((0, 2))]
+        c2: list[FloatArray] = [np.zeros((0, 2))]
+        for part in shapely.get_parts(obstacles):
+            if part.is_empty:
+                continue
+            poly = orient(part, 1.0)  # exterior CCW, holes CW: the obstacle is on the left
+            for ring in [poly.exterior, *poly.interiors]:
+                a = np.asarray(ring.coords)[:-1]
+                sel = _turns(a) > 0  # convex corners of the obstacle (left turns)
+                xy.append(a[sel])
+                c1.append(np.roll(a, -1, axis=0)[sel])
+                c2.append(np.roll(a, 1, axis=0)[sel])
+        if fence is not None:
+            a = np.asarray(orient(fence, 1.0).exterior.coords)[:-1]
+            sel = _turns(a) < 0  # reflex corners of the fence (right turns, CCW)
+            xy.append(a[sel])
+            c1.append(np.roll(a, 1, axis=0)[sel])
+            c2.append(np.roll(a, -1, axis=0)[sel])
+        nodes, inv = np.unique(np.concatenate(xy), axis=0, return_inverse=True)
+        inv = inv.ravel()
+        free = free_points(nodes)
+        keep = free[inv]
+        inst_node = (np.cumsum(free) - 1)[inv[keep]]
+        # instances by rank within their node
+        order = np.argsort(inst_node, kind="stable")
+        sn = inst_node[order]
+        rank = np.arange(len(sn)) - np.searchsorted(sn, sn, side="left")
+        n_rank = int(rank.max()) + 1 if len(rank) else 1
+        inst = np.full((n_rank, int(free.sum())), -1, dtype=np.int64)
+        inst[rank, sn] = order
+        return cls(nodes[free], np.concatenate(c1)[keep], np.concatenate(c2)[keep], inst)
+
+    def single(self, node: IntArray) -> BoolArray:
+        """``(k,)`` whether each node has one corner instance only."""
+        if len(self.inst) == 1:
+            return np.ones(len(node), dtype=bool)
+        out: BoolArray = self.inst[1, node] < 0
+        return out
+
+    def first_neighbours(self) -> tuple[FloatArray, FloatArray]:
+        """``(V, 2)`` each: ``c1`` and ``c2`` of each node's first instance."""
+        first = np.maximum(self.inst[0], 0)
+        if len(self.c1) == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        return self.c1[first], self.c2[first]
+
+    def tangent(self, node: IntArray, d: FloatArray) -> BoolArray:
+        """Whether the line through ``nodes[node]`` along ``d`` (``(k, 2)``) is tangent to
+        some corner at the node: it does not strictly separate the corner's neighbours (a
+        shortest path bending there, or leaving from there, runs only along such lines)."""
+        out = np.zeros(len(node), dtype=bool)
+        p = self.nodes[node]
+        nd = np.hypot(d[:, 0], d[:, 1])
+        for row in self.inst:
+            inst = row[node]
+            c1 = self.c1[np.maximum(inst, 0)] - p if len(self.c1) else np.zeros((len(node), 2))
+            c2 = self.c2[np.maximum(inst, 0)] - p if len(self.c2) else np.zeros((len(node), 2))
+            x1, x2 = cross(d, c1), cross(d, c2)
+            t1 = EPS * nd * np.hypot(c1[:, 0], c1[:, 1])
+            t2 = EPS * nd * np.hypot(c2[:, 0], c2[:, 1])
+            split = ((x1 > t1) & (x2 < -t2)) | ((x1 < -t1) & (x2 > t2))
+            out |= (inst >= 0) & ~split
+        return out
 
 
 @dataclass(frozen=True)
@@ -299,3 +430,50 @@ class LegTester:
                 free &= shapely.covers(self.fence, lines)
             ok[nz] = free
         return ok
+
+
+def spans(lo: IntArray, hi: IntArray) -> tuple[IntArray, IntArray]:
+    """Every position in the half-open spans ``[lo[i], hi[i])``: ``(i, position)``, flat."""
+    cnt = hi - lo
+    which = np.repeat(np.arange(len(lo)), cnt)
+    first = np.cumsum(cnt) - cnt
+    pos = lo[which] + np.arange(int(cnt.sum())) - first[which]
+    return which, pos
+
+
+class BoundedCache(Generic[T]):
+    """A map that forgets its least recently used entries past a budget in bytes; safe to
+    share between threads (a mission plans in a worker thread)."""
+
+    def __init__(self, budget_bytes: int) -> None:
+        self.budget = int(budget_bytes)
+        self.used = 0
+        self._items: OrderedDict[bytes, tuple[T, int]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def get(self, key: bytes) -> T | None:
+        """The value, now the most recently used, or ``None``."""
+        with self._lock:
+            item = self._items.get(key)
+            if item is None:
+                return None
+            self._items.move_to_end(key)
+            return item[0]
+
+    def put(self, key: bytes, value: T, nbytes: int) -> None:
+        """Keep ``value`` (of ``nbytes``), forgetting the oldest entries to stay in budget;
+        a value larger than the whole budget is not kept."""
+        if nbytes > self.budget:
+            return
+        with self._lock:
+            old = self._items.pop(key, None)
+            if old is not None:
+                self.used -= old[1]
+            self._items[key] = (value, nbytes)
+            self.used += nbytes
+            while self.used > self.budget:
+                _, (_, size) = self._items.popitem(last=False)
+                self.used -= size

@@ -34,7 +34,6 @@ the free region (pushed 1 mm inside it); that leg is part of the returned path a
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,11 +42,20 @@ import shapely
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Polygon
-from shapely.geometry.polygon import orient
 from shapely.ops import nearest_points
 
 from planner.errors import PlannerInputError
-from planner.pathgraph import EPS, LegTester, Mesh, expand, in_wedge, triangulate
+from planner.pathgraph import (
+    BoundedCache,
+    Corners,
+    LegTester,
+    Mesh,
+    cross,
+    expand,
+    in_wedge,
+    spans,
+    triangulate,
+)
 from planner.scene import Scene
 from planner.visibility import validate_points
 
@@ -66,28 +74,6 @@ CACHE_BYTES = 64 * 2**20
 #: leave it. Points outside it are joined to the graph leg by leg (exact, slower).
 DOMAIN_GROW = 0.5
 DOMAIN_MARGIN_M = 500.0
-
-
-def _turns(ring: FloatArray) -> FloatArray:
-    """``(k,)`` cross product ``(v - prev) x (next - v)`` at each vertex of a closed ring."""
-    d_in = ring - np.roll(ring, 1, axis=0)
-    d_out = np.roll(ring, -1, axis=0) - ring
-    out: FloatArray = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
-    return out
-
-
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    out: FloatArray = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
-
-
-def _spans(lo: IntArray, hi: IntArray) -> tuple[IntArray, IntArray]:
-    """Every position in the half-open spans ``[lo[i], hi[i])``: ``(i, position)``, flat."""
-    cnt = hi - lo
-    which = np.repeat(np.arange(len(lo)), cnt)
-    first = np.cumsum(cnt) - cnt
-    pos = lo[which] + np.arange(int(cnt.sum())) - first[which]
-    return which, pos
 
 
 @dataclass
@@ -149,56 +135,13 @@ class FlightGraph:
         self.obstacles = scene.inflated(self.clearance_m, above_m=self.altitude_m)
         self.fence: Polygon | None = scene.geofence_polygon
         self._legs = LegTester(self.obstacles, self.fence)
-        self._cache: OrderedDict[bytes, _Goal] = OrderedDict()
-        self._cache_used = 0
-        self.cache_bytes = int(cache_bytes)
-        self._corners()
+        self._cache: BoundedCache[_Goal] = BoundedCache(cache_bytes)
+        self._corners = Corners.of(self.obstacles, self.fence, self._legs.free_points)
+        self.nodes: FloatArray = self._corners.nodes
         self._triangulate()
         self._build_graph()
 
     # -- build -------------------------------------------------------------------------------
-    def _corners(self) -> None:
-        """Nodes, and each node's corner instances: the points ``c1`` and ``c2`` such that the
-        blocked cone at the corner runs counter-clockwise from ``c1 - p`` to ``c2 - p``."""
-        xy: list[FloatArray] = []
-        c1: list[FloatArray] = []
-        c2: list[FloatArray] = []
-        for part in shapely.get_parts(self.obstacles):
-            if part.is_empty:
-                continue
-            poly = orient(part, 1.0)  # exterior CCW, holes CW: the obstacle is on the left
-            for ring in [poly.exterior, *poly.interiors]:
-                a = np.asarray(ring.coords)[:-1]
-                sel = _turns(a) > 0  # convex corners of the obstacle (left turns)
-                xy.append(a[sel])
-                c1.append(np.roll(a, -1, axis=0)[sel])
-                c2.append(np.roll(a, 1, axis=0)[sel])
-        if self.fence is not None:
-            a = np.asarray(orient(self.fence, 1.0).exterior.coords)[:-1]
-            sel = _turns(a) < 0  # reflex corners of the fence (right turns, CCW)
-            xy.append(a[sel])
-            c1.append(np.roll(a, 1, axis=0)[sel])
-            c2.append(np.roll(a, -1, axis=0)[sel])
-        inst = np.concatenate(xy) if xy else np.zeros((0, 2))
-        i1 = np.concatenate(c1) if c1 else np.zeros((0, 2))
-        i2 = np.concatenate(c2) if c2 else np.zeros((0, 2))
-        nodes, inv = np.unique(inst, axis=0, return_inverse=True)
-        inv = inv.ravel()
-        free = self._legs.free_points(nodes)
-        remap = np.cumsum(free) - 1
-        keep = free[inv]
-        self.nodes: FloatArray = nodes[free]
-        inst_node = remap[inv[keep]]
-        self._c1, self._c2 = i1[keep], i2[keep]
-        # instances by rank within their node: a corner where two obstacles touch is two
-        order = np.argsort(inst_node, kind="stable")
-        sn = inst_node[order]
-        first = np.searchsorted(sn, sn, side="left")
-        rank = np.arange(len(sn)) - first
-        n_rank = int(rank.max()) + 1 if len(rank) else 0
-        self._inst = np.full((max(n_rank, 1), len(self.nodes)), -1, dtype=np.int64)
-        self._inst[rank, sn] = order
-
     def _triangulate(self) -> None:
         if self.fence is not None:
             domain = self.fence
@@ -216,8 +159,7 @@ class FlightGraph:
         # ray points: mesh vertices, then per node c1, c2 and their mirror images (2p - c):
         # the tangent directions at a node are [c2, -c1] and [-c2, c1] (counter-clockwise)
         p = self.nodes
-        c1 = self._c1[np.maximum(self._inst[0], 0)] if len(p) else np.zeros((0, 2))
-        c2 = self._c2[np.maximum(self._inst[0], 0)] if len(p) else np.zeros((0, 2))
+        c1, c2 = self._corners.first_neighbours()
         extra = np.stack([c1, c2, 2 * p - c1, 2 * p - c2], axis=1).reshape(-1, 2)
         self._ray = np.concatenate([self._mesh.xy, extra])
         self._ray_base = nv
@@ -257,7 +199,7 @@ class FlightGraph:
         than one corner instance keep their windows whole."""
         ray, base = self._ray, self._ray_base
         p = self.nodes[src]
-        single = self._inst[1, src] < 0 if len(self._inst) > 1 else np.ones(len(src), dtype=bool)
+        single = self._corners.single(src)
         outs_i, outs_r, outs_l = [np.flatnonzero(~single)], [r[~single]], [ell[~single]]
         idx = np.flatnonzero(single)
         ps, rs, ls = p[idx], r[idx], ell[idx]
@@ -270,7 +212,7 @@ class FlightGraph:
             start = np.where(c_in, cw, rs)
             end = np.where(d_in, dw, ls)
             ok = c_in | a_in
-            bad = _cross(ray[start] - ps, ray[end] - ps) < 0
+            bad = cross(ray[start] - ps, ray[end] - ps) < 0
             end = np.where(bad, start, end)
             outs_i.append(idx[ok])
             outs_r.append(start[ok])
@@ -301,7 +243,7 @@ class FlightGraph:
         ok = (j >= 0) & (j != hs)
         i, j, cert = hs[ok], j[ok], hc[ok]
         d = self.nodes[j] - self.nodes[i]
-        ok = self._tangent(i, d) & self._tangent(j, -d)
+        ok = self._corners.tangent(i, d) & self._corners.tangent(j, -d)
         lo, hi, cert = np.minimum(i, j)[ok], np.maximum(i, j)[ok], cert[ok]
         key = lo * nn + hi
         order = np.lexsort((~cert, key))  # per pair, a certain sighting first
@@ -328,24 +270,6 @@ class FlightGraph:
         self._ent_src = np.concatenate([src, ex.entry_src])[order].astype(np.int32)
         self._ent_r = np.concatenate([r, ex.entry_r])[order].astype(np.int32)
         self._ent_l = np.concatenate([ell, ex.entry_l])[order].astype(np.int32)
-
-    def _tangent(self, node: IntArray, d: FloatArray) -> BoolArray:
-        """Whether the line through ``nodes[node]`` along ``d`` (``(k, 2)``) is tangent to
-        some corner at the node: it does not strictly separate the corner's neighbours."""
-        out = np.zeros(len(node), dtype=bool)
-        p = self.nodes[node]
-        nd = np.hypot(d[:, 0], d[:, 1])
-        for row in self._inst:
-            inst = row[node]
-            has = inst >= 0
-            c1 = self._c1[np.maximum(inst, 0)] - p
-            c2 = self._c2[np.maximum(inst, 0)] - p
-            x1, x2 = _cross(d, c1), _cross(d, c2)
-            t1 = EPS * nd * np.hypot(c1[:, 0], c1[:, 1])
-            t2 = EPS * nd * np.hypot(c2[:, 0], c2[:, 1])
-            split = ((x1 > t1) & (x2 < -t2)) | ((x1 < -t1) & (x2 > t2))
-            out |= has & ~split
-        return out
 
     # -- geometry ----------------------------------------------------------------------------
     def _free_points(self, pts: FloatArray) -> BoolArray:
@@ -397,7 +321,7 @@ class FlightGraph:
         k, nn = len(pts), len(self.nodes)
         if nn == 0:
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
-        which, pos = _spans(self._ent_ptr[ti], self._ent_ptr[ti + 1])
+        which, pos = spans(self._ent_ptr[ti], self._ent_ptr[ti + 1])
         q = pi[which]
         u = self._ent_src[pos].astype(np.int64)
         inside, cert = in_wedge(
@@ -409,7 +333,7 @@ class FlightGraph:
             q = np.concatenate([q, np.repeat(far, nn)])
             u = np.concatenate([u, np.tile(np.arange(nn), len(far))])
             cert = np.concatenate([cert, np.zeros(len(far) * nn, dtype=bool)])
-        ok = self._tangent(u, pts[q] - self.nodes[u])
+        ok = self._corners.tangent(u, pts[q] - self.nodes[u])
         q, u, cert = q[ok], u[ok], cert[ok]
         key = q * nn + u
         order = np.lexsort((~cert, key))
@@ -431,14 +355,13 @@ class FlightGraph:
         for key in keys:
             rec = self._cache.get(key)
             if rec is not None:
-                self._cache.move_to_end(key)
                 found[key] = rec
         new = list(dict.fromkeys(key for key in keys if key not in found))
         if new:
             rows = [keys.index(key) for key in new]
             for key, rec in zip(new, self._new_goals(g[rows]), strict=True):
                 found[key] = rec
-                self._remember(key, rec)
+                self._cache.put(key, rec, rec.nbytes)
         return [found[key] for key in keys]
 
     def _new_goals(self, g: FloatArray) -> list[_Goal]:
@@ -496,16 +419,6 @@ class FlightGraph:
             )
         return out
 
-    def _remember(self, key: bytes, rec: _Goal) -> None:
-        size = rec.nbytes
-        if size > self.cache_bytes:
-            return
-        self._cache[key] = rec
-        self._cache_used += size
-        while self._cache_used > self.cache_bytes:
-            _, old = self._cache.popitem(last=False)
-            self._cache_used -= old.nbytes
-
     def table(self, starts: npt.ArrayLike, goals: npt.ArrayLike) -> PathTable:
         """Shortest free paths from every start to every goal.
 
@@ -558,7 +471,7 @@ class FlightGraph:
         seen = np.zeros((S, T), dtype=bool)
         sure = np.zeros((S, T), dtype=bool)
         for j, rec in enumerate(recs):
-            which, pos = _spans(
+            which, pos = spans(
                 np.searchsorted(rec.ent_tri, sti, side="left"),
                 np.searchsorted(rec.ent_tri, sti, side="right"),
             )

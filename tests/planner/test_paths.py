@@ -345,7 +345,8 @@ def test_the_goal_cache_is_bounded_and_changes_nothing() -> None:
         fg = FlightGraph(scene, 5.0, cache_bytes=budget)
         for k in range(10, 60, 10):  # goals in overlapping batches, some seen before
             fg.distances(cand[:3], cand[k - 5 : k + 5])
-        assert fg._cache_used <= budget
+        assert fg._cache.used <= budget
+        assert budget > 10**8 or len(fg._cache) < 50  # the small one forgot
         np.testing.assert_array_equal(fg.distances(cand[:10], cand[10:]), want)
 
 
@@ -389,14 +390,14 @@ def test_city_graph_is_the_bitangent_visibility_graph(
     for i in rng.choice(len(nodes), 3, replace=False):
         j = np.flatnonzero(np.arange(len(nodes)) != i)
         d = nodes[j] - nodes[i]
-        j = j[fg._tangent(np.full(len(j), i), d) & fg._tangent(j, -d)]
+        j = j[fg._corners.tangent(np.full(len(j), i), d) & fg._corners.tangent(j, -d)]
         seen = j[fg.free_legs(np.repeat(nodes[i : i + 1], len(j), axis=0), nodes[j])]
         assert {(min(i, k), max(i, k)) for k in seen} == {e for e in edges if i in e}
     pts = cand[rng.choice(len(cand), 3, replace=False)]
     q, u, _ = fg._connect(pts, *fg._mesh.locate(pts))
     for k, p in enumerate(pts):
         j = np.arange(len(nodes))
-        j = j[fg._tangent(j, p - nodes[j])]
+        j = j[fg._corners.tangent(j, p - nodes[j])]
         seen = j[fg.free_legs(np.repeat(p[None], len(j), axis=0), nodes[j])]
         assert set(seen.tolist()) == set(u[q == k].tolist())
 
