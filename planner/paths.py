@@ -305,7 +305,13 @@ class FlightGraph:
             if norm > 0:
                 q = q + d / norm * SNAP_PUSH_M
             if not self._free_points(q[None])[0]:  # pushed the wrong way: go inwards
-                q = np.asarray(nearest_points(region.buffer(-SNAP_PUSH_M), p)[0].coords[0])
+                # on the region round the point only (buffering a city's region takes long)
+                x, y, r = pts[i, 0], pts[i, 1], norm + 1.0
+                near = shapely.clip_by_rect(region, x - r, y - r, x + r, y + r)
+                inner = near.buffer(-SNAP_PUSH_M)
+                if inner.is_empty:  # a sliver thinner than the push: look further
+                    inner = region.buffer(-SNAP_PUSH_M)
+                q = np.asarray(nearest_points(inner, p)[0].coords[0])
             out[i] = q
         return out, np.hypot(*(out - pts).T)
 
