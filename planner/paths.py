@@ -163,6 +163,8 @@ class FlightGraph:
         extra = np.stack([c1, c2, 2 * p - c1, 2 * p - c2], axis=1).reshape(-1, 2)
         self._ray = np.concatenate([self._mesh.xy, extra])
         self._ray_base = nv
+        # every node is a region vertex (the overlay keeps the corners exactly); one that were
+        # not would still find its edges from its own expansion, as a located point
         vid = {tuple(v): i for i, v in enumerate(self._mesh.xy.tolist())}
         self._vnode = np.full(nv, -1, dtype=np.int64)
         for i, v in enumerate(p.tolist()):
