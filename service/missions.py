@@ -35,7 +35,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections import OrderedDict
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from contextlib import AbstractAsyncContextManager, asynccontextmanager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -116,6 +116,21 @@ class _Runtime:
     state: PlanningState
     positions: dict[str, FloatArray] = field(default_factory=dict)
     selection: npt.NDArray[np.int64] | None = None
+
+
+def _rebuilt_state(spec: MissionPublic, updates: Sequence[str]) -> PlanningState:
+    """A mission's planning state as it was after its stored route updates: built from the
+    spec, then extended by each update in seq order exactly as when it was planned, so the
+    candidates (and their ids) are the same."""
+    state = PlanningState(spec, spec.candidates)
+    for text in updates:
+        body = RouteUpdateIn.model_validate_json(text)
+        try:
+            route, points = state.route_points(body.to_enu(state.frame))
+            state = state.extended(route, points) or state
+        except FieldError:  # stored by an older version with other limits: nothing to place
+            continue
+    return state
 
 
 def _mission_key(mission_id: int | str) -> int:
@@ -252,7 +267,8 @@ class MissionService:
             return runtime
         record = self.store.require_mission(mission_id)
         spec = mission_public(record)
-        state = await asyncio.to_thread(PlanningState, spec, spec.candidates)
+        updates = [u.body for u in self.store.route_updates(mission_id)]
+        state = await asyncio.to_thread(_rebuilt_state, spec, updates)
         runtime = _Runtime(spec=spec, state=state)
         latest = self.store.latest_plan(mission_id)
         if latest is not None:
@@ -323,9 +339,11 @@ class MissionService:
 
     async def _plan(
         self, runtime: _Runtime, body: RouteUpdateIn, mission_id: int, trigger: str
-    ) -> tuple[dict[str, Any], PlanPublic]:
+    ) -> tuple[dict[str, Any], PlanPublic, PlanningState]:
         """Plan ``body`` for the vehicles available now (mission locked): the plan as
-        JSON-ready data (to store) and as the validated model (revision 0).
+        JSON-ready data (to store), as the validated model (revision 0), and the planning
+        state it was made with (the runtime's, or one with candidates appended for new ground:
+        the caller keeps it once the plan is stored).
 
         The directory is asked on the event loop (it reads the fleet's live state); the
         planning runs in a worker thread.
@@ -344,9 +362,10 @@ class MissionService:
         vehicles: list[str],
         starts: FloatArray,
         speeds: FloatArray | None = None,
-    ) -> tuple[dict[str, Any], PlanPublic]:
-        state = runtime.state
-        route = body.to_enu(state.frame)
+    ) -> tuple[dict[str, Any], PlanPublic, PlanningState]:
+        route_enu = body.to_enu(runtime.state.frame)
+        route, points = runtime.state.route_points(route_enu)
+        state = runtime.state.extended(route, points) or runtime.state
         robots = min(runtime.spec.robots, len(vehicles))
         result = state.plan(
             route,
@@ -366,7 +385,7 @@ class MissionService:
             altitude_m=runtime.spec.camera.altitude_m,
             trigger=trigger,
         )
-        return data, plan_public(data)
+        return data, plan_public(data), state
 
     async def update_route(
         self, mission_id: int | str, body: RouteUpdateIn, *, raw: bytes | str | None = None
@@ -406,7 +425,7 @@ class MissionService:
                 raise SeqConflictError(key, body.seq, check.latest_seq)
             runtime = await self._runtime(key)
             try:
-                data, plan = await self._plan(runtime, body, key, "route")
+                data, plan, state = await self._plan(runtime, body, key, "route")
             except (FieldError, ValueError):
                 self.metrics.inc("paradeguard_route_updates_total", result="rejected")
                 raise
@@ -428,6 +447,7 @@ class MissionService:
             if stored is None:  # a replayed update stored without a plan: plan it now
                 stored = self.store.add_plan(key, body.seq, data)
             plan.properties.revision = stored.revision
+            runtime.state = state
             self._remember(runtime, plan)
         self.metrics.inc("paradeguard_route_updates_total", result="accepted")
         self.metrics.inc("paradeguard_plans_total", trigger="route")
@@ -466,8 +486,9 @@ class MissionService:
             try:
                 runtime = await self._runtime(key)
                 body = RouteUpdateIn.model_validate_json(update.body)
-                data, plan = await self._plan(runtime, body, key, trigger)
+                data, plan, state = await self._plan(runtime, body, key, trigger)
                 record = self.store.add_plan(key, update.seq, data)
+                runtime.state = state
             except Exception:  # a planner or store failure must not reach the caller's loop
                 logger.exception(
                     "re-plan failed (trigger %s)",

@@ -49,6 +49,7 @@ route point has coverage 0.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import logging
 import math
@@ -59,6 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 import shapely
+from scipy.spatial import cKDTree
 
 from planner.assignment import bottleneck_assignment
 from planner.camera import Camera
@@ -71,7 +73,8 @@ from planner.route import validate_route
 from planner.scene import Building, Scene
 from planner.separation import ConflictGraph, conflict_graph
 from planner.solve import solve
-from planner.visibility import SightCache
+from planner.visibility import SightCache, line_of_sight
+from planner.visible_candidates import reachable_region, rescue_candidates, visible_candidates
 from service.errors import FieldError
 from service.frames import LocalFrame
 from service.schemas import MissionBase
@@ -259,27 +262,167 @@ class PlanningState:
         except PlannerInputError as exc:
             raise spec_error(exc) from None
         self._check_density(candidates, spec.clearance_m, spec.min_separation_m)
-        try:
-            self.candidates: FloatArray = sample_candidates(
-                self.scene,
-                candidates,
-                None,
-                clearance_m=spec.clearance_m,
-                standoff_m=0.0,
-                seed=spec.seed,
-            )
-        except PlannerInputError as exc:
-            raise spec_error(exc) from None
-        self.candidates.setflags(write=False)
-        self._candidate_geoms = shapely.points(self.candidates)
         self.spacing_m = spec.spacing_m
         self.standoff_m = spec.standoff_m
         self.clearance_m = spec.clearance_m
         self.min_separation_m = spec.min_separation_m
-        self.conflicts: ConflictGraph = conflict_graph(self.candidates, spec.min_separation_m)
-        self.flight_graph = FlightGraph(self.scene, spec.clearance_m)
-        self.cache = self._new_cache()
+        self.seed = spec.seed
+        self.requested = candidates
+        # guards fly at the camera altitude or above (transit layers): buildings they clear by
+        # the clearance are not obstacles
+        self.flight_graph = FlightGraph(
+            self.scene, spec.clearance_m, altitude_m=self.camera.altitude_m
+        )
+        #: where a vehicle can fly from the streets at the guard altitude: candidates stay there
+        self.reachable = reachable_region(self.scene, spec.clearance_m, self.camera.altitude_m)
+        #: route points candidates were placed for (``None``: uniform sampling, never extended)
+        self.served: FloatArray | None = None
+        #: candidates placed per route point when the route reaches new ground
+        self.per_point: float | None = None
+        self.candidates: FloatArray = np.zeros((0, 2))
+        try:
+            if spec.candidate_sampling == "uniform":
+                first = sample_candidates(
+                    self.scene,
+                    candidates,
+                    None,
+                    clearance_m=spec.clearance_m,
+                    standoff_m=0.0,
+                    seed=spec.seed,
+                )
+            else:
+                self.served = np.zeros((0, 2))
+                planned = spec.planned_route_enu(self.frame)
+                first = np.zeros((0, 2))
+                if planned is not None:
+                    try:
+                        route = validate_route(planned, self.scene, name="planned_route")
+                    except PlannerInputError as exc:
+                        raise FieldError("body.planned_route.coordinates", exc.reason) from None
+                    points = anchored_points(route, self.spacing_m)
+                    try:
+                        first = self._place(points, candidates, 0)
+                    except PlannerInputError as exc:
+                        raise FieldError("body.planned_route", exc.reason) from None
+                    self.served = points
+                    self.per_point = candidates / len(points)
+        except PlannerInputError as exc:
+            raise spec_error(exc) from None
+        self._set_candidates(first)
         self.setup_s = time.perf_counter() - t0
+
+    def _place(self, points: FloatArray, count: int, salt: int) -> FloatArray:
+        """``count`` candidates where they see ``points`` (``planner.visible_candidates``),
+        seeded by the mission's seed and ``salt`` (the number of candidates placed before)."""
+        return visible_candidates(
+            self.scene,
+            points,
+            self.camera,
+            count,
+            clearance_m=self.clearance_m,
+            standoff_m=self.standoff_m,
+            seed=(self.seed, salt),
+            within=self.reachable,
+        )
+
+    def _set_candidates(self, candidates: FloatArray) -> None:
+        self.candidates = candidates
+        self.candidates.setflags(write=False)
+        self._candidate_geoms = shapely.points(self.candidates)
+        self.conflicts: ConflictGraph = conflict_graph(self.candidates, self.min_separation_m)
+        self.cache = self._new_cache()
+
+    def extended(self, route: FloatArray, points: FloatArray) -> PlanningState | None:
+        """This state with candidates appended where this route update needs them, or
+        ``None`` when it needs none (or the sampling is uniform):
+
+        * for the route points no candidate was placed for (farther than ``spacing_m`` from
+          every point served): ``per_point`` candidates each, placed where they see them;
+        * for the points of this instance that no candidate outside its standoff sees (line of
+          sight within reach): the best positions of a fine grid that do
+          (:func:`planner.visible_candidates.rescue_candidates`), so the candidates are never
+          the reason a point goes unseen.
+
+        ``self`` is left as it is: the caller keeps the new state only once the update that
+        needed it is stored, so that a restart, which replays the stored updates in order,
+        rebuilds the same candidates with the same ids.
+
+        Parameters
+        ----------
+        route
+            ``(k, 2)`` the validated route (:meth:`route_points`).
+        points
+            ``(m, 2)`` its discretized points.
+        """
+        if self.served is None or len(points) == 0:
+            return None
+        if len(self.served):
+            dist, _ = cKDTree(self.served).query(points)
+            new = points[dist > self.spacing_m + 1e-6]
+        else:
+            new = points
+        per_point = self.per_point if self.per_point is not None else self.requested / len(points)
+        extra = np.zeros((0, 2))
+        try:
+            if len(new):
+                count = max(1, math.ceil(per_point * len(new)))
+                extra = self._place(new, count, len(self.candidates))
+            rescue = self._rescue(route, points, extra)
+        except PlannerInputError as exc:
+            raise route_error(exc) from None
+        if len(extra) == 0 and len(rescue) == 0:
+            return None
+        out = copy.copy(self)
+        out.served = np.concatenate([self.served, new])
+        out.per_point = per_point
+        out._set_candidates(np.concatenate([self.candidates, extra, rescue]))
+        logger.info(
+            "%d candidates placed for %d new route points, %d for points no candidate saw "
+            "(%d in all)",
+            len(extra),
+            len(new),
+            len(rescue),
+            out.n,
+        )
+        return out
+
+    def _rescue(self, route: FloatArray, points: FloatArray, extra: FloatArray) -> FloatArray:
+        """Positions for the points no candidate (nor ``extra``) sees from outside this
+        route's standoff."""
+        seen = np.zeros(len(points), dtype=bool)
+        if self.n:
+            vis = self.cache.visible(points)
+            seen |= vis[:, self.outside_standoff(route)].any(axis=1)
+        if len(extra):
+            far = np.asarray(shapely.distance(shapely.points(extra), shapely.linestrings(route)))
+            vis = line_of_sight(
+                self.scene,
+                points,
+                extra[far >= self.standoff_m],
+                self.camera.altitude_m,
+                max_distance_m=self.camera.reach_m,
+            )
+            seen |= vis.any(axis=1)
+        if seen.all():
+            return np.zeros((0, 2))
+        return rescue_candidates(
+            self.scene,
+            points,
+            route,
+            self.camera,
+            np.flatnonzero(~seen),
+            clearance_m=self.clearance_m,
+            standoff_m=self.standoff_m,
+            within=self.reachable,
+        )
+
+    def outside_standoff(self, route: FloatArray) -> npt.NDArray[np.bool_]:
+        """``(n,)`` the candidates at least ``standoff_m`` from the route polyline."""
+        if self.standoff_m <= 0:
+            return np.ones(self.n, dtype=bool)
+        dist = np.asarray(shapely.distance(self._candidate_geoms, shapely.linestrings(route)))
+        out: npt.NDArray[np.bool_] = dist >= self.standoff_m
+        return out
 
     def _check_density(self, n: int, clearance_m: float, separation_m: float) -> None:
         """Refuse candidate counts whose conflict graph would not fit in memory: uniform
@@ -411,11 +554,7 @@ class PlanningState:
             logger.info("sight cache full (%d points): restarted", len(self.cache))
             self.cache = self._new_cache()
         cov = compute_coverage(self.scene, points, self.candidates, self.camera, cache=self.cache)
-        if self.standoff_m > 0:
-            dist = np.asarray(shapely.distance(self._candidate_geoms, shapely.linestrings(route)))
-            allowed = np.flatnonzero(dist >= self.standoff_m)
-        else:
-            allowed = np.arange(self.n)
+        allowed = np.flatnonzero(self.outside_standoff(route))
         if allowed.size < robots:
             raise FieldError(
                 ROUTE_FIELD,

@@ -354,6 +354,19 @@ class MissionBase(BaseModel):
     spacing_m: float = Field(
         default=10.0, ge=0.5, le=1_000.0, description="route discretization step"
     )
+    planned_route: RouteLine | None = Field(
+        default=None,
+        description="the parade's whole planned route (GeoJSON LineString, [lon, lat]), when "
+        "event control knows it before the day: the candidates are placed where they see it "
+        "at mission creation",
+    )
+    candidate_sampling: Literal["route", "uniform"] = Field(
+        default="route",
+        description="'route': candidates in the visibility region of the route (the planned "
+        "route at creation, and each stretch of route the updates reach that no candidate "
+        "was placed for, appended with stable ids); 'uniform': n candidates uniform in the "
+        "free space, fixed at creation",
+    )
 
     @field_validator("vehicles")
     @classmethod
@@ -374,6 +387,7 @@ class MissionBase(BaseModel):
         frame = self.origin.frame()
         self.footprints(frame)  # raises FieldError for a footprint far from the origin
         self.geofence_enu(frame)
+        self.planned_route_enu(frame)
         return self
 
     def building_heights(self) -> list[float | None]:
@@ -427,6 +441,14 @@ class MissionBase(BaseModel):
             out.append(FootprintEnu(b, parts[0], tuple(parts[1:]), heights[b]))
             k += count
         return out
+
+    def planned_route_enu(self, frame: LocalFrame | None = None) -> FloatArray | None:
+        """The planned route ``(k, 2)`` in ENU metres, or ``None``."""
+        if self.planned_route is None:
+            return None
+        frame = frame or self.origin.frame()
+        line = np.array([p[:2] for p in self.planned_route.coordinates])
+        return frame.to_enu(line, field="planned_route.coordinates")
 
     def geofence_enu(self, frame: LocalFrame | None = None) -> FloatArray | None:
         """The geofence's closed ring ``(k, 2)`` in ENU metres, or ``None``."""

@@ -144,14 +144,34 @@ def test_route_through_a_building_names_the_field() -> None:
 
 
 def test_standoff_leaving_too_few_candidates() -> None:
-    """A standoff that masks nearly every candidate is refused, saying how many are left."""
+    """A standoff that masks nearly every uniform candidate is refused, saying how many are
+    left; with candidates placed for the route, a standoff beyond the camera's reach is
+    refused on the planned route at creation, or on the route of the update that needs them."""
     body = scenario_mission_body(
-        report_city(), vehicles=["d0", "d1"], robots=2, candidates=32, standoff_m=400.0
+        report_city(),
+        vehicles=["d0", "d1"],
+        robots=2,
+        candidates=32,
+        standoff_m=400.0,
+        planned=False,
+        candidate_sampling="uniform",
     )
     _, state = _state(body)
     with pytest.raises(FieldError) as info:
         state.plan(_instance(10), ["d0", "d1"], np.zeros((2, 2)), 2)
     assert info.value.field == ROUTE_FIELD and "candidates" in info.value.reason
+    body.pop("candidate_sampling")
+    _, state = _state(body)
+    assert state.n == 0  # placed with the first update
+    with pytest.raises(FieldError) as info:
+        state.extended(*state.route_points(_instance(10)))
+    assert info.value.field == ROUTE_FIELD and "no free space within" in info.value.reason
+    planned = scenario_mission_body(
+        report_city(), vehicles=["d0", "d1"], robots=2, candidates=32, standoff_m=400.0
+    )
+    with pytest.raises(FieldError) as info:
+        _state(planned)
+    assert info.value.field == "body.planned_route" and "standoff 400" in info.value.reason
 
 
 def test_sight_cache_reused_across_updates() -> None:
@@ -226,3 +246,23 @@ def test_scenario_bodies_round_trip() -> None:
     for route, k in zip(routes, (0, 30), strict=True):
         enu = RouteUpdateIn.model_validate(route).to_enu(frame)
         assert np.allclose(enu, scenario.instances[k], atol=1e-6)
+
+
+def test_candidates_extend_with_the_route_and_keep_their_ids() -> None:
+    """Without a planned route, the first update places n candidates for its points; a later
+    update on new ground appends more after them (the old ones unchanged); an update on
+    ground already served changes nothing; the uniform sampling never extends."""
+    _, state = _report_state(n=128, planned=False)
+    assert state.n == 0
+    first = state.extended(*state.route_points(_instance(5)))
+    assert first is not None and first.n >= 128 and state.n == 0
+    again = first.extended(*first.route_points(_instance(5)))
+    assert again is None
+    later = first.extended(*first.route_points(_instance(30)))
+    assert later is not None and later.n > first.n
+    np.testing.assert_array_equal(later.candidates[: first.n], first.candidates)
+    result = later.plan(_instance(30), ["d0", "d1"], np.zeros((2, 2)), 2)
+    assert result.candidate_indices.max() < later.n
+    _, uniform = _report_state(n=128, planned=False, candidate_sampling="uniform")
+    assert uniform.n == 128
+    assert uniform.extended(*uniform.route_points(_instance(30))) is None

@@ -99,12 +99,18 @@ async def test_dropped_state_is_rebuilt_identically(
         assert plan.status_code == 200
         assert ctx.service.resident() == [ids[2], ids[0]]
         rebuilt = await ctx.service.planning_state(ids[0])
+        # the mission has no planned route: its candidates are placed for its first update
+        assert reference.n == 0
+        route = RouteUpdateIn.model_validate(route_body(1)).to_enu(reference.frame)
+        extended = reference.extended(*reference.route_points(route))
+        assert extended is not None and reference.n == 0
+        reference = extended
+        assert reference.n >= 64
         assert np.array_equal(rebuilt.candidates, reference.candidates)
         chosen = [
             f["properties"]["candidate"]
             for f in plan.json()["features"]
             if f["properties"]["kind"] == "guard"
         ]
-        route = RouteUpdateIn.model_validate(route_body(1)).to_enu(reference.frame)
         direct = reference.plan(route, ["d1", "d2", "d3"], np.zeros((3, 2)), 2)
         assert chosen == direct.candidate_indices.tolist()
