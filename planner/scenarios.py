@@ -36,6 +36,7 @@ __all__ = [
     "SCENARIOS",
     "BuildingData",
     "ParadeScenario",
+    "city_scenario",
     "get_scenario",
     "polyline_length",
     "report_city",
@@ -49,7 +50,8 @@ Point = tuple[float, float]
 
 @dataclass(frozen=True)
 class BuildingData:
-    """One building footprint: a simple polygon (counter-clockwise, not closed) and a height.
+    """One building footprint: a polygon (counter-clockwise, not closed), its courtyards and a
+    height.
 
     Parameters
     ----------
@@ -60,11 +62,14 @@ class BuildingData:
     height_m
         Height above ground in metres, or ``None`` when unknown: the building then occludes at
         every altitude.
+    holes
+        Courtyards, each a ring of vertices (any orientation, not closed).
     """
 
     name: str
     footprint: tuple[Point, ...]
     height_m: float | None = None
+    holes: tuple[tuple[Point, ...], ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.footprint) < 3:
@@ -225,6 +230,50 @@ def _parade_schedule(
 
 def _instances(route: FloatArray, tail: FloatArray, head: FloatArray) -> tuple[FloatArray, ...]:
     return tuple(route_stretch(route, float(t), float(h)) for t, h in zip(tail, head, strict=True))
+
+
+def city_scenario(
+    name: str,
+    description: str,
+    buildings: Sequence[BuildingData],
+    route: FloatArray,
+    *,
+    geodetic_origin: tuple[float, float, float],
+    geofence: Sequence[Point] | None = None,
+    step_m: float = 40.0,
+    parade_length_m: float = 400.0,
+    tags: tuple[str, ...] = (),
+) -> ParadeScenario:
+    """A parade through any city (e.g. one read from OpenStreetMap by the service): the head
+    advances ``step_m`` a step from ``step_m`` in, the parade grows to ``parade_length_m`` and
+    shrinks again at the end, as in the report's study. Bounds: the footprints' and the
+    route's bounding box (the geofence's when given)."""
+    route = np.asarray(route, dtype=np.float64)
+    total = polyline_length(route)
+    if not step_m > 0 or total < 2 * step_m:
+        raise PlannerInputError("route", f"{total:.0f} m is too short for {step_m:g} m steps")
+    steps = max(3, math.ceil(total / step_m) + 3)
+    tail, head = _parade_schedule(
+        total, steps, start_m=step_m, max_length_m=parade_length_m, min_length_m=step_m
+    )
+    every = [route, *(b.vertices for b in buildings)]
+    if geofence is not None:
+        every = [np.asarray(geofence, dtype=np.float64)]
+    xy = np.concatenate(every)
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    return ParadeScenario(
+        name=name,
+        description=description,
+        bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
+        buildings=tuple(buildings),
+        route=route,
+        instances=_instances(route, tail, head),
+        tail_m=tail,
+        head_m=head,
+        geodetic_origin=geodetic_origin,
+        geofence=None if geofence is None else tuple((float(x), float(y)) for x, y in geofence),
+        tags=tags,
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -305,7 +305,7 @@ class TimelineResult:
 def scene_from_scenario(scenario: ParadeScenario) -> Scene:
     """The planner's :class:`~planner.scene.Scene` of a scenario's plain data."""
     return Scene(
-        buildings=tuple(Building(b.footprint, b.height_m) for b in scenario.buildings),
+        buildings=tuple(Building(b.footprint, b.height_m, b.holes) for b in scenario.buildings),
         bounds=scenario.bounds,
         geofence=scenario.geofence,
     )

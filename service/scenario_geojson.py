@@ -44,10 +44,11 @@ def buildings_geojson(scenario: ParadeScenario, frame: LocalFrame) -> dict[str, 
         properties: dict[str, Any] = {"name": b.name}
         if b.height_m is not None:
             properties["height"] = b.height_m
+        rings = [_ring(frame, b.footprint), *(_ring(frame, h) for h in b.holes)]
         features.append(
             {
                 "type": "Feature",
-                "geometry": {"type": "Polygon", "coordinates": [_ring(frame, b.footprint)]},
+                "geometry": {"type": "Polygon", "coordinates": rings},
                 "properties": properties,
             }
         )
@@ -73,9 +74,11 @@ def scenario_mission_body(
     seed: int = 0,
     name: str | None = None,
     camera: dict[str, float] | None = None,
+    planned: bool = True,
     **extra: Any,
 ) -> dict[str, Any]:
-    """A ``POST /v1/missions`` body for ``scenario`` (``extra`` members are added as is)."""
+    """A ``POST /v1/missions`` body for ``scenario`` (``extra`` members are added as is);
+    with ``planned``, the scenario's whole route is the mission's ``planned_route``."""
     lat, lon, alt = scenario.geodetic_origin
     frame = scenario_frame(scenario)
     body: dict[str, Any] = {
@@ -89,6 +92,8 @@ def scenario_mission_body(
         "camera": dict(camera or SCENARIO_CAMERA),
         "seed": seed,
     }
+    if planned:
+        body["planned_route"] = route_feature(scenario.route, frame, 0)["geometry"]
     body.update(extra)
     return body
 
