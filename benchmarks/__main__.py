@@ -28,6 +28,7 @@ BENCHMARKS: tuple[str, ...] = (
     "benchmarks.quality",
     "benchmarks.service_latency",
     "benchmarks.real_speeds",
+    "benchmarks.real_city",
     "benchmarks.sight",
     "benchmarks.paths",
 )

@@ -86,10 +86,11 @@ async def _parade(
     steps: list[int],
     headers: dict[str, str],
     quick: bool,
+    candidates: int = CANDIDATES,
 ) -> dict[str, Any]:
     vehicles = [f"d{i}" for i in range(1, VEHICLES + 1)]
     body = scenario_mission_body(
-        scenario, vehicles=vehicles, robots=VEHICLES, candidates=CANDIDATES, auto_dispatch=True
+        scenario, vehicles=vehicles, robots=VEHICLES, candidates=candidates, auto_dispatch=True
     )
     r = await client.post("/v1/missions", json=body, headers=headers)
     r.raise_for_status()
@@ -172,7 +173,7 @@ async def _parade(
 
     result: dict[str, Any] = {
         "vehicles": VEHICLES,
-        "candidates": CANDIDATES,
+        "candidates": candidates,
         "steps": len(routes) - 1,
         "e2e_median_ms": statistics.median(latencies) if latencies else float("nan"),
         "e2e_p95_ms": _percentile(latencies, 0.95),

@@ -93,6 +93,19 @@ HOME_SPACING_M = 15.0
 CAMERA_ALT_M = 30.0
 
 
+#: The planner's synthetic cities, and a real one read from OpenStreetMap.
+SCENARIO_NAMES = (*sorted(SCENARIOS), "munich")
+
+
+def demo_scenario(name: str) -> ParadeScenario:
+    """The scenario called ``name`` (one of :data:`SCENARIO_NAMES`)."""
+    if name == "munich":
+        from service.munich import munich_scenario
+
+        return munich_scenario()
+    return get_scenario(name)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``demo`` sub-command's flags."""
     parser.add_argument("--vehicles", type=int, default=6, help="simulated vehicles (1-24)")
@@ -104,10 +117,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--scenario",
-        choices=sorted(SCENARIOS),
+        choices=SCENARIO_NAMES,
         default="report",
         help="report = the report's study (10 blocks, 37 steps); rotated = a street grid "
-        "rotated 27 deg with concave blocks (25 steps)",
+        "rotated 27 deg with concave blocks (25 steps); munich = a 2.7 km procession through "
+        "Munich's Altstadt, OpenStreetMap (1,360 buildings, 70 steps)",
     )
     parser.add_argument(
         "--speedup",
@@ -193,7 +207,8 @@ def home_points_enu(
     the route's start.
 
     Free space: inside the geofence (or the bounds) by 5 m, at least clearance + 5 m from
-    every footprint and 20 m from the whole route (vehicles do not start in the crowd).
+    every footprint and 20 m from the whole route (vehicles do not start in the crowd), its
+    largest connected part.
 
     Raises
     ------
@@ -205,10 +220,14 @@ def home_points_enu(
 
     x0, y0, x1, y1 = scenario.bounds
     area = Polygon(scenario.geofence) if scenario.geofence is not None else box(x0, y0, x1, y1)
-    free = area.buffer(-5.0)
-    for b in scenario.buildings:
-        free = free.difference(Polygon(b.footprint).buffer(10.0))
+    footprints = shapely.union_all([Polygon(b.footprint) for b in scenario.buildings])
+    free = area.buffer(-5.0).difference(footprints.buffer(10.0))
     free = free.difference(LineString(scenario.route).buffer(20.0))
+    # one connected open area: in a real city, a courtyard walled in by buildings of unknown
+    # height is no place to start from
+    parts = list(shapely.get_parts(free))
+    if parts:
+        free = max(parts, key=lambda p: p.area)
     xs = np.arange(x0, x1 + 1e-9, spacing_m)
     ys = np.arange(y0, y1 + 1e-9, spacing_m)
     grid = np.array([(x, y) for y in ys for x in xs], dtype=np.float64)
@@ -655,7 +674,7 @@ def run(args: argparse.Namespace) -> int:
         problems.append("--duration must be > 0 and --land-timeout >= 0")
     if args.db is not None and Path(args.db).exists():
         problems.append(f"--db {args.db} exists; the demo starts from an empty database")
-    scenario = get_scenario(args.scenario)
+    scenario = demo_scenario(args.scenario)
     if args.steps is not None and not 1 <= args.steps <= scenario.steps:
         problems.append(f"--steps must be in [1, {scenario.steps}], got {args.steps}")
     if problems:

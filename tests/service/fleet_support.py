@@ -16,7 +16,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ from fastapi import FastAPI
 from fleet.altitude import distance_3d_m, offset_position
 from fleet.fleetfile import dump_fleet
 from fleet.health import HealthConfig
-from fleet.sim import FAST_OVERRIDES, SimFleet, SimFleetThread, fleet_configs
+from fleet.sim import FAST_OVERRIDES, SimConfig, SimFleet, SimFleetThread, fleet_configs
 from fleet.types import GeoPosition, HealthState, VehicleSpec
 from service.assembly import build_app
 from service.dispatch import DispatchConfig
@@ -89,7 +89,11 @@ def start_sims(
     overrides: dict[str, float] | None = None,
 ) -> Sims:
     settings = FAST_SIM if overrides is None else overrides
-    configs = fleet_configs(count, autopilot, home, spacing_m=spacing_m, **settings)
+    return start_sim_configs(fleet_configs(count, autopilot, home, spacing_m=spacing_m, **settings))
+
+
+def start_sim_configs(configs: Sequence[SimConfig]) -> Sims:
+    """Simulated vehicles of the given configurations (e.g. homes in a real city's streets)."""
     runner = SimFleetThread(configs)
     return Sims(runner, runner.start())
 
