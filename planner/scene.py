@@ -250,13 +250,20 @@ class Scene:
         return _inflate(self, c, a - c)
 
     def free_region(self, clearance_m: float = 0.0) -> shapely.geometry.base.BaseGeometry:
-        """Bounds (within the geofence) minus the footprints inflated by ``clearance_m``."""
-        region = self.bounds_polygon
-        if self.geofence_polygon is not None:
-            region = region.intersection(self.geofence_polygon)
-        if self.buildings:
-            region = region.difference(self.inflated(clearance_m))
-        return region
+        """Bounds (within the geofence) minus the footprints inflated by ``clearance_m``
+        (memoized: a city's takes a few hundred milliseconds)."""
+        memo: dict[float, shapely.geometry.base.BaseGeometry] = self.__dict__.setdefault(
+            "_free_memo", {}
+        )
+        key = float(clearance_m)
+        if key not in memo:
+            region = self.bounds_polygon
+            if self.geofence_polygon is not None:
+                region = region.intersection(self.geofence_polygon)
+            if self.buildings:
+                region = region.difference(self.inflated(clearance_m))
+            memo[key] = region
+        return memo[key]
 
     @cached_property
     def edges(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
@@ -313,11 +320,17 @@ def _inflate(
     )
     key = (clearance_m, taller_than_m)
     if key not in memo:
+        grown: dict[float, list[Polygon]] = scene.__dict__.setdefault("_grown_memo", {})
+        if clearance_m not in grown:  # one buffer per building and clearance, for every height
+            grown[clearance_m] = [
+                b.polygon.buffer(clearance_m, join_style="mitre", mitre_limit=2.0)
+                if clearance_m > 0
+                else b.polygon
+                for b in scene.buildings
+            ]
         polys = [
-            b.polygon.buffer(clearance_m, join_style="mitre", mitre_limit=2.0)
-            if clearance_m > 0
-            else b.polygon
-            for b in scene.buildings
+            g
+            for g, b in zip(grown[clearance_m], scene.buildings, strict=True)
             if b.occlusion_height_m > taller_than_m
         ]
         out = shapely.union_all(polys) if polys else Polygon()

@@ -54,11 +54,12 @@ positions. The same arguments and seed give the same candidates.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
 import shapely
+from scipy import sparse
 from scipy.spatial import cKDTree
 from shapely.geometry import MultiPoint, Polygon
 
@@ -77,7 +78,9 @@ POOL_FACTOR = 4
 #: Candidates each route point gets before the importance draw (when the pool has them).
 MIN_SEERS = 3
 #: Spacing of the local grid laid round a route point the pool does not see, metres.
-LOCAL_GRID_M = 2.0
+LOCAL_GRID_M = 3.0
+#: Spacing of the grid searched for an instance's point no candidate serves, metres.
+RESCUE_GRID_M = 2.0
 
 
 def reachable_region(
@@ -180,13 +183,16 @@ def _uniform(
 
 
 def _grid(
-    region: shapely.geometry.base.BaseGeometry, centre: FloatArray, radius: float
+    region: shapely.geometry.base.BaseGeometry,
+    centre: FloatArray,
+    radius: float,
+    step_m: float = LOCAL_GRID_M,
 ) -> FloatArray:
-    """The region's points of a :data:`LOCAL_GRID_M` grid within ``radius`` of ``centre``
-    (the grid is aligned on the origin, so two nearby points share their grid points)."""
-    lo = np.floor((centre - radius) / LOCAL_GRID_M) * LOCAL_GRID_M
-    xs = np.arange(lo[0], centre[0] + radius, LOCAL_GRID_M)
-    ys = np.arange(lo[1], centre[1] + radius, LOCAL_GRID_M)
+    """The region's points of a ``step_m`` grid within ``radius`` of ``centre`` (the grid is
+    aligned on the origin, so two nearby points share their grid points)."""
+    lo = np.floor((centre - radius) / step_m) * step_m
+    xs = np.arange(lo[0], centre[0] + radius, step_m)
+    ys = np.arange(lo[1], centre[1] + radius, step_m)
     gx, gy = np.meshgrid(xs, ys)
     g = np.column_stack([gx.ravel(), gy.ravel()])
     g = g[np.hypot(*(g - centre).T) <= radius]
@@ -200,56 +206,82 @@ def _arc(pts: FloatArray) -> FloatArray:
     return out
 
 
-def _raw_weights(scene: Scene, pts: FloatArray, pool: FloatArray, camera: Camera) -> FloatArray:
-    """``(m, P)`` line of sight x distance falloff."""
+def _raw_weights(
+    scene: Scene, pts: FloatArray, pool: FloatArray, camera: Camera
+) -> sparse.csc_array:
+    """``(m, P)`` line of sight x distance falloff, sparse by position (column): a position
+    sees few of the route's points."""
     if len(pool) == 0:
-        return np.zeros((len(pts), 0))
+        return sparse.csc_array((len(pts), 0))
     vis = line_of_sight(scene, pts, pool, camera.altitude_m, max_distance_m=camera.reach_m)
-    out: FloatArray = np.zeros(vis.shape)
     i, j = np.nonzero(vis)
-    out[i, j] = camera.falloff(np.hypot(*(pts[i] - pool[j]).T))
+    w = camera.falloff(np.hypot(*(pts[i] - pool[j]).T))
+    keep = w > 0
+    return sparse.csc_array((w[keep], (i[keep], j[keep])), shape=vis.shape)
+
+
+def _close_points(pts: FloatArray, pool: FloatArray, standoff_m: float) -> list[list[int]]:
+    """For each position, the route points within the standoff of it."""
+    out: list[list[int]] = cKDTree(pts).query_ball_point(pool, standoff_m).tolist()
+    return out
+
+
+def _scaled(
+    raw: sparse.csc_array,
+    close: list[list[int]],
+    factor: Callable[[FloatArray, FloatArray], FloatArray],
+) -> sparse.csc_array:
+    """``raw`` with each entry of a position near route points ``K`` multiplied by
+    ``factor(rows' arcs, K's arcs)``; entries that become zero are dropped."""
+    out = raw.copy()
+    for jj in np.flatnonzero([len(k) > 0 for k in close]):
+        lo, hi = out.indptr[jj], out.indptr[jj + 1]
+        if lo < hi:
+            out.data[lo:hi] *= factor(out.indices[lo:hi], np.asarray(close[jj]))
+    out.eliminate_zeros()
     return out
 
 
 def _masked(
-    raw: FloatArray, pts: FloatArray, pool: FloatArray, standoff_m: float, window_m: float
-) -> FloatArray:
-    """``raw`` with zeros where the position is within the standoff of a route point within
-    ``window_m`` of the row's point along the route (the module docstring)."""
-    out = raw.copy()
-    if standoff_m <= 0 or len(pool) == 0:
-        return out
+    raw: sparse.csc_array, pts: FloatArray, close: list[list[int]], window_m: float
+) -> sparse.csc_array:
+    """The far weights: ``raw`` without the entries of a position within the standoff of a
+    route point within ``window_m`` of the entry's point along the route."""
     arc = _arc(pts)
-    near = cKDTree(pts).query_ball_point(pool, standoff_m)  # route points near each position
-    for jj in np.flatnonzero([len(k) > 0 for k in near]):
-        if not math.isfinite(window_m):
-            out[:, jj] = 0.0
-            continue
-        for lo, hi in _intervals(arc[near[jj]], window_m):
-            out[(arc >= lo) & (arc <= hi), jj] = 0.0
-    return out
+
+    def keep(rows: FloatArray, ks: FloatArray) -> FloatArray:
+        gap = np.abs(arc[rows][:, None] - arc[ks][None, :]).min(axis=1)
+        out: FloatArray = (gap > window_m).astype(np.float64)
+        return out
+
+    return _scaled(raw, close, keep)
 
 
 def _near(
-    raw: FloatArray, pts: FloatArray, pool: FloatArray, standoff_m: float, scale_m: float
-) -> tuple[FloatArray, FloatArray]:
+    raw: sparse.csc_array,
+    pts: FloatArray,
+    close: list[list[int]],
+    standoff_m: float,
+    scale_m: float,
+) -> tuple[sparse.csc_array, sparse.csc_array]:
     """The near weights, ahead and behind: for a position within the standoff of route points
-    ``K`` all farther along than the row's point by ``D > standoff_m`` (ahead: it serves the
+    ``K`` all farther along than the entry's point by ``D > standoff_m`` (ahead: it serves the
     point while the parade's head is between them), or all behind it by ``D`` (behind: while
     the tail is), ``raw`` scaled by ``D / (D + scale_m)``; zero otherwise. Positions near no
     route point keep ``raw`` in both."""
-    ahead, behind = raw.copy(), raw.copy()
-    if standoff_m <= 0 or len(pool) == 0:
-        return ahead, behind
     arc = _arc(pts)
-    close = cKDTree(pts).query_ball_point(pool, standoff_m)
-    for jj in np.flatnonzero([len(k) > 0 for k in close]):
-        ks = arc[close[jj]]
-        d_ahead = ks.min() - arc
-        d_behind = arc - ks.max()
-        ahead[:, jj] *= np.where(d_ahead > standoff_m, d_ahead / (d_ahead + scale_m), 0.0)
-        behind[:, jj] *= np.where(d_behind > standoff_m, d_behind / (d_behind + scale_m), 0.0)
-    return ahead, behind
+
+    def ahead(rows: FloatArray, ks: FloatArray) -> FloatArray:
+        d = arc[ks].min() - arc[rows]
+        out: FloatArray = np.where(d > standoff_m, d / (d + scale_m), 0.0)
+        return out
+
+    def behind(rows: FloatArray, ks: FloatArray) -> FloatArray:
+        d = arc[rows] - arc[ks].max()
+        out: FloatArray = np.where(d > standoff_m, d / (d + scale_m), 0.0)
+        return out
+
+    return _scaled(raw, close, ahead), _scaled(raw, close, behind)
 
 
 def _intervals(arcs: FloatArray, window_m: float) -> list[tuple[float, float]]:
@@ -333,24 +365,37 @@ def visible_candidates(
     rng = np.random.default_rng(seed)
     pool = _uniform(region, pool_factor * int(n), rng)
     raw = _raw_weights(scene, pts, pool, camera)
-    far = _masked(raw, pts, pool, s, window)
-    unseen = np.flatnonzero(far.sum(axis=1) <= 0)
+    close = _close_points(pts, pool, s) if s > 0 else [[] for _ in range(len(pool))]
+    far = _masked(raw, pts, close, window) if s > 0 else raw
+    unseen = np.flatnonzero(_row_sums(far) <= 0)
     if len(unseen):
         local = [_grid(region, pts[i], camera.reach_m) for i in unseen]
         extra = np.unique(np.concatenate(local), axis=0)
         if len(extra):
             pool = np.concatenate([pool, extra])
-            raw = np.concatenate([raw, _raw_weights(scene, pts, extra, camera)], axis=1)
-            far = _masked(raw, pts, pool, s, window)
-    ahead, behind = _near(raw, pts, pool, s, camera.reach_m)
-    if not (np.any(ahead > 0) or np.any(behind > 0)):
+            raw = sparse.hstack([raw, _raw_weights(scene, pts, extra, camera)], format="csc")
+            if s > 0:
+                close += _close_points(pts, extra, s)
+                far = _masked(raw, pts, close, window)
+            else:
+                far = raw
+    if s > 0:
+        ahead, behind = _near(raw, pts, close, s, camera.reach_m)
+    else:
+        ahead = behind = raw
+    if ahead.nnz == 0 and behind.nnz == 0:
         raise nowhere
     return pool[_choose(far, (ahead, behind), int(n), min_seers, rng)]
 
 
+def _row_sums(w: sparse.sparray) -> FloatArray:
+    out: FloatArray = np.asarray(w.sum(axis=1)).ravel()
+    return out
+
+
 def _choose(
-    far: FloatArray,
-    near: tuple[FloatArray, FloatArray],
+    far: sparse.csc_array,
+    near: tuple[sparse.csc_array, sparse.csc_array],
     n: int,
     min_seers: int,
     rng: np.random.Generator,
@@ -363,28 +408,36 @@ def _choose(
         return np.arange(P)
     chosen = np.zeros(P, dtype=bool)
     for w, shortcut in ((far, True), (near[0], False), (near[1], False)):
-        c = w.sum(axis=1)
+        rows = w.tocsr()
+        c = _row_sums(rows)
         seen = np.zeros(m)  # times each point is seen by chosen positions
         if shortcut:
             # any far seer serves a point in every instance; a near one only at some moments,
             # so every point gets its own best near seers
-            seen += (w[:, chosen] > 0).sum(axis=1)
+            seen += np.asarray((w[:, chosen] > 0).sum(axis=1)).ravel()
         for i in np.argsort(c, kind="stable"):
             if c[i] <= 0 or seen[i] >= min_seers:
                 continue
-            row = np.where(chosen, -1.0, w[i])
-            best = np.argsort(-row, kind="stable")[: int(min_seers - seen[i])]
-            best = best[row[best] > 0][: n - int(chosen.sum())]
+            idx = rows.indices[rows.indptr[i] : rows.indptr[i + 1]]
+            val = rows.data[rows.indptr[i] : rows.indptr[i + 1]]
+            free = ~chosen[idx]
+            idx, val = idx[free], val[free]
+            best = idx[np.argsort(-val, kind="stable")[: int(min_seers - seen[i])]]
+            best = best[: n - int(chosen.sum())]
             chosen[best] = True
             if shortcut:
-                seen += (w[:, best] > 0).sum(axis=1)
+                for b in best:
+                    seen[w.indices[w.indptr[b] : w.indptr[b + 1]]] += 1
             if chosen.sum() >= n:
                 return np.flatnonzero(chosen)
-    c_far = far.sum(axis=1)
-    w = np.where((c_far > 0)[:, None], far, np.maximum(*near))
-    c = w.sum(axis=1)
+    c_far = _row_sums(far)
+    use_far = sparse.diags_array((c_far > 0).astype(np.float64))
+    use_near = sparse.diags_array((c_far <= 0).astype(np.float64))
+    w = (use_far @ far + use_near @ near[0].maximum(near[1])).tocsc()
+    c = _row_sums(w)
     rest = n - int(chosen.sum())
-    score = (w / np.where(c > 0, c, 1.0)[:, None]).sum(axis=0)
+    inv = sparse.diags_array(np.where(c > 0, 1.0 / np.where(c > 0, c, 1.0), 0.0))
+    score = np.asarray((inv @ w).sum(axis=0)).ravel()
     score[chosen] = 0.0
     live = np.flatnonzero(score > 0)
     if len(live) <= rest:
@@ -412,7 +465,7 @@ def rescue_candidates(
 ) -> FloatArray:
     """Candidates for the route points of one instance that no candidate serves in it.
 
-    For each point of ``unseen``, the positions of a :data:`LOCAL_GRID_M` grid within the
+    For each point of ``unseen``, the positions of a :data:`RESCUE_GRID_M` grid within the
     camera's reach that are free (as :func:`candidate_region`, ``within``), at least
     ``standoff_m`` from this instance's ``route`` polyline, and see the point; its
     ``per_point`` best by distance falloff. So the candidates are never the reason a point
@@ -445,10 +498,10 @@ def rescue_candidates(
             region = region.difference(band)
     out: list[FloatArray] = []
     for i in idx:
-        grid = _grid(region, pts[i], camera.reach_m)
+        grid = _grid(region, pts[i], camera.reach_m, RESCUE_GRID_M)
         if len(grid) == 0:
             continue
-        w = _raw_weights(scene, pts[i : i + 1], grid, camera)[0]
+        w = _raw_weights(scene, pts[i : i + 1], grid, camera).toarray()[0]
         best = np.argsort(-w, kind="stable")[:per_point]
         out.append(grid[best[w[best] > 0]])
     if not out:
