@@ -10,10 +10,12 @@ placeholder or short token is refused; in insecure-dev it is only warned about.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Self
+from urllib.parse import urlsplit
 
-from pydantic import Field, SecretStr, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.errors import ConfigError
@@ -45,6 +47,38 @@ class Settings(BaseSettings):
     max_missions: int = Field(default=10_000, ge=1)
     plans_page_size: int = Field(default=100, ge=1, le=10_000)
 
+    # the dashboard's basemap: off by default (the page then loads nothing from another origin)
+    basemap_url: str | None = Field(
+        default=None,
+        description="tile URL template of the dashboard's basemap, http(s) with {z}/{x}/{y}"
+        " (and optionally {s}, {r}); none = no basemap",
+    )
+    basemap_attribution: str = Field(
+        default="", max_length=500, description="the basemap's attribution, shown on the map"
+    )
+    basemap_max_zoom: int = Field(
+        default=19, ge=0, le=24, description="the tile server's highest zoom level"
+    )
+
+    @field_validator("basemap_url")
+    @classmethod
+    def _tile_template(cls, url: str | None) -> str | None:
+        if url is None or not url.strip():
+            return None
+        url = url.strip()
+        parts = urlsplit(url)
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"not an http(s) URL: {url!r}")
+        for name in ("{z}", "{x}", "{y}"):
+            if name not in url:
+                raise ValueError(f"a tile URL template needs {name}: {url!r}")
+        unknown = set(re.findall(r"\{[^}]*\}", url)) - {"{z}", "{x}", "{y}", "{s}", "{r}"}
+        if unknown:
+            raise ValueError(f"unknown placeholders {sorted(unknown)} in {url!r}")
+        if "{s}" in parts.netloc.split(".", 1)[-1] or "{s}" in url.split(parts.netloc, 1)[1]:
+            raise ValueError(f"{{s}} may only be the host's first label: {url!r}")
+        return url
+
     @model_validator(mode="after")
     def _no_placeholder_secrets(self) -> Self:
         if self.tokens is not None:
@@ -56,4 +90,11 @@ class Settings(BaseSettings):
                 check_secret(
                     f"token at {entry.source}", entry.token, insecure_dev=self.insecure_dev
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _basemap_credited(self) -> Self:
+        # tile servers' licences ask for it (OpenStreetMap's: "© OpenStreetMap contributors")
+        if self.basemap_url is not None and not self.basemap_attribution.strip():
+            raise ValueError("a basemap needs its attribution (PARADEGUARD_BASEMAP_ATTRIBUTION)")
         return self

@@ -66,6 +66,7 @@ export async function request(method, path, body) {
 }
 
 export const api = {
+  config: () => request("GET", "/v1/dashboard/config"),
   missions: (offset = 0) => request("GET", `/v1/missions?limit=1000&offset=${offset}`),
   scene: (id) => request("GET", `/v1/missions/${id}/scene`),
   latestPlan: (id) => request("GET", `/v1/missions/${id}/plans/latest`),

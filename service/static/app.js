@@ -5,7 +5,7 @@
 // telemetry moves the drones, a plan event fetches that plan, the rest goes to the log.
 
 import { api, ApiError, EventStream, getToken, setToken, takeTokenFromFragment } from "./api.js";
-import { MapView } from "./map.js";
+import { heightLegend, MapView } from "./map.js";
 import { Panel } from "./panel.js";
 
 const $ = (id) => document.getElementById(id);
@@ -17,6 +17,7 @@ const state = {
   pinned: false, // the operator chose a mission: do not follow newer ones
   scene: null,
   plan: null,
+  basemap: undefined, // the service's basemap setting once read: {url, ...} or null
   vehicles: [],
   tasks: {}, // vehicle id -> {text, level, title}: what it was last told to do
   syncs: 0,
@@ -90,6 +91,7 @@ function showRole(role) {
 
 async function refresh(reason) {
   try {
+    await loadConfig();
     const first = await api.missions();
     let missions = first.data;
     if (first.count > missions.length) {
@@ -137,6 +139,22 @@ $("mission-select").addEventListener("change", async (e) => {
   }
 });
 
+/** The dashboard's settings: the basemap (none by default: then no tile is ever requested). */
+async function loadConfig() {
+  const config = await api.config();
+  const basemap = config.basemap || null;
+  if (JSON.stringify(basemap) === JSON.stringify(state.basemap)) return;
+  state.basemap = basemap;
+  map.setBasemap(basemap);
+  $("basemap-toggle").hidden = !basemap;
+}
+
+let tileErrors = 0;
+map.onTileError = () => {
+  tileErrors += 1;
+  if (tileErrors === 1) panel.log("warn", "basemap", "a basemap tile did not load (tile server unreachable?)");
+};
+
 async function loadMission() {
   const id = state.missionId;
   $("map-empty").hidden = id != null;
@@ -152,6 +170,7 @@ async function loadMission() {
   state.scene = scene;
   state.plan = plan;
   $("candidate-count").textContent = `(${scene.candidates.length})`;
+  heightLegend($("height-classes"), scene);
   map.setScene(scene);
   map.setPlan(plan);
   panel.showMission(scene);
@@ -453,13 +472,13 @@ $("legend-toggle").addEventListener("click", () => {
 
 // -- map tools ----------------------------------------------------------------------------
 
-$("zoom-in").addEventListener("click", () => map.zoom(1.4));
-$("zoom-out").addEventListener("click", () => map.zoom(1 / 1.4));
+$("zoom-in").addEventListener("click", () => map.zoomIn());
+$("zoom-out").addEventListener("click", () => map.zoomOut());
 $("zoom-fit").addEventListener("click", () => map.fit());
-for (const name of ["candidates", "wedges", "paths", "trails"]) {
+for (const name of ["buildings", "candidates", "wedges", "paths", "trails", "basemap"]) {
   const box = $(`toggle-${name}`);
-  map.show[name] = box.checked;
   box.addEventListener("change", () => map.setShow(name, box.checked));
+  map.setShow(name, box.checked);
 }
 
 // -- clock and plan age ---------------------------------------------------------------------

@@ -94,7 +94,7 @@ export class Panel {
       return h(
         "tr",
         { "data-vehicle": v.id, class: `health-${health}` },
-        h("td", {}, h("span", { class: "chip", style: { background: vehicleColour(v.id, order) } }), v.id),
+        h("td", { title: v.id }, h("span", { class: "chip", style: { background: vehicleColour(v.id, order) } }), v.id),
         h("td", {}, h("span", { class: `pill pill-${health}`, textContent: health, style: { "--c": HEALTH_COLOURS[health] } })),
         h("td", {
           class: v.control === "taken_over" ? "mode taken-over" : "mode",
