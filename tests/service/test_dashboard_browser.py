@@ -48,11 +48,11 @@ VEHICLES = [f"d{i}" for i in range(1, 7)]
 VIEWPORT: ViewportSize = {"width": 1600, "height": 900}
 #: The big city's buildings (a real city centre has about this many: Munich's Altstadt 2,400).
 BIG_CITY_BUILDINGS = 2_400
-#: False: the big city's buildings are added to the first mission's scene on its way to the
-#: page (the page draws them as any scene's). Switch to True once the service plans missions
-#: of that size (issue #11, item 3: the flight planner that scales replaces the cubic one):
-#: the big city is then a mission of its own, created and planned through the API.
-BIG_CITY_THROUGH_API = False
+#: True: the big city is a mission of its own, created and planned through the API (the
+#: service plans missions of that size since the flight planner scales: issue #11, item 3).
+#: False: its buildings are added to the first mission's scene on their way to the page (the
+#: page draws them as any scene's), for a service that refuses such a mission.
+BIG_CITY_THROUGH_API = True
 #: Modes a simulated vehicle reports after a hold command (PX4 "hold", ArduCopter "loiter").
 HOLD_MODES = {"hold", "loiter", "brake"}
 
