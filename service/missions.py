@@ -171,6 +171,7 @@ class MissionService:
         self.vehicles = vehicles
         self.metrics = metrics if metrics is not None else Metrics()
         self._runtimes: OrderedDict[int, _Runtime] = OrderedDict()
+        self._public: OrderedDict[int, MissionPublic] = OrderedDict()
         self._locks: dict[int, asyncio.Lock] = {}
         self._listeners: list[PlanListener] = []
 
@@ -230,6 +231,7 @@ class MissionService:
         spec["candidates"] = candidates
         record = self.store.create_mission(body.name, spec)
         public = mission_public(record)
+        self._public[record.id] = public
         self._keep(record.id, _Runtime(spec=public, state=state))
         logger.info(
             "mission planning state built in %.0f ms (%d candidates)",
@@ -250,8 +252,22 @@ class MissionService:
                 return out
 
     def get(self, mission_id: int | str) -> MissionPublic:
-        """One mission (404 if unknown)."""
-        return mission_public(self.store.require_mission(_mission_key(mission_id)))
+        """One mission (404 if unknown).
+
+        A mission's spec never changes once stored, and a real city's takes a quarter of a
+        second to read and validate: it is validated once and kept (a few missions), only
+        ``latest_seq`` read anew.
+        """
+        key = _mission_key(mission_id)
+        cached = self._public.get(key)
+        if cached is None:
+            cached = mission_public(self.store.require_mission(key))
+            self._public[key] = cached
+            while len(self._public) > MAX_RESIDENT_MISSIONS:
+                self._public.popitem(last=False)
+            return cached
+        self._public.move_to_end(key)
+        return cached.model_copy(update={"latest_seq": self.store.latest_seq(key)})
 
     def _lock(self, mission_id: int) -> asyncio.Lock:
         lock = self._locks.get(mission_id)

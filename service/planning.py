@@ -95,6 +95,8 @@ MAX_MATRIX_ENTRIES = 4_000_000
 MAX_CACHE_BYTES = 64 * 2**20
 #: Most expected pairs of candidates closer than ``min_separation_m`` (the conflict graph).
 MAX_CONFLICT_PAIRS = 2_000_000
+#: How far inside the mission's geofence the planner keeps, metres (see :func:`_inset`).
+FENCE_INSET_M = 0.05
 #: Lattice points closer than this to a vertex are merged into it, metres.
 _MERGE_M = 1e-3
 
@@ -115,6 +117,19 @@ _SPEC_FIELDS = {
     "min_separation_m": "body.min_separation_m",
     "scene": "body.buildings",
 }
+
+
+def _inset(fence: FloatArray | None) -> FloatArray | None:
+    """The geofence ring moved :data:`FENCE_INSET_M` inwards: the safety gate checks targets in
+    its own projection of the lon/lat fence, where a point on the edge in this frame's can be a
+    hair outside; the planner keeps that much inside."""
+    if fence is None:
+        return None
+    inner = shapely.Polygon(fence).buffer(-FENCE_INSET_M, join_style="mitre")
+    if not isinstance(inner, shapely.Polygon) or inner.is_empty:
+        return fence
+    out: FloatArray = np.asarray(inner.exterior.coords)
+    return out
 
 
 def spec_error(exc: PlannerInputError, prefix: str = "") -> FieldError:
@@ -256,7 +271,7 @@ class PlanningState:
             except PlannerInputError as exc:
                 where = f"body.buildings.features.{fp.feature}.geometry.coordinates"
                 raise spec_error(exc, where) from None
-        fence = spec.geofence_enu(self.frame)
+        fence = _inset(spec.geofence_enu(self.frame))
         try:
             self.scene = Scene(tuple(buildings), self._bounds(buildings, fence), fence)
         except PlannerInputError as exc:

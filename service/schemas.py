@@ -70,6 +70,17 @@ VehicleId = Annotated[
 
 def _check_positions(positions: Sequence[Position], field: str) -> None:
     """Finite numbers, lon in [-180, 180], lat in [-90, 90]; ``field`` gets the index."""
+    try:  # one vectorized test for the usual, valid ring (a city has tens of thousands)
+        xy = np.array([(p[0], p[1]) for p in positions], dtype=np.float64).reshape(-1, 2)
+        if (
+            all(len(p) == 2 or math.isfinite(p[2]) for p in positions)
+            and np.isfinite(xy).all()
+            and (np.abs(xy[:, 0]) <= 180.0).all()
+            and (np.abs(xy[:, 1]) <= 90.0).all()
+        ):
+            return
+    except (TypeError, ValueError, IndexError):
+        pass
     for i, position in enumerate(positions):
         if not all(math.isfinite(v) for v in position):
             raise FieldError(f"{field}.{i}", "coordinates must be finite numbers")

@@ -24,6 +24,7 @@ import json
 import logging
 import sqlite3
 import threading
+from collections import OrderedDict
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -39,6 +40,8 @@ logger = logging.getLogger(__name__)
 
 #: Version of the schema below, kept in ``PRAGMA user_version``.
 SCHEMA_VERSION = 1
+#: Parsed mission specs kept in memory.
+_SPEC_CACHE = 32
 
 _SCHEMA: tuple[str, ...] = (
     """
@@ -248,6 +251,7 @@ class Store:
     def __init__(self, path: str | Path, *, timeout_s: float = 5.0) -> None:
         self.path = Path(path)
         self._lock = threading.RLock()
+        self._specs: OrderedDict[int, dict[str, Any]] = OrderedDict()
         try:
             self._conn = sqlite3.connect(
                 self.path, timeout=timeout_s, isolation_level=None, check_same_thread=False
@@ -337,12 +341,18 @@ class Store:
         return record
 
     def get_mission(self, mission_id: int) -> MissionRecord | None:
-        rows = self._read(
-            "SELECT m.*, (SELECT MAX(seq) FROM route_updates r WHERE r.mission_id = m.id)"
-            " AS latest_seq FROM missions m WHERE m.id = ?",
-            (mission_id,),
-        )
-        return _mission(rows[0]) if rows else None
+        with self._lock:
+            rows = self._read(
+                "SELECT m.*, (SELECT MAX(seq) FROM route_updates r WHERE r.mission_id = m.id)"
+                " AS latest_seq FROM missions m WHERE m.id = ?",
+                (mission_id,),
+            )
+            return _mission(rows[0], self._specs) if rows else None
+
+    def _mission_exists(self, mission_id: int) -> bool:
+        # without reading the spec: a real city's is megabytes of JSON
+        row = self._conn.execute("SELECT 1 FROM missions WHERE id = ?", (mission_id,)).fetchone()
+        return row is not None
 
     def require_mission(self, mission_id: int) -> MissionRecord:
         """Like :meth:`get_mission`, but an unknown id raises :class:`UnknownMissionError`."""
@@ -357,7 +367,8 @@ class Store:
             " AS latest_seq FROM missions m ORDER BY m.id LIMIT ? OFFSET ?",
             (limit, offset),
         )
-        return [_mission(row) for row in rows]
+        with self._lock:
+            return [_mission(row, self._specs) for row in rows]
 
     def count_missions(self) -> int:
         return int(self._read("SELECT COUNT(*) FROM missions")[0][0])
@@ -370,7 +381,8 @@ class Store:
         Raises :class:`UnknownMissionError` for an unknown mission.
         """
         with self._lock:
-            self.require_mission(mission_id)
+            if not self._mission_exists(mission_id):
+                raise UnknownMissionError(mission_id)
             return self._check_seq(mission_id, seq, body_hash)
 
     def _check_seq(self, mission_id: int, seq: int, digest: str) -> SeqCheck:
@@ -387,6 +399,11 @@ class Store:
         if latest is not None and seq <= latest:
             return SeqCheck(SeqStatus.CONFLICT, latest)
         return SeqCheck(SeqStatus.NEW, latest)
+
+    def latest_seq(self, mission_id: int) -> int | None:
+        """The highest seq of the mission's route updates, or None."""
+        with self._lock:
+            return self._latest_seq(mission_id)
 
     def _latest_seq(self, mission_id: int) -> int | None:
         row = self._conn.execute(
@@ -419,7 +436,7 @@ class Store:
         """
         text = body.decode("utf-8") if isinstance(body, bytes) else body
         with self._write() as conn:
-            if self.get_mission(mission_id) is None:
+            if not self._mission_exists(mission_id):
                 raise UnknownMissionError(mission_id)
             check = self._check_seq(mission_id, seq, body_hash)
             if check.status is SeqStatus.REPLAY:
@@ -598,12 +615,21 @@ class Store:
         return _command(row.fetchone())
 
 
-def _mission(row: sqlite3.Row) -> MissionRecord:
+def _mission(row: sqlite3.Row, specs: OrderedDict[int, dict[str, Any]]) -> MissionRecord:
+    """The record of a mission row; its spec parsed once (a mission's spec never changes, and
+    a real city's is megabytes of JSON) and handed out as a shallow copy."""
     latest = row["latest_seq"]
+    key = int(row["id"])
+    spec = specs.get(key)
+    if spec is None:
+        spec = specs[key] = json.loads(row["spec"])
+        while len(specs) > _SPEC_CACHE:
+            specs.popitem(last=False)
+    specs.move_to_end(key)
     return MissionRecord(
-        id=int(row["id"]),
+        id=key,
         name=str(row["name"]),
-        spec=json.loads(row["spec"]),
+        spec=dict(spec),
         created_at=datetime.fromisoformat(row["created_at"]),
         latest_seq=None if latest is None else int(latest),
     )

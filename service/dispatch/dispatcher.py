@@ -117,6 +117,10 @@ class Dispatcher:
         self._fenced: set[str] = set()
         self._sped: set[str] = set()  # vehicles whose cruise speed a mission changed
         self._returning: set[str] = set()  # ... and whose return altitude
+        # per mission: its footprints and, with a geofence, its gate (a real city's take a
+        # hundred milliseconds or more to build; a mission's spec never changes)
+        self._footprints: dict[int, Footprints] = {}
+        self._gates: dict[int, SafetyGate] = {}
         self._watch_task: asyncio.Task[None] | None = None
         self._background: set[asyncio.Task[None]] = set()
 
@@ -327,8 +331,14 @@ class Dispatcher:
         for t in self.fleet.telemetry().values():
             if t.position is not None:
                 positions.append(t.position)
-        gate = mission_gate(mission, self.config, positions)
-        footprints = Footprints(mission)
+        gate = self._gates.get(mission.id)
+        if gate is None:
+            gate = mission_gate(mission, self.config, positions)
+            if mission.geofence is not None:  # without one the fence grows with the plan
+                self._gates[mission.id] = gate
+        footprints = self._footprints.get(mission.id)
+        if footprints is None:
+            footprints = self._footprints[mission.id] = Footprints(mission)
         layers = mission_layers(mission, self.config)
         loop = asyncio.get_running_loop()
         futures: dict[str, asyncio.Future[CommandResultPublic]] = {}
