@@ -51,6 +51,7 @@ The cost follows the edges near each sight line, not the size of the city.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -273,6 +274,16 @@ class SightCache:
         gds = np.concatenate([self.guards, new])
         gds.setflags(write=False)
         self.guards = gds
+
+    def extended(self, guards: npt.ArrayLike) -> SightCache:
+        """A copy of this cache with ``guards`` appended (as :meth:`extend`); this one is
+        left as it is (a caller may try the extension and keep it only if it succeeds)."""
+        out = copy.copy(self)
+        out._index = dict(self._index)
+        # extend() reallocates the row and point buffers when the columns grow, so the copy
+        # never writes into this cache's arrays
+        out.extend(guards)
+        return out
 
     def _reserve(self, rows: int, cols: int) -> None:
         """Grow the row buffer to hold ``rows`` points (doubling) and ``cols`` guards."""

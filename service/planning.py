@@ -324,6 +324,9 @@ class PlanningState:
         except PlannerInputError as exc:
             raise spec_error(exc) from None
         self._set_candidates(first)
+        if self.served is not None and len(self.served):
+            # the planned route's sight lines now, not in the first updates' time budget
+            self.cache.visible(self.served)
         self.setup_s = time.perf_counter() - t0
 
     def _place(self, points: FloatArray, count: int, salt: int) -> FloatArray:
@@ -340,12 +343,12 @@ class PlanningState:
             within=self.reachable,
         )
 
-    def _set_candidates(self, candidates: FloatArray) -> None:
+    def _set_candidates(self, candidates: FloatArray, cache: SightCache | None = None) -> None:
         self.candidates = candidates
         self.candidates.setflags(write=False)
         self._candidate_geoms = shapely.points(self.candidates)
         self.conflicts: ConflictGraph = conflict_graph(self.candidates, self.min_separation_m)
-        self.cache = self._new_cache()
+        self.cache = self._new_cache() if cache is None else cache
 
     def extended(self, route: FloatArray, points: FloatArray) -> PlanningState | None:
         """This state with candidates appended where this route update needs them, or
@@ -390,7 +393,9 @@ class PlanningState:
         out = copy.copy(self)
         out.served = np.concatenate([self.served, new])
         out.per_point = per_point
-        out._set_candidates(np.concatenate([self.candidates, extra, rescue]))
+        added = np.concatenate([extra, rescue])
+        # the cached sight lines gain the new columns (a copy: this state keeps its cache)
+        out._set_candidates(np.concatenate([self.candidates, added]), self.cache.extended(added))
         logger.info(
             "%d candidates placed for %d new route points, %d for points no candidate saw "
             "(%d in all)",

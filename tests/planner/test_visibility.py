@@ -448,6 +448,28 @@ def test_cache_extend_appends_guards_and_keeps_rows_valid() -> None:
         cache.extend([(0.0, np.nan)])
 
 
+def test_cache_extended_is_a_copy_and_leaves_the_original() -> None:
+    """``extended`` returns a cache with the guards appended and the rows kept; the original
+    keeps its guards, rows and answers (a trial extension can be dropped)."""
+    rng = np.random.default_rng(5)
+    scene = _scene(WALL, COURTYARD)
+    first, later = rng.uniform(-50, 50, (20, 2)), rng.uniform(-50, 50, (9, 2))
+    cache = SightCache(scene, first, 30.0, max_distance_m=60.0)
+    a = rng.uniform(-50, 50, (30, 2))
+    before = cache.visible(a).copy()
+    grown = cache.extended(later)
+    np.testing.assert_array_equal(grown.guards, np.vstack([first, later]))
+    np.testing.assert_array_equal(
+        grown.visible(a), line_of_sight(scene, a, grown.guards, 30.0, max_distance_m=60.0)
+    )
+    assert grown.misses == cache.misses  # the rows were kept, not recomputed
+    np.testing.assert_array_equal(cache.guards, first)
+    np.testing.assert_array_equal(cache.visible(a), before)
+    c = rng.uniform(-50, 50, (4, 2))
+    grown.visible(c)
+    assert len(cache) == 30 and len(grown) == 34
+
+
 @pytest.mark.parametrize(
     ("points", "guards", "altitude", "field"),
     [

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import json
 import time
@@ -175,8 +176,10 @@ async def test_corners_flown_without_stopping_are_faster_and_clear_of_the_block(
     half the clearance from the block (the lookahead's budget), and the vehicle does not
     stop at the corners."""
     block = Polygon(BLOCK)
-    slow, stop_and_go = await _round_the_block(tmp_path, 0.0)
-    fast, smooth = await _round_the_block(tmp_path, 20.0)
+    # two vehicles, two services, side by side: the same flights in half the suite's time
+    (slow, stop_and_go), (fast, smooth) = await asyncio.gather(
+        _round_the_block(tmp_path, 0.0), _round_the_block(tmp_path, 20.0)
+    )
     print(f"round the block: stop-and-go {slow:.1f} s, corner lookahead {fast:.1f} s")
     for track in (stop_and_go, smooth):
         closest = float(np.min(shapely.distance(block, shapely.points(track))))
