@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import networkx as nx
 import numpy as np
 import numpy.typing as npt
 from scipy.sparse import csr_matrix
@@ -293,8 +294,6 @@ def violated_cliques(x: FloatArray, graph: ConflictGraph, tol: float = 1e-9) -> 
     list of numpy.ndarray
         Sorted member indices of distinct violated maximal cliques.
     """
-    import networkx as nx
-
     support = np.flatnonzero(x > tol)
     if support.size < 2 or graph.num_pairs == 0:
         return []
@@ -329,8 +328,6 @@ def maximal_cliques(graph: ConflictGraph) -> list[IntArray]:
     Their inequalities :math:`\\sum_{i \\in Q} x_i \\le 1` imply every pair constraint and
     are the tightest clique formulation of the separation.
     """
-    import networkx as nx
-
     if graph.num_pairs == 0:
         return []
     g = nx.Graph()
