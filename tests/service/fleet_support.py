@@ -24,7 +24,7 @@ import httpx
 import uvicorn
 from fastapi import FastAPI
 
-from fleet.altitude import distance_3d_m, offset_position
+from fleet.altitude import distance_3d_m, distance_m, offset_position
 from fleet.fleetfile import dump_fleet
 from fleet.health import HealthConfig
 from fleet.sim import FAST_OVERRIDES, SimConfig, SimFleet, SimFleetThread, fleet_configs
@@ -135,6 +135,20 @@ async def fleet_app(
         fl = link(app)
         await wait_fleet_ready(fl, sims)
         yield client, fl
+
+
+def at_guards(
+    link: FleetLink, guards: dict[str, list[float]], *, within_m: float = 2.5, alt_m: float = 2.0
+) -> bool:
+    """Whether every vehicle is within ``within_m`` of its guard ``[lon, lat, alt AMSL]`` and
+    ``alt_m`` of its altitude, by the fleet's telemetry."""
+    for vid, (lon, lat, alt) in guards.items():
+        pos = link.fleet.telemetry(vid)[vid].position
+        if pos is None or distance_m(pos.lat, pos.lon, lat, lon) > within_m:
+            return False
+        if abs(pos.alt_amsl_m - alt) > alt_m:
+            return False
+    return True
 
 
 async def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:

@@ -16,13 +16,18 @@ import shapely
 from pydantic import SecretStr
 from shapely.geometry import LineString, Polygon
 
-from fleet.altitude import distance_m
 from fleet.sim import FAST_OVERRIDES
 from service.demo import sim_configs
 from service.munich import munich_scenario
 from service.scenario_geojson import scenario_frame, scenario_mission_body, scenario_route_bodies
 from service.settings import Settings
-from tests.service.fleet_support import Sampler, fleet_app, start_sim_configs, wait_until
+from tests.service.fleet_support import (
+    Sampler,
+    at_guards,
+    fleet_app,
+    start_sim_configs,
+    wait_until,
+)
 
 OPERATOR = "op-2b7e9c4d1a6f3e8b5c0d9a7f"
 HEADERS = {"Authorization": f"Bearer {OPERATOR}"}
@@ -130,17 +135,7 @@ async def test_munich_parade_with_six_vehicles(tmp_path: Path, settings: Setting
             final = {
                 g["properties"]["vehicle"]: g["geometry"]["coordinates"] for g in _guards(plans[-1])
             }
-
-            def at_guards() -> bool:
-                for vid, (lon, lat, alt) in final.items():
-                    pos = fl.fleet.telemetry(vid)[vid].position
-                    if pos is None or distance_m(pos.lat, pos.lon, lat, lon) > 2.5:
-                        return False
-                    if abs(pos.alt_amsl_m - alt) > 2.0:
-                        return False
-                return True
-
-            assert await wait_until(at_guards, 60.0)
+            assert await wait_until(lambda: at_guards(fl, final), 60.0)
             await sampler.stop()
             inside = 0
             for sample in sampler.samples:

@@ -20,6 +20,7 @@ from service.scenario_geojson import scenario_mission_body, scenario_route_bodie
 from service.settings import Settings
 from tests.service.fleet_support import (
     Sampler,
+    at_guards,
     fleet_app,
     scenario_home,
     start_sims,
@@ -95,15 +96,6 @@ async def test_report_parade_with_six_vehicles_and_one_lost(
 
             guard_alt = SCENARIO.geodetic_origin[2] + 30.0
 
-            def at_guards() -> bool:
-                for vid, (lon, lat, _alt) in final.items():
-                    pos = fl.fleet.telemetry(vid)[vid].position
-                    if pos is None or distance_m(pos.lat, pos.lon, lat, lon) > 2.5:
-                        return False
-                    if abs(pos.alt_amsl_m - guard_alt) > 2.0:
-                        return False
-                return True
-
             def where(v: str) -> Any:
                 pos = fl.fleet.telemetry(v)[v].position
                 order = fl.dispatcher.pilot(v).order
@@ -115,7 +107,9 @@ async def test_report_parade_with_six_vehicles_and_one_lost(
                     None if pos is None else round(pos.alt_amsl_m - guard_alt, 1),
                 )
 
-            assert await wait_until(at_guards, 40.0), {v: where(v) for v in final}
+            assert await wait_until(lambda: at_guards(fl, final), 40.0), {
+                v: where(v) for v in final
+            }
             await sampler.stop()
 
             def all_dispatched() -> bool:
