@@ -45,8 +45,9 @@ from service.deps import (
     StoreDep,
 )
 from service.errors import NotFoundError
+from service.geojson_schemas import BuildingCollection
 from service.missions import mission_public
-from service.schemas import BuildingCollection, CameraIn, ErrorBody, OriginIn
+from service.schemas import CameraIn, ErrorBody, OriginIn
 from service.settings import Settings
 
 router = APIRouter(tags=["dashboard"])

@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from service.schemas import MAX_BUILDING_VERTICES, PlanPublic
+from service.geojson_schemas import MAX_BUILDING_VERTICES
+from service.schemas import PlanPublic
 from service.settings import Settings
 from tests.service.conftest import BUILDING, ROUTE
 from tests.service.mission_helpers import FakeDirectory, MissionApp, fields, mission_app

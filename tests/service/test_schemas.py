@@ -15,10 +15,8 @@ from pydantic import BaseModel, ValidationError
 from fleet.types import CommandOutcome, GeoPosition, HealthState, Telemetry
 from service.errors import FieldError
 from service.frames import LocalFrame
+from service.geojson_schemas import MAX_BUILDING_VERTICES, MAX_BUILDINGS, MAX_ROUTE_POINTS
 from service.schemas import (
-    MAX_BUILDING_VERTICES,
-    MAX_BUILDINGS,
-    MAX_ROUTE_POINTS,
     CommandIn,
     CommandResultPublic,
     MissionCreate,
@@ -198,8 +196,9 @@ def test_too_many_footprint_vertices_are_refused_before_validating_them(
     body["buildings"]["features"] = [feature] * copies
     fields = _fields(MissionCreate, body)
     assert list(fields) == ["buildings.features"]
-    assert f"{copies * 1001} footprint vertices; at most {MAX_BUILDING_VERTICES}" in (
-        fields["buildings.features"]
+    assert (
+        f"{copies * 1001} footprint vertices; at most {MAX_BUILDING_VERTICES}"
+        in (fields["buildings.features"])
     )
 
 
