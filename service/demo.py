@@ -363,10 +363,13 @@ class _Server:
             def capture_signals(self) -> Iterator[None]:
                 yield
 
+        from service.log_redaction import uvicorn_log_config
+
         config = uvicorn.Config(
             app,
             log_level=log_level,
             access_log=False,
+            log_config=uvicorn_log_config(),
             lifespan="on",
             timeout_graceful_shutdown=5,
         )

@@ -73,5 +73,13 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, ValidationError, FleetFileError) as exc:
         print(f"paradeguard serve: {exc}", file=sys.stderr)
         return 2
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level)
+    from service.log_redaction import uvicorn_log_config
+
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        log_config=uvicorn_log_config(),  # no token value in an access or error log line
+    )
     return 0

@@ -1,8 +1,11 @@
 """``GET /v1/events``: the event stream as a WebSocket (observer role or better).
 
-Browsers cannot set headers on a WebSocket, so the token comes either as the query parameter
-``?token=...`` or as the first message, ``{"token": "..."}``, within
-:data:`AUTH_TIMEOUT_S` seconds. The server then sends ``{"type": "hello", ...}`` and one JSON
+Browsers cannot set headers on a WebSocket, so the token comes either as a subprotocol,
+``bearer.<token>`` (``new WebSocket(url, ["bearer." + token])``; the server selects it), or as
+the first message, ``{"token": "..."}``, within :data:`AUTH_TIMEOUT_S` seconds. A token in the
+URL (``?token=...``) is refused: URLs end up in access logs and proxies' logs (and the
+service's own log lines blank it out, :mod:`service.log_redaction`). The server then sends
+``{"type": "hello", ...}`` and one JSON
 message per :class:`service.events.Event`. Without a valid token it sends
 ``{"type": "error", "error": "unauthorized", ...}`` and closes with code 4401 (4403 for a
 role that may not read). ``?types=plan,dispatch`` limits the kinds sent.
@@ -33,10 +36,21 @@ CLOSE_UNAUTHORIZED = 4401
 CLOSE_FORBIDDEN = 4403
 
 
-async def _authenticate(ws: WebSocket) -> Principal | None:
+#: Subprotocol prefix that carries the token.
+BEARER_PROTOCOL = "bearer."
+
+
+def _protocol_token(ws: WebSocket) -> str | None:
+    """The token of a ``bearer.<token>`` subprotocol offered by the client, if any."""
+    for protocol in ws.scope.get("subprotocols") or ():
+        if isinstance(protocol, str) and protocol.startswith(BEARER_PROTOCOL):
+            return protocol[len(BEARER_PROTOCOL) :]
+    return None
+
+
+async def _authenticate(ws: WebSocket, token: str | None) -> Principal | None:
     table = ws.app.state.tokens
     assert isinstance(table, TokenTable)
-    token = ws.query_params.get("token")
     if token is None:
         if table.allow_anonymous:
             return ANONYMOUS_OPERATOR
@@ -56,22 +70,35 @@ async def _authenticate(ws: WebSocket) -> Principal | None:
 
 
 async def _refuse(ws: WebSocket, code: int, error: str, reason: str) -> None:
+    # a close frame's reason holds at most 123 bytes: the whole reason goes in the message
+    short = reason.encode()[:120].decode(errors="ignore")
     with contextlib.suppress(Exception):
         await ws.send_json({"type": "error", "error": error, "reason": reason})
-        await ws.close(code=code, reason=reason)
+        await ws.close(code=code, reason=short)
 
 
 @router.websocket("/v1/events")
 async def events(ws: WebSocket) -> None:
     """Stream events; see the module docstring for authentication and the message shapes."""
-    await ws.accept()
-    principal = await _authenticate(ws)
+    token = _protocol_token(ws)
+    await ws.accept(subprotocol=None if token is None else BEARER_PROTOCOL + token)
+    if "token" in ws.query_params:
+        await _refuse(
+            ws,
+            CLOSE_UNAUTHORIZED,
+            "unauthorized",
+            "a token in the URL is refused (URLs are logged): send it as the first message "
+            '{"token": ...} or as the subprotocol "bearer.<token>"',
+        )
+        return
+    principal = await _authenticate(ws, token)
     if principal is None:
         await _refuse(
             ws,
             CLOSE_UNAUTHORIZED,
             "unauthorized",
-            'missing or invalid token (?token= or a first message {"token": ...})',
+            'missing or invalid token (a first message {"token": ...} or the subprotocol'
+            ' "bearer.<token>")',
         )
         return
     if not principal.role.allows(Role.OBSERVER):  # pragma: no cover - every role reads

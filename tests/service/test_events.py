@@ -138,6 +138,28 @@ async def test_stream_refuses_missing_or_wrong_tokens(
         assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
 
 
+async def test_a_token_in_the_url_is_refused_and_a_bearer_subprotocol_accepted(
+    settings: Settings, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Even a valid token is refused in the URL (it would be logged), naming the two ways that
+    are accepted; ``bearer.<token>`` as a subprotocol is selected and authenticates."""
+    async with uvicorn_server(settings) as where:
+        async with websockets.connect(f"ws://{where}/v1/events?token={OBSERVER}") as ws:
+            message = json.loads(await asyncio.wait_for(ws.recv(), 10.0))
+            assert message["error"] == "unauthorized"
+            assert "URL" in message["reason"] and "bearer.<token>" in message["reason"]
+            with pytest.raises(ConnectionClosed) as closed:
+                await asyncio.wait_for(ws.recv(), 10.0)
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
+        async with websockets.connect(
+            f"ws://{where}/v1/events",
+            subprotocols=[f"bearer.{OBSERVER}"],  # type: ignore[list-item]
+        ) as ws:
+            assert ws.subprotocol == f"bearer.{OBSERVER}"
+            hello = json.loads(await asyncio.wait_for(ws.recv(), 10.0))
+            assert hello["type"] == "hello" and hello["role"] == "observer"
+
+
 async def test_a_slow_subscriber_loses_its_oldest_events_not_the_publisher() -> None:
     """A full queue drops its oldest events and counts them; other subscribers get all."""
     bus = EventBus()

@@ -181,7 +181,10 @@ async def test_through_real_uvicorn_dispatch_fleet_and_event_stream(
                 assert time.monotonic() < end, "fleet not ready"
                 await asyncio.sleep(0.1)
             await asyncio.sleep(1.2)  # the simulated ArduPilot's EKF
-            async with websockets.connect(f"ws://{where}/v1/events?token={OBSERVER}") as ws:
+            async with websockets.connect(
+                f"ws://{where}/v1/events",
+                subprotocols=[f"bearer.{OBSERVER}"],  # type: ignore[list-item]
+            ) as ws:
                 hello = json.loads(await ws.recv())
                 assert hello["type"] == "hello" and hello["role"] == "observer"
                 body = scenario_mission_body(
