@@ -292,6 +292,7 @@ class PlanningState:
         self.reachable = reachable_region(self.scene, spec.clearance_m, self.camera.altitude_m)
         #: route points candidates were placed for (``None``: uniform sampling, never extended)
         self.served: FloatArray | None = None
+        self._tree: cKDTree | None = None
         #: candidates placed per route point when the route reaches new ground
         self.per_point: float | None = None
         self.candidates: FloatArray = np.zeros((0, 2))
@@ -349,6 +350,7 @@ class PlanningState:
         self._candidate_geoms = shapely.points(self.candidates)
         self.conflicts: ConflictGraph = conflict_graph(self.candidates, self.min_separation_m)
         self.cache = self._new_cache() if cache is None else cache
+        self._standoff: tuple[bytes, npt.NDArray[np.bool_]] | None = None
 
     def extended(self, route: FloatArray, points: FloatArray) -> PlanningState | None:
         """This state with candidates appended where this route update needs them, or
@@ -375,7 +377,7 @@ class PlanningState:
         if self.served is None or len(points) == 0:
             return None
         if len(self.served):
-            dist, _ = cKDTree(self.served).query(points)
+            dist, _ = self._served_tree().query(points)
             new = points[dist > self.spacing_m + 1e-6]
         else:
             new = points
@@ -392,6 +394,7 @@ class PlanningState:
             return None
         out = copy.copy(self)
         out.served = np.concatenate([self.served, new])
+        out._tree = None
         out.per_point = per_point
         added = np.concatenate([extra, rescue])
         # the cached sight lines gain the new columns (a copy: this state keeps its cache)
@@ -436,12 +439,24 @@ class PlanningState:
             within=self.reachable,
         )
 
+    def _served_tree(self) -> cKDTree:
+        """The k-d tree of :attr:`served`, built once per set of served points."""
+        if self._tree is None:
+            self._tree = cKDTree(self.served)
+        return self._tree
+
     def outside_standoff(self, route: FloatArray) -> npt.NDArray[np.bool_]:
-        """``(n,)`` the candidates at least ``standoff_m`` from the route polyline."""
+        """``(n,)`` the candidates at least ``standoff_m`` from the route polyline (kept for
+        the last route: an update asks for it while extending and again while planning)."""
         if self.standoff_m <= 0:
             return np.ones(self.n, dtype=bool)
+        key = np.ascontiguousarray(route, dtype=np.float64).tobytes()
+        if self._standoff is not None and self._standoff[0] == key:
+            return self._standoff[1]
         dist = np.asarray(shapely.distance(self._candidate_geoms, shapely.linestrings(route)))
         out: npt.NDArray[np.bool_] = dist >= self.standoff_m
+        out.setflags(write=False)
+        self._standoff = (key, out)
         return out
 
     def _check_density(self, n: int, clearance_m: float, separation_m: float) -> None:
