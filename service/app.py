@@ -12,6 +12,7 @@ request validation, ``ValueError``        422     ``validation_error``
 :class:`~service.errors.PermissionDeniedError`  403     ``forbidden``
 :class:`~service.errors.NotFoundError`    404     ``not_found``
 :class:`~service.errors.ConflictError`    409     ``conflict``
+:class:`~service.errors.UnavailableError`  503     ``unavailable``
 anything else                             500     ``internal_error``
 ========================================  ======  =====================
 
@@ -36,6 +37,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.api import missions
 from service.auth import load_token_table
+from service.auth_limits import AuthFailureLimiter
 from service.deps import MetricsDep, StoreDep
 from service.errors import (
     AuthenticationError,
@@ -43,6 +45,7 @@ from service.errors import (
     FieldError,
     NotFoundError,
     PermissionDeniedError,
+    UnavailableError,
 )
 from service.metrics import CONTENT_TYPE, Metrics
 from service.schemas import ErrorBody, ErrorDetail, HealthPublic, error_details
@@ -141,6 +144,9 @@ def create_app(
     )
     app.state.settings = settings
     app.state.tokens = tokens
+    app.state.auth_limiter = AuthFailureLimiter(
+        settings.auth_failures_allowed, settings.auth_failure_window_s
+    )
     app.state.metrics = Metrics()
     app.state.store = None
     app.add_middleware(_RequestMetrics, metrics=app.state.metrics)
@@ -221,6 +227,16 @@ def _install_error_handlers(app: FastAPI) -> None:
         detail = [ErrorDetail(field=exc.field, reason=exc.reason, type="conflict")]
         return _error(409, ErrorBody(error="conflict", detail=detail))
 
+    async def on_unavailable(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, UnavailableError)
+        logger.error("503 on %s %s: %s", request.method, request.url.path, exc.reason)
+        detail = [ErrorDetail(field=exc.field, reason=exc.reason, type="unavailable")]
+        return _error(
+            503,
+            ErrorBody(error="unavailable", detail=detail),
+            headers={"Retry-After": str(exc.retry_after_s)},
+        )
+
     async def on_http(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, StarletteHTTPException)
         kind: Any = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
@@ -241,6 +257,7 @@ def _install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(PermissionDeniedError, on_forbidden)
     app.add_exception_handler(NotFoundError, on_not_found)
     app.add_exception_handler(ConflictError, on_conflict)
+    app.add_exception_handler(UnavailableError, on_unavailable)
     app.add_exception_handler(StarletteHTTPException, on_http)
     app.add_exception_handler(Exception, on_internal)
 

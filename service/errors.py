@@ -66,3 +66,15 @@ class PermissionDeniedError(ServiceError):
         super().__init__(reason)
         self.field = "header.Authorization"
         self.reason = reason
+
+
+class UnavailableError(ServiceError):
+    """The service cannot do this now, through no fault of the request (HTTP 503): the
+    database cannot be written (read-only, disk full, I/O error). Nothing of the request was
+    applied; the client may retry after ``retry_after_s``."""
+
+    def __init__(self, field: str, reason: str, *, retry_after_s: int = 5) -> None:
+        super().__init__(f"{field}: {reason}")
+        self.field = field
+        self.reason = reason
+        self.retry_after_s = retry_after_s

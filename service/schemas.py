@@ -557,8 +557,11 @@ class ErrorBody(BaseModel):
         "not_found",
         "conflict",
         "method_not_allowed",
+        "payload_too_large",
+        "too_many_requests",
         "http_error",
         "internal_error",
+        "unavailable",
     ]
     detail: list[ErrorDetail]
 

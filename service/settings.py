@@ -46,6 +46,31 @@ class Settings(BaseSettings):
     # limits of the API edge
     max_missions: int = Field(default=10_000, ge=1)
     plans_page_size: int = Field(default=100, ge=1, le=10_000)
+    max_body_bytes: int = Field(
+        default=8 * 1024 * 1024,
+        ge=1024,
+        description="largest request body, bytes (413 past it, before it is all read); the"
+        " default holds the largest mission the API accepts",
+    )
+    max_connections: int = Field(
+        default=200, ge=1, description="concurrent HTTP connections and WebSockets (503 past it)"
+    )
+    max_event_clients: int = Field(
+        default=100, ge=1, description="concurrent event stream clients (refused past it)"
+    )
+    auth_failures_allowed: int = Field(
+        default=20,
+        ge=1,
+        description="failed authentications one client address may make per window before"
+        " it is answered 429",
+    )
+    auth_failure_window_s: float = Field(
+        default=60.0, gt=0.0, description="the window of auth_failures_allowed, seconds"
+    )
+
+    # TLS, passed through to uvicorn (both or neither)
+    ssl_certfile: Path | None = Field(default=None, description="TLS certificate chain (PEM)")
+    ssl_keyfile: Path | None = Field(default=None, description="TLS private key (PEM)")
 
     # the dashboard's basemap: off by default (the page then loads nothing from another origin)
     basemap_url: str | None = Field(
@@ -90,6 +115,12 @@ class Settings(BaseSettings):
                 check_secret(
                     f"token at {entry.source}", entry.token, insecure_dev=self.insecure_dev
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _tls_pair(self) -> Self:
+        if (self.ssl_certfile is None) != (self.ssl_keyfile is None):
+            raise ValueError("TLS needs both ssl_certfile and ssl_keyfile (or neither)")
         return self
 
     @model_validator(mode="after")
