@@ -39,6 +39,7 @@ from service.api import missions
 from service.auth import load_token_table
 from service.auth_limits import AuthFailureLimiter
 from service.deps import MetricsDep, StoreDep
+from service.error_responses import error_response
 from service.errors import (
     AuthenticationError,
     ConflictError,
@@ -48,6 +49,7 @@ from service.errors import (
     UnavailableError,
 )
 from service.metrics import CONTENT_TYPE, Metrics
+from service.request_guard import RequestGuard, body_limit_reason
 from service.schemas import ErrorBody, ErrorDetail, HealthPublic, error_details
 from service.settings import Settings
 from service.store import Store
@@ -149,6 +151,15 @@ def create_app(
     )
     app.state.metrics = Metrics()
     app.state.store = None
+    # the guard runs inside the metrics, so its refusals are counted too
+    app.add_middleware(
+        RequestGuard,
+        tokens=tokens,
+        limiter=app.state.auth_limiter,
+        max_body_bytes=settings.max_body_bytes,
+        max_in_flight=settings.max_requests_in_flight,
+        metrics=app.state.metrics,
+    )
     app.add_middleware(_RequestMetrics, metrics=app.state.metrics)
     _install_error_handlers(app)
     app.include_router(_meta_router())
@@ -182,31 +193,29 @@ def _meta_router() -> APIRouter:
 # -- errors ---------------------------------------------------------------------------------
 
 
-def _error(
-    status_code: int, body: ErrorBody, headers: dict[str, str] | None = None
-) -> JSONResponse:
-    return JSONResponse(body.model_dump(mode="json"), status_code=status_code, headers=headers)
-
-
 def _install_error_handlers(app: FastAPI) -> None:
     async def on_request_validation(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, RequestValidationError)
-        return _error(422, ErrorBody(error="validation_error", detail=error_details(exc.errors())))
+        return error_response(
+            422, ErrorBody(error="validation_error", detail=error_details(exc.errors()))
+        )
 
     async def on_pydantic_validation(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, ValidationError)
-        return _error(422, ErrorBody(error="validation_error", detail=error_details(exc.errors())))
+        return error_response(
+            422, ErrorBody(error="validation_error", detail=error_details(exc.errors()))
+        )
 
     async def on_value_error(request: Request, exc: Exception) -> JSONResponse:
         field = exc.field if isinstance(exc, FieldError) else str(getattr(exc, "field", "body"))
         reason = exc.reason if isinstance(exc, FieldError) else str(exc)
         detail = [ErrorDetail(field=field, reason=reason)]
-        return _error(422, ErrorBody(error="validation_error", detail=detail))
+        return error_response(422, ErrorBody(error="validation_error", detail=detail))
 
     async def on_auth(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, AuthenticationError)
         detail = [ErrorDetail(field=exc.field, reason=exc.reason, type="unauthorized")]
-        return _error(
+        return error_response(
             401,
             ErrorBody(error="unauthorized", detail=detail),
             headers={"WWW-Authenticate": "Bearer"},
@@ -215,23 +224,23 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def on_forbidden(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, PermissionDeniedError)
         detail = [ErrorDetail(field=exc.field, reason=exc.reason, type="forbidden")]
-        return _error(403, ErrorBody(error="forbidden", detail=detail))
+        return error_response(403, ErrorBody(error="forbidden", detail=detail))
 
     async def on_not_found(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, NotFoundError)
         detail = [ErrorDetail(field=exc.field, reason=exc.reason, type="not_found")]
-        return _error(404, ErrorBody(error="not_found", detail=detail))
+        return error_response(404, ErrorBody(error="not_found", detail=detail))
 
     async def on_conflict(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, ConflictError)
         detail = [ErrorDetail(field=exc.field, reason=exc.reason, type="conflict")]
-        return _error(409, ErrorBody(error="conflict", detail=detail))
+        return error_response(409, ErrorBody(error="conflict", detail=detail))
 
     async def on_unavailable(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, UnavailableError)
         logger.error("503 on %s %s: %s", request.method, request.url.path, exc.reason)
         detail = [ErrorDetail(field=exc.field, reason=exc.reason, type="unavailable")]
-        return _error(
+        return error_response(
             503,
             ErrorBody(error="unavailable", detail=detail),
             headers={"Retry-After": str(exc.retry_after_s)},
@@ -239,16 +248,22 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     async def on_http(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, StarletteHTTPException)
-        kind: Any = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
-        field = "path" if exc.status_code == 404 else "method" if exc.status_code == 405 else ""
-        detail = [ErrorDetail(field=field, reason=str(exc.detail), type=kind)]
+        kinds = {404: "not_found", 405: "method_not_allowed", 413: "payload_too_large"}
+        kind: Any = kinds.get(exc.status_code, "http_error")
+        field = {404: "path", 405: "method", 413: "body"}.get(exc.status_code, "")
+        reason = str(exc.detail)
+        if exc.status_code == 413:  # a body streamed past the limit (the guard counts it)
+            reason = body_limit_reason(request.app.state.settings.max_body_bytes)
+        detail = [ErrorDetail(field=field, reason=reason, type=kind)]
         headers = dict(exc.headers) if exc.headers else None
-        return _error(exc.status_code, ErrorBody(error=kind, detail=detail), headers=headers)
+        return error_response(
+            exc.status_code, ErrorBody(error=kind, detail=detail), headers=headers
+        )
 
     async def on_internal(request: Request, exc: Exception) -> JSONResponse:
         logger.exception("unhandled error on %s %s", request.method, request.url.path)
         detail = [ErrorDetail(field="", reason=type(exc).__name__, type="internal_error")]
-        return _error(500, ErrorBody(error="internal_error", detail=detail))
+        return error_response(500, ErrorBody(error="internal_error", detail=detail))
 
     app.add_exception_handler(RequestValidationError, on_request_validation)
     app.add_exception_handler(ValidationError, on_pydantic_validation)

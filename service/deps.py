@@ -24,6 +24,7 @@ from service.auth import ANONYMOUS_OPERATOR, Principal, TokenTable
 from service.errors import AuthenticationError, PermissionDeniedError, ServiceError
 from service.metrics import Metrics
 from service.missions import MissionService, mission_service_of
+from service.request_guard import principal_of
 from service.schemas import MAX_INT64, ErrorBody
 from service.settings import Settings
 from service.store import MissionRecord, Store, UnknownMissionError
@@ -70,17 +71,19 @@ def get_principal(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> Principal:
-    """The caller; raises :class:`AuthenticationError` (401) without a valid token."""
+    """The caller; raises :class:`AuthenticationError` (401) without a valid token.
+
+    A presented token was already checked by :class:`service.request_guard.RequestGuard`
+    (before the body was read, rate-limited per address); this only reads its result.
+    ``credentials`` is there for the OpenAPI security scheme."""
+    principal = principal_of(request.scope)
+    if principal is not None:
+        return principal
     table = _state(request, "tokens")
     assert isinstance(table, TokenTable)
-    if credentials is None:
-        if table.allow_anonymous:
-            return ANONYMOUS_OPERATOR
-        raise AuthenticationError("missing bearer token (Authorization: Bearer <token>)")
-    principal = table.authenticate(credentials.credentials)
-    if principal is None:
-        raise AuthenticationError("invalid bearer token")
-    return principal
+    if table.allow_anonymous:
+        return ANONYMOUS_OPERATOR
+    raise AuthenticationError("missing bearer token (Authorization: Bearer <token>)")
 
 
 PrincipalDep = Annotated[Principal, Depends(get_principal)]

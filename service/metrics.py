@@ -41,6 +41,16 @@ METRICS: tuple[MetricSpec, ...] = (
         "counter",
         "vehicles a pilot, another ground station or a failsafe took, by mode",
     ),
+    MetricSpec(
+        "paradeguard_auth_failures_total",
+        "counter",
+        "requests refused at the edge, by reason (missing, invalid, forbidden, rate_limited)",
+    ),
+    MetricSpec(
+        "paradeguard_store_errors_total",
+        "counter",
+        "writes the database refused (read-only, disk full, I/O), answered 503",
+    ),
 )
 
 LabelKey = tuple[tuple[str, str], ...]

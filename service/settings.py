@@ -47,13 +47,19 @@ class Settings(BaseSettings):
     max_missions: int = Field(default=10_000, ge=1)
     plans_page_size: int = Field(default=100, ge=1, le=10_000)
     max_body_bytes: int = Field(
-        default=8 * 1024 * 1024,
+        default=12 * 1024 * 1024,
         ge=1024,
         description="largest request body, bytes (413 past it, before it is all read); the"
         " default holds the largest mission the API accepts",
     )
     max_connections: int = Field(
         default=200, ge=1, description="concurrent HTTP connections and WebSockets (503 past it)"
+    )
+    max_requests_in_flight: int = Field(
+        default=32,
+        ge=1,
+        description="HTTP requests handled at once (503 past it); with max_body_bytes it"
+        " bounds the memory request bodies can take",
     )
     max_event_clients: int = Field(
         default=100, ge=1, description="concurrent event stream clients (refused past it)"

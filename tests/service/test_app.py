@@ -151,11 +151,17 @@ async def test_errors_become_error_bodies(
     assert "secret internals" not in response.text
 
 
-async def test_method_not_allowed_is_an_error_body(client: httpx.AsyncClient) -> None:
-    """405 keeps the ErrorBody shape."""
-    response = await client.delete("/healthz")
+async def test_method_not_allowed_is_an_error_body(
+    client: httpx.AsyncClient, operator: dict[str, str]
+) -> None:
+    """405 keeps the ErrorBody shape; without a token a mutating method is 401 first (the
+    guard answers before routing, so an anonymous client learns nothing of the routes)."""
+    response = await client.delete("/healthz", headers=operator)
     assert response.status_code == 405
     assert response.json()["error"] == "method_not_allowed"
+    anonymous = await client.delete("/healthz")
+    assert anonymous.status_code == 401
+    assert anonymous.json()["detail"][0]["field"] == "header.Authorization"
 
 
 async def test_bad_mission_is_422_and_stores_nothing(
