@@ -12,9 +12,26 @@ Design
 - The database enforces the invariants itself: ``UNIQUE (mission_id, seq)`` on route
   updates, a trigger refusing a ``seq`` that does not increase, plans referencing the route
   update they answer through ``FOREIGN KEY (mission_id, seq)``, JSON columns ``json_valid``.
+  The schema and its migrations are in :mod:`service.store_schema`; an older file is migrated
+  in place when it is opened.
+- Who did what: missions, route updates and commands carry the name of the token that asked
+  for them (``created_by`` / ``actor``; None for the service's own commands and for rows
+  from before schema 2). A name, never a secret: the store keeps whatever string it is given.
 
-Records are frozen dataclasses; JSON columns are returned as text (``body``, ``geojson``,
-``payload``) or parsed (``MissionRecord.spec``). Timestamps are timezone-aware UTC.
+Faults
+------
+A write the database cannot take now -- disk full, read-only file, I/O error, a file that
+cannot be opened, the write lock held by another process past ``timeout_s`` -- raises
+:class:`~service.errors.UnavailableError` (``field="store"``, HTTP 503) after rolling the
+transaction back: nothing of the request is stored. The connection stays open and usable;
+reads go on working, and the first write after the condition clears succeeds (no restart).
+Each such failure adds one to :attr:`Store.store_errors` and calls the ``on_fault`` hook with
+the SQLite error name (for example ``"SQLITE_FULL"``), which the app can count as a metric.
+Every other SQLite error (a constraint, a bug) propagates as it is.
+
+Records (:mod:`service.store_records`) are frozen dataclasses; JSON columns are returned as
+text (``body``, ``geojson``, ``payload``) or parsed (``MissionRecord.spec``). Timestamps are
+timezone-aware UTC.
 """
 
 from __future__ import annotations
@@ -25,79 +42,59 @@ import logging
 import sqlite3
 import threading
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
 from datetime import UTC, datetime
-from enum import StrEnum
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
-from service.errors import ConflictError, NotFoundError, ServiceError
+from service.errors import ConflictError, NotFoundError, ServiceError, UnavailableError
+from service.store_records import (
+    CommandRecord,
+    MissionRecord,
+    PlanRecord,
+    RouteAccepted,
+    RouteUpdateRecord,
+    SeqCheck,
+    SeqStatus,
+    command_of,
+    mission_of,
+    plan_of,
+    update_of,
+)
+from service.store_schema import SCHEMA_VERSION, SchemaVersionError, install
+
+# the records are part of the store's interface: callers import them from here
+__all__ = [
+    "SCHEMA_VERSION",
+    "CommandRecord",
+    "MissionRecord",
+    "PlanRecord",
+    "RouteAccepted",
+    "RouteUpdateRecord",
+    "SeqCheck",
+    "SeqConflictError",
+    "SeqStatus",
+    "Store",
+    "StoreError",
+    "UnknownMissionError",
+    "body_hash",
+]
 
 logger = logging.getLogger(__name__)
 
-#: Version of the schema below, kept in ``PRAGMA user_version``.
-SCHEMA_VERSION = 1
-#: Parsed mission specs kept in memory.
-_SPEC_CACHE = 32
-
-_SCHEMA: tuple[str, ...] = (
-    """
-CREATE TABLE missions (
-    id          INTEGER PRIMARY KEY AUTOINCREMENT,
-    name        TEXT NOT NULL,
-    spec        TEXT NOT NULL CHECK (json_valid(spec)),
-    created_at  TEXT NOT NULL
-)
-""",
-    """
-CREATE TABLE route_updates (
-    id          INTEGER PRIMARY KEY AUTOINCREMENT,
-    mission_id  INTEGER NOT NULL REFERENCES missions(id),
-    seq         INTEGER NOT NULL CHECK (seq >= 0),
-    body        TEXT NOT NULL,
-    body_hash   TEXT NOT NULL,
-    received_at TEXT NOT NULL,
-    UNIQUE (mission_id, seq)
-)
-""",
-    """
-CREATE TRIGGER route_seq_increases BEFORE INSERT ON route_updates
-WHEN NEW.seq <= (SELECT MAX(seq) FROM route_updates WHERE mission_id = NEW.mission_id)
-BEGIN
-    SELECT RAISE(ABORT, 'route seq must increase');
-END
-""",
-    """
-CREATE TABLE plans (
-    id          INTEGER PRIMARY KEY AUTOINCREMENT,
-    mission_id  INTEGER NOT NULL,
-    seq         INTEGER NOT NULL,
-    revision    INTEGER NOT NULL CHECK (revision >= 0),
-    geojson     TEXT NOT NULL CHECK (json_valid(geojson)),
-    created_at  TEXT NOT NULL,
-    UNIQUE (mission_id, seq, revision),
-    FOREIGN KEY (mission_id, seq) REFERENCES route_updates(mission_id, seq)
-)
-""",
-    """
-CREATE TABLE commands (
-    id          INTEGER PRIMARY KEY AUTOINCREMENT,
-    mission_id  INTEGER REFERENCES missions(id),
-    vehicle     TEXT NOT NULL,
-    command     TEXT NOT NULL,
-    payload     TEXT NOT NULL CHECK (json_valid(payload)),
-    sent_at     TEXT NOT NULL,
-    result      TEXT,
-    error       TEXT,
-    finished_at TEXT
-)
-""",
-    "CREATE INDEX commands_by_vehicle ON commands (vehicle, id)",
-    "CREATE INDEX commands_by_mission ON commands (mission_id, id)",
-)
+#: Primary SQLite result codes meaning "the database cannot be used now", with what to say
+#: and when to retry; extended codes (``SQLITE_IOERR_WRITE``, ``SQLITE_READONLY_DBMOVED``)
+#: share their primary code's low byte.
+_FAULTS: dict[int, tuple[str, int]] = {
+    sqlite3.SQLITE_FULL: ("the disk is full", 5),
+    sqlite3.SQLITE_READONLY: ("the database file is read-only", 5),
+    sqlite3.SQLITE_IOERR: ("an I/O error", 5),
+    sqlite3.SQLITE_CANTOPEN: ("the database file cannot be opened", 5),
+    sqlite3.SQLITE_BUSY: ("another process held the database's write lock too long", 1),
+    sqlite3.SQLITE_LOCKED: ("the database is locked", 1),
+}
 
 
 class StoreError(ServiceError):
@@ -126,73 +123,6 @@ class SeqConflictError(ConflictError):
         self.latest_seq = latest_seq
 
 
-@dataclass(frozen=True)
-class MissionRecord:
-    id: int
-    name: str
-    spec: dict[str, Any]
-    created_at: datetime
-    latest_seq: int | None
-
-
-@dataclass(frozen=True)
-class RouteUpdateRecord:
-    id: int
-    mission_id: int
-    seq: int
-    body: str
-    body_hash: str
-    received_at: datetime
-
-
-@dataclass(frozen=True)
-class PlanRecord:
-    id: int
-    mission_id: int
-    seq: int
-    revision: int
-    geojson: str
-    created_at: datetime
-
-
-@dataclass(frozen=True)
-class CommandRecord:
-    id: int
-    mission_id: int | None
-    vehicle: str
-    command: str
-    payload: str
-    sent_at: datetime
-    result: str | None
-    error: str | None
-    finished_at: datetime | None
-
-
-class SeqStatus(StrEnum):
-    """What a route update's ``seq`` means for its mission."""
-
-    NEW = "new"  # above the latest: plan it
-    REPLAY = "replay"  # same seq, same body: answer the stored plan
-    CONFLICT = "conflict"  # not above the latest, another body (or an old seq): 409
-
-
-@dataclass(frozen=True)
-class SeqCheck:
-    status: SeqStatus
-    latest_seq: int | None
-    update: RouteUpdateRecord | None = None  # the stored update, for REPLAY
-    plan: PlanRecord | None = None  # its latest plan, for REPLAY (None if planning failed)
-
-
-@dataclass(frozen=True)
-class RouteAccepted:
-    """Result of :meth:`Store.add_route_update`; ``created`` is False for a replay."""
-
-    update: RouteUpdateRecord
-    plan: PlanRecord | None
-    created: bool
-
-
 def body_hash(body: bytes | str | Mapping[str, Any]) -> str:
     """SHA-256 of a JSON body in canonical form (sorted keys, no spaces), hex.
 
@@ -219,10 +149,6 @@ def _ts(value: datetime | None) -> str:
     return moment.astimezone(UTC).isoformat()
 
 
-def _dt(text: str | None) -> datetime | None:
-    return None if text is None else datetime.fromisoformat(text)
-
-
 def _json_text(value: str | Mapping[str, Any] | None) -> str:
     if value is None:
         return "{}"
@@ -238,56 +164,78 @@ class Store:
     Parameters
     ----------
     path
-        The database file; created (with its schema) if missing.
+        The database file; created (with its schema) if missing, migrated if older.
     timeout_s
-        How long to wait for another process holding the write lock.
+        How long a write waits for another process holding the write lock before it fails
+        with :class:`~service.errors.UnavailableError`.
+    on_fault
+        Called with the SQLite error name (``"SQLITE_FULL"``, ``"SQLITE_READONLY"``, ...) each
+        time an operation fails with :class:`~service.errors.UnavailableError`; an exception
+        it raises is logged and ignored.
+
+    Attributes
+    ----------
+    store_errors
+        How many operations failed that way since the store was opened.
 
     Raises
     ------
     StoreError
-        The file is not a database, or its schema is newer than this code.
+        The file is not a database, its schema is newer than this code, or it cannot be
+        created or migrated (nothing of a failed migration is kept).
     """
 
-    def __init__(self, path: str | Path, *, timeout_s: float = 5.0) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        timeout_s: float = 5.0,
+        on_fault: Callable[[str], None] | None = None,
+    ) -> None:
         self.path = Path(path)
+        self.timeout_s = timeout_s
+        self.on_fault = on_fault
+        self.store_errors = 0
         self._lock = threading.RLock()
         self._specs: OrderedDict[int, dict[str, Any]] = OrderedDict()
         try:
             self._conn = sqlite3.connect(
                 self.path, timeout=timeout_s, isolation_level=None, check_same_thread=False
             )
-            self._conn.row_factory = sqlite3.Row
-            self._setup()
-        except sqlite3.DatabaseError as exc:
+        except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: cannot open database: {exc}") from exc
+        self._conn.row_factory = sqlite3.Row
+        try:
+            self._setup()
+        except BaseException as exc:
+            self._conn.close()
+            if isinstance(exc, sqlite3.Error | UnavailableError | SchemaVersionError):
+                raise StoreError(f"{self.path}: cannot open database: {exc}") from exc
+            raise
 
     # -- lifecycle ------------------------------------------------------------------------
 
     def _setup(self) -> None:
         conn = self._conn
         conn.execute("PRAGMA foreign_keys = ON")
-        conn.execute("PRAGMA busy_timeout = 5000")
+        conn.execute(f"PRAGMA busy_timeout = {max(0, round(self.timeout_s * 1000))}")
         mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
         if str(mode).lower() != "wal":
             raise StoreError(f"{self.path}: cannot switch to WAL journal (got {mode})")
         conn.execute("PRAGMA synchronous = NORMAL")
-        with self._write():  # BEGIN IMMEDIATE: two processes never both create the schema
-            version = int(conn.execute("PRAGMA user_version").fetchone()[0])
-            if version == 0:
-                for statement in _SCHEMA:
-                    conn.execute(statement)
-                conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-                logger.info(
-                    "created database schema v%d", SCHEMA_VERSION, extra={"db": str(self.path)}
-                )
-            elif version != SCHEMA_VERSION:
-                raise StoreError(
-                    f"{self.path}: schema version {version}, this service knows {SCHEMA_VERSION}"
-                )
+        with self._write():  # BEGIN IMMEDIATE: two processes never both create or migrate
+            found, version = install(conn)
+        if found != version:
+            logger.info(
+                "database schema v%d %s",
+                version,
+                "created" if found == 0 else f"migrated from v{found}",
+                extra={"db": str(self.path)},
+            )
 
     @property
     def schema_version(self) -> int:
-        with self._lock:
+        with self._reading():
             return int(self._conn.execute("PRAGMA user_version").fetchone()[0])
 
     def close(self) -> None:
@@ -308,31 +256,101 @@ class Store:
 
     @contextmanager
     def _write(self) -> Iterator[sqlite3.Connection]:
-        """One write transaction: everything inside commits together or not at all."""
+        """One write transaction: everything inside commits together or not at all.
+
+        Raises :class:`~service.errors.UnavailableError` when the database cannot be written
+        now (see the module docstring), after the rollback.
+        """
         with self._lock:
-            self._conn.execute("BEGIN IMMEDIATE")
+            try:
+                if self._conn.in_transaction:  # a rollback that failed last time
+                    self._rollback()
+                self._conn.execute("BEGIN IMMEDIATE")
+                try:
+                    yield self._conn
+                    self._conn.execute("COMMIT")
+                except BaseException:
+                    self._rollback()
+                    raise
+            except sqlite3.Error as exc:
+                fault = self._fault(exc, "written")
+                if fault is None:
+                    raise
+                raise fault from exc
+
+    def _rollback(self) -> None:
+        # SQLite rolls the whole transaction back by itself after some errors (SQLITE_FULL,
+        # SQLITE_IOERR): then there is nothing left to roll back
+        if not self._conn.in_transaction:
+            return
+        try:
+            self._conn.execute("ROLLBACK")
+        except sqlite3.Error:
+            # the next _write tries again before it begins; the error that brought us here
+            # is what the caller must see
+            logger.exception("rollback failed", extra={"db": str(self.path)})
+
+    @contextmanager
+    def _reading(self) -> Iterator[sqlite3.Connection]:
+        """Hold the lock for reads; a database that cannot be read now is a 503 too."""
+        with self._lock:
             try:
                 yield self._conn
-            except BaseException:
-                self._conn.execute("ROLLBACK")
-                raise
-            self._conn.execute("COMMIT")
+            except sqlite3.Error as exc:
+                fault = self._fault(exc, "read")
+                if fault is None:
+                    raise
+                raise fault from exc
 
     def _read(self, sql: str, params: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
-        with self._lock:
-            return self._conn.execute(sql, params).fetchall()
+        with self._reading() as conn:
+            return conn.execute(sql, params).fetchall()
+
+    def _fault(self, exc: sqlite3.Error, done: str) -> UnavailableError | None:
+        """The 503 for an SQLite error meaning "cannot be used now", else None; counted."""
+        code = getattr(exc, "sqlite_errorcode", None)
+        if not isinstance(code, int) or code & 0xFF not in _FAULTS:
+            return None
+        what, retry_s = _FAULTS[code & 0xFF]
+        name = str(getattr(exc, "sqlite_errorname", code))
+        self.store_errors += 1
+        logger.error(
+            "database cannot be %s: %s (%s: %s)",
+            done,
+            what,
+            name,
+            exc,
+            extra={"db": str(self.path), "sqlite_error": name},
+        )
+        if self.on_fault is not None:
+            try:
+                self.on_fault(name)
+            except Exception:
+                logger.exception("store fault hook failed")
+        applied = "nothing of this request was stored" if done == "written" else "nothing changed"
+        return UnavailableError(
+            "store",
+            f"the database cannot be {done} now: {what} ({name}); {applied}, retry in {retry_s} s",
+            retry_after_s=retry_s,
+        )
 
     # -- missions -------------------------------------------------------------------------
 
     def create_mission(
-        self, name: str, spec: str | Mapping[str, Any], *, created_at: datetime | None = None
+        self,
+        name: str,
+        spec: str | Mapping[str, Any],
+        *,
+        created_at: datetime | None = None,
+        actor: str | None = None,
     ) -> MissionRecord:
-        """Store a new mission; ``spec`` is its validated :class:`MissionCreate` as JSON."""
+        """Store a new mission; ``spec`` is its validated :class:`MissionCreate` as JSON,
+        ``actor`` the name of the token that created it."""
         text = _json_text(spec)
         with self._write() as conn:
             cur = conn.execute(
-                "INSERT INTO missions (name, spec, created_at) VALUES (?, ?, ?)",
-                (name, text, _ts(created_at)),
+                "INSERT INTO missions (name, spec, created_at, created_by) VALUES (?, ?, ?, ?)",
+                (name, text, _ts(created_at), actor),
             )
             mission_id = int(cur.lastrowid or 0)
         record = self.get_mission(mission_id)
@@ -341,13 +359,13 @@ class Store:
         return record
 
     def get_mission(self, mission_id: int) -> MissionRecord | None:
-        with self._lock:
+        with self._reading():
             rows = self._read(
                 "SELECT m.*, (SELECT MAX(seq) FROM route_updates r WHERE r.mission_id = m.id)"
                 " AS latest_seq FROM missions m WHERE m.id = ?",
                 (mission_id,),
             )
-            return _mission(rows[0], self._specs) if rows else None
+            return mission_of(rows[0], self._specs) if rows else None
 
     def _mission_exists(self, mission_id: int) -> bool:
         # without reading the spec: a real city's is megabytes of JSON
@@ -367,8 +385,8 @@ class Store:
             " AS latest_seq FROM missions m ORDER BY m.id LIMIT ? OFFSET ?",
             (limit, offset),
         )
-        with self._lock:
-            return [_mission(row, self._specs) for row in rows]
+        with self._reading():
+            return [mission_of(row, self._specs) for row in rows]
 
     def count_missions(self) -> int:
         return int(self._read("SELECT COUNT(*) FROM missions")[0][0])
@@ -380,7 +398,7 @@ class Store:
 
         Raises :class:`UnknownMissionError` for an unknown mission.
         """
-        with self._lock:
+        with self._reading():
             if not self._mission_exists(mission_id):
                 raise UnknownMissionError(mission_id)
             return self._check_seq(mission_id, seq, body_hash)
@@ -391,7 +409,7 @@ class Store:
             "SELECT * FROM route_updates WHERE mission_id = ? AND seq = ?", (mission_id, seq)
         ).fetchall()
         if rows:
-            update = _update(rows[0])
+            update = update_of(rows[0])
             if update.body_hash == digest:
                 plan = self.plan_for_seq(mission_id, seq)
                 return SeqCheck(SeqStatus.REPLAY, latest, update=update, plan=plan)
@@ -402,7 +420,7 @@ class Store:
 
     def latest_seq(self, mission_id: int) -> int | None:
         """The highest seq of the mission's route updates, or None."""
-        with self._lock:
+        with self._reading():
             return self._latest_seq(mission_id)
 
     def _latest_seq(self, mission_id: int) -> int | None:
@@ -420,12 +438,14 @@ class Store:
         *,
         plan: str | Mapping[str, Any] | None = None,
         received_at: datetime | None = None,
+        actor: str | None = None,
     ) -> RouteAccepted:
         """Store a route update as received and (optionally) its plan, in one transaction.
 
         An exact replay (same seq, same ``body_hash``) stores nothing and returns the stored
         update and its latest plan with ``created=False``. ``plan`` is stored as revision 0
-        with ``properties.mission``/``seq``/``revision`` set by the store.
+        with ``properties.mission``/``seq``/``revision`` set by the store. ``actor`` is the
+        name of the token that posted the update.
 
         Raises
         ------
@@ -433,6 +453,8 @@ class Store:
             No such mission.
         SeqConflictError
             ``seq`` is not above the latest one, and this is not an exact replay.
+        service.errors.UnavailableError
+            The database cannot be written now; neither the update nor its plan is stored.
         """
         text = body.decode("utf-8") if isinstance(body, bytes) else body
         with self._write() as conn:
@@ -445,9 +467,9 @@ class Store:
             if check.status is SeqStatus.CONFLICT:
                 raise SeqConflictError(mission_id, seq, check.latest_seq)
             cur = conn.execute(
-                "INSERT INTO route_updates (mission_id, seq, body, body_hash, received_at)"
-                " VALUES (?, ?, ?, ?, ?)",
-                (mission_id, seq, text, body_hash, _ts(received_at)),
+                "INSERT INTO route_updates (mission_id, seq, body, body_hash, received_at, actor)"
+                " VALUES (?, ?, ?, ?, ?, ?)",
+                (mission_id, seq, text, body_hash, _ts(received_at), actor),
             )
             update = self._update_by_id(int(cur.lastrowid or 0))
             record = None if plan is None else self._insert_plan(mission_id, seq, plan)
@@ -459,18 +481,18 @@ class Store:
             "SELECT * FROM route_updates WHERE mission_id = ? AND seq > ? ORDER BY seq",
             (mission_id, after_seq),
         )
-        return [_update(row) for row in rows]
+        return [update_of(row) for row in rows]
 
     def latest_route_update(self, mission_id: int) -> RouteUpdateRecord | None:
         rows = self._read(
             "SELECT * FROM route_updates WHERE mission_id = ? ORDER BY seq DESC LIMIT 1",
             (mission_id,),
         )
-        return _update(rows[0]) if rows else None
+        return update_of(rows[0]) if rows else None
 
     def _update_by_id(self, update_id: int) -> RouteUpdateRecord:
         row = self._conn.execute("SELECT * FROM route_updates WHERE id = ?", (update_id,))
-        return _update(row.fetchone())
+        return update_of(row.fetchone())
 
     # -- plans ----------------------------------------------------------------------------
 
@@ -521,7 +543,7 @@ class Store:
             (mission_id, seq, revision, text, _ts(created_at)),
         )
         found = self._conn.execute("SELECT * FROM plans WHERE id = ?", (cur.lastrowid,))
-        return _plan(found.fetchone())
+        return plan_of(found.fetchone())
 
     def latest_plan(self, mission_id: int) -> PlanRecord | None:
         """The newest plan of the mission (highest seq, then highest revision)."""
@@ -529,7 +551,7 @@ class Store:
             "SELECT * FROM plans WHERE mission_id = ? ORDER BY seq DESC, revision DESC LIMIT 1",
             (mission_id,),
         )
-        return _plan(rows[0]) if rows else None
+        return plan_of(rows[0]) if rows else None
 
     def plan_for_seq(self, mission_id: int, seq: int) -> PlanRecord | None:
         """The latest revision of the plan answering route update ``seq``."""
@@ -537,7 +559,7 @@ class Store:
             "SELECT * FROM plans WHERE mission_id = ? AND seq = ? ORDER BY revision DESC LIMIT 1",
             (mission_id, seq),
         )
-        return _plan(rows[0]) if rows else None
+        return plan_of(rows[0]) if rows else None
 
     def plans_after(
         self, mission_id: int, after_seq: int = -1, *, limit: int = 100
@@ -547,7 +569,7 @@ class Store:
             "SELECT * FROM plans WHERE mission_id = ? AND seq > ? ORDER BY seq, revision LIMIT ?",
             (mission_id, after_seq, limit),
         )
-        return [_plan(row) for row in rows]
+        return [plan_of(row) for row in rows]
 
     # -- command log ----------------------------------------------------------------------
 
@@ -561,13 +583,18 @@ class Store:
         result: str | None = None,
         error: str | None = None,
         sent_at: datetime | None = None,
+        actor: str | None = None,
     ) -> CommandRecord:
-        """Record a command as sent; give ``result`` now or later (:meth:`finish_command`)."""
+        """Record a command as sent; give ``result`` now or later (:meth:`finish_command`).
+
+        ``actor`` is the name of the token whose request sent it; None for a command the
+        service decided itself (a plan's dispatch, a failsafe hold).
+        """
         finished = _ts(None) if result is not None else None
         with self._write() as conn:
             cur = conn.execute(
                 "INSERT INTO commands (mission_id, vehicle, command, payload, sent_at,"
-                " result, error, finished_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                " result, error, finished_at, actor) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     mission_id,
                     vehicle,
@@ -577,6 +604,7 @@ class Store:
                     result,
                     error,
                     finished,
+                    actor,
                 ),
             )
             return self._command_by_id(int(cur.lastrowid or 0))
@@ -600,73 +628,64 @@ class Store:
             return self._command_by_id(command_id)
 
     def commands(
-        self, *, mission_id: int | None = None, vehicle: str | None = None, limit: int = 1000
+        self,
+        *,
+        mission_id: int | None = None,
+        vehicle: str | None = None,
+        after_id: int | None = None,
+        before_id: int | None = None,
+        newest_first: bool = False,
+        limit: int = 1000,
     ) -> list[CommandRecord]:
-        """The command log, oldest first, optionally for one mission and/or vehicle."""
-        rows = self._read(
-            "SELECT * FROM commands WHERE (? IS NULL OR mission_id = ?)"
-            " AND (? IS NULL OR vehicle = ?) ORDER BY id LIMIT ?",
-            (mission_id, mission_id, vehicle, vehicle, limit),
-        )
-        return [_command(row) for row in rows]
+        """A page of the command log, optionally for one mission and/or vehicle.
+
+        Oldest first (``newest_first=False``) or newest first; only ids above ``after_id``
+        and below ``before_id``, at most ``limit``. To page forward pass the last id seen as
+        ``after_id``; backward (newest first), as ``before_id``.
+
+        Raises
+        ------
+        ValueError
+            ``limit`` is negative.
+        """
+        if limit < 0:
+            raise ValueError(f"limit must be >= 0, got {limit}")
+        where, params = _command_filter(mission_id, vehicle)
+        if after_id is not None:
+            where.append("id > ?")
+            params.append(after_id)
+        if before_id is not None:
+            where.append("id < ?")
+            params.append(before_id)
+        # only the conditions given: a "? IS NULL OR ..." form would keep SQLite from the
+        # (mission_id, id) and (vehicle, id) indexes, and the log grows all event long
+        sql = "SELECT * FROM commands"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += f" ORDER BY id {'DESC' if newest_first else 'ASC'} LIMIT ?"
+        rows = self._read(sql, (*params, limit))
+        return [command_of(row) for row in rows]
+
+    def count_commands(self, mission_id: int | None = None, vehicle: str | None = None) -> int:
+        """How many commands the log holds, optionally for one mission and/or vehicle."""
+        where, params = _command_filter(mission_id, vehicle)
+        sql = "SELECT COUNT(*) FROM commands"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        return int(self._read(sql, tuple(params))[0][0])
 
     def _command_by_id(self, command_id: int) -> CommandRecord:
         row = self._conn.execute("SELECT * FROM commands WHERE id = ?", (command_id,))
-        return _command(row.fetchone())
+        return command_of(row.fetchone())
 
 
-def _mission(row: sqlite3.Row, specs: OrderedDict[int, dict[str, Any]]) -> MissionRecord:
-    """The record of a mission row; its spec parsed once (a mission's spec never changes, and
-    a real city's is megabytes of JSON) and handed out as a shallow copy."""
-    latest = row["latest_seq"]
-    key = int(row["id"])
-    spec = specs.get(key)
-    if spec is None:
-        spec = specs[key] = json.loads(row["spec"])
-        while len(specs) > _SPEC_CACHE:
-            specs.popitem(last=False)
-    specs.move_to_end(key)
-    return MissionRecord(
-        id=key,
-        name=str(row["name"]),
-        spec=dict(spec),
-        created_at=datetime.fromisoformat(row["created_at"]),
-        latest_seq=None if latest is None else int(latest),
-    )
-
-
-def _update(row: sqlite3.Row) -> RouteUpdateRecord:
-    return RouteUpdateRecord(
-        id=int(row["id"]),
-        mission_id=int(row["mission_id"]),
-        seq=int(row["seq"]),
-        body=str(row["body"]),
-        body_hash=str(row["body_hash"]),
-        received_at=datetime.fromisoformat(row["received_at"]),
-    )
-
-
-def _plan(row: sqlite3.Row) -> PlanRecord:
-    return PlanRecord(
-        id=int(row["id"]),
-        mission_id=int(row["mission_id"]),
-        seq=int(row["seq"]),
-        revision=int(row["revision"]),
-        geojson=str(row["geojson"]),
-        created_at=datetime.fromisoformat(row["created_at"]),
-    )
-
-
-def _command(row: sqlite3.Row) -> CommandRecord:
-    mission = row["mission_id"]
-    return CommandRecord(
-        id=int(row["id"]),
-        mission_id=None if mission is None else int(mission),
-        vehicle=str(row["vehicle"]),
-        command=str(row["command"]),
-        payload=str(row["payload"]),
-        sent_at=datetime.fromisoformat(row["sent_at"]),
-        result=row["result"],
-        error=row["error"],
-        finished_at=_dt(row["finished_at"]),
-    )
+def _command_filter(mission_id: int | None, vehicle: str | None) -> tuple[list[str], list[Any]]:
+    where: list[str] = []
+    params: list[Any] = []
+    if mission_id is not None:
+        where.append("mission_id = ?")
+        params.append(mission_id)
+    if vehicle is not None:
+        where.append("vehicle = ?")
+        params.append(vehicle)
+    return where, params

@@ -1,4 +1,5 @@
-"""Tests of service.store on a real SQLite file: durability, seq rules, atomicity, threads."""
+"""Tests of service.store on a real SQLite file: durability, seq rules, atomicity, threads,
+who did what, paging the command log, and the migration of a schema 1 file."""
 
 from __future__ import annotations
 
@@ -288,6 +289,190 @@ def test_refuses_a_newer_schema_and_a_non_database(tmp_path: Path) -> None:
     junk.write_bytes(b"this is not a database at all" * 100)
     with pytest.raises(StoreError):
         Store(junk)
+
+
+def test_actors_are_stored_with_what_they_did(db: Path) -> None:
+    """Who created a mission, posted an update, sent a command is kept across a reopen;
+    without an actor (the service's own commands) it is None."""
+    with Store(db) as first:
+        mission = first.create_mission("m", SPEC, actor="ops-alice")
+        update = first.add_route_update(
+            mission.id, 1, _route(1), body_hash(_route(1)), plan=_plan(), actor="control-post"
+        )
+        sent = first.log_command("d1", "hold", {}, mission_id=mission.id, actor="ops-bob")
+        auto = first.log_command("d1", "goto", {"lat": 48.86}, mission_id=mission.id)
+        assert (mission.created_by, update.update.actor) == ("ops-alice", "control-post")
+        assert (sent.actor, auto.actor) == ("ops-bob", None)
+        # a replay is not a new action: the update keeps its first poster
+        again = first.add_route_update(
+            mission.id, 1, _route(1), body_hash(_route(1)), actor="someone-else"
+        )
+        assert not again.created and again.update.actor == "control-post"
+        assert first.create_mission("n", SPEC).created_by is None
+    with Store(db) as second:
+        assert second.require_mission(mission.id).created_by == "ops-alice"
+        assert [m.created_by for m in second.list_missions()] == ["ops-alice", None]
+        assert [u.actor for u in second.route_updates(mission.id)] == ["control-post"]
+        latest = second.latest_route_update(mission.id)
+        assert latest is not None and latest.actor == "control-post"
+        done = second.finish_command(sent.id, "ok")
+        assert done.actor == "ops-bob"
+        assert [c.actor for c in second.commands(mission_id=mission.id)] == ["ops-bob", None]
+
+
+def test_command_log_pages_both_ways(store: Store) -> None:
+    """after_id/before_id/newest_first/limit walk the log without gaps or repeats, filters
+    and counts agree."""
+    a = store.create_mission("a", SPEC)
+    b = store.create_mission("b", SPEC)
+    for i in range(23):
+        store.log_command(f"d{i % 3}", "goto", {"i": i}, mission_id=a.id if i % 2 else b.id)
+    every = store.commands()
+    assert [json.loads(c.payload)["i"] for c in every] == list(range(23))
+    assert store.count_commands() == 23
+    assert store.count_commands(mission_id=a.id) == 11
+    assert store.count_commands(mission_id=a.id, vehicle="d1") == 4  # i = 1, 7, 13, 19
+    assert store.count_commands(vehicle="nobody") == 0
+
+    forward: list[int] = []
+    after: int | None = None
+    while page := store.commands(mission_id=a.id, after_id=after, limit=4):
+        assert len(page) <= 4
+        forward += [c.id for c in page]
+        after = page[-1].id
+    assert forward == [c.id for c in every if c.mission_id == a.id]
+
+    backward: list[int] = []
+    before: int | None = None
+    while page := store.commands(mission_id=a.id, before_id=before, newest_first=True, limit=5):
+        backward += [c.id for c in page]
+        before = page[-1].id
+    assert backward == forward[::-1]
+
+    window = store.commands(after_id=every[4].id, before_id=every[9].id)
+    assert [c.id for c in window] == [c.id for c in every[5:9]]
+    newest = store.commands(vehicle="d2", newest_first=True, limit=2)
+    assert [json.loads(c.payload)["i"] for c in newest] == [20, 17]
+    assert store.commands(limit=0) == []
+    with pytest.raises(ValueError, match="limit"):
+        store.commands(limit=-1)
+
+
+# The schema 1 DDL as released (service/store.py at 85565f2), frozen here: a file made
+# with it is what a service upgraded in the field opens.
+V1_DDL = (
+    """CREATE TABLE missions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, name TEXT NOT NULL,
+    spec TEXT NOT NULL CHECK (json_valid(spec)), created_at TEXT NOT NULL)""",
+    """CREATE TABLE route_updates (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, mission_id INTEGER NOT NULL REFERENCES missions(id),
+    seq INTEGER NOT NULL CHECK (seq >= 0), body TEXT NOT NULL, body_hash TEXT NOT NULL,
+    received_at TEXT NOT NULL, UNIQUE (mission_id, seq))""",
+    """CREATE TRIGGER route_seq_increases BEFORE INSERT ON route_updates
+WHEN NEW.seq <= (SELECT MAX(seq) FROM route_updates WHERE mission_id = NEW.mission_id)
+BEGIN
+    SELECT RAISE(ABORT, 'route seq must increase');
+END""",
+    """CREATE TABLE plans (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, mission_id INTEGER NOT NULL, seq INTEGER NOT NULL,
+    revision INTEGER NOT NULL CHECK (revision >= 0),
+    geojson TEXT NOT NULL CHECK (json_valid(geojson)), created_at TEXT NOT NULL,
+    UNIQUE (mission_id, seq, revision),
+    FOREIGN KEY (mission_id, seq) REFERENCES route_updates(mission_id, seq))""",
+    """CREATE TABLE commands (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, mission_id INTEGER REFERENCES missions(id),
+    vehicle TEXT NOT NULL, command TEXT NOT NULL,
+    payload TEXT NOT NULL CHECK (json_valid(payload)), sent_at TEXT NOT NULL,
+    result TEXT, error TEXT, finished_at TEXT)""",
+    "CREATE INDEX commands_by_vehicle ON commands (vehicle, id)",
+    "CREATE INDEX commands_by_mission ON commands (mission_id, id)",
+)
+NOW = "2024-07-14T10:00:00+00:00"
+
+
+def _v1_file(path: Path, *extra_ddl: str) -> None:
+    """A schema 1 database with one mission, two route updates with plans, one command."""
+    raw = sqlite3.connect(path, isolation_level=None)
+    try:
+        raw.execute("PRAGMA journal_mode = WAL")
+        for statement in (*V1_DDL, *extra_ddl):
+            raw.execute(statement)
+        raw.execute(
+            "INSERT INTO missions (name, spec, created_at) VALUES ('old', ?, ?)",
+            (json.dumps(SPEC), NOW),
+        )
+        for seq in (1, 2):
+            raw.execute(
+                "INSERT INTO route_updates (mission_id, seq, body, body_hash, received_at)"
+                " VALUES (1, ?, ?, ?, ?)",
+                (seq, _route(seq), body_hash(_route(seq)), NOW),
+            )
+            raw.execute(
+                "INSERT INTO plans (mission_id, seq, revision, geojson, created_at)"
+                " VALUES (1, ?, 0, ?, ?)",
+                (seq, json.dumps(_plan(seq / 10)), NOW),
+            )
+        raw.execute(
+            "INSERT INTO commands (mission_id, vehicle, command, payload, sent_at, result,"
+            " finished_at) VALUES (1, 'd1', 'goto', '{}', ?, 'ok', ?)",
+            (NOW, NOW),
+        )
+        raw.execute("PRAGMA user_version = 1")
+    finally:
+        raw.close()
+
+
+def _columns(path: Path, table: str) -> list[str]:
+    raw = sqlite3.connect(path)
+    try:
+        return [row[1] for row in raw.execute(f"PRAGMA table_info({table})")]
+    finally:
+        raw.close()
+
+
+def test_a_schema_1_file_is_migrated_in_place(db: Path) -> None:
+    """Opening a v1 file adds the actor columns (v2), keeps every row, and the rules go on."""
+    _v1_file(db)
+    with Store(db) as store:
+        assert store.schema_version == SCHEMA_VERSION == 2
+        mission = store.require_mission(1)
+        assert (mission.name, mission.spec, mission.latest_seq) == ("old", SPEC, 2)
+        assert mission.created_by is None
+        assert [(u.seq, u.actor) for u in store.route_updates(1)] == [(1, None), (2, None)]
+        assert [(p.seq, p.revision) for p in store.plans_after(1)] == [(1, 0), (2, 0)]
+        assert [(c.command, c.result, c.actor) for c in store.commands()] == [("goto", "ok", None)]
+        check = store.check_route_seq(1, 2, body_hash(_route(2)))
+        assert check.status is SeqStatus.REPLAY and check.plan is not None
+        with pytest.raises(SeqConflictError):
+            store.add_route_update(1, 2, _route(9), body_hash(_route(9)))
+        added = store.add_route_update(1, 3, _route(3), body_hash(_route(3)), actor="post-2")
+        assert added.created and added.update.actor == "post-2"
+        assert store.log_command("d1", "hold", mission_id=1, actor="ops").actor == "ops"
+    # same columns, same order, as a file made at v2
+    fresh = db.with_name("fresh.db")
+    Store(fresh).close()
+    for table in ("missions", "route_updates", "plans", "commands"):
+        assert _columns(db, table) == _columns(fresh, table)
+    with Store(db) as again:  # opened once more: nothing to migrate, nothing lost
+        assert again.schema_version == 2
+        assert [u.actor for u in again.route_updates(1)] == [None, None, "post-2"]
+
+
+def test_a_failed_migration_leaves_the_v1_file_as_it_was(db: Path) -> None:
+    """A migration step that fails (here a v1 file someone already gave commands.actor) rolls
+    the whole migration back: still v1, the columns added before the failure are gone."""
+    _v1_file(db, "ALTER TABLE commands ADD COLUMN actor TEXT")
+    before = {t: _columns(db, t) for t in ("missions", "route_updates", "commands")}
+    with pytest.raises(StoreError, match="duplicate column"):
+        Store(db)
+    raw = sqlite3.connect(db)
+    try:
+        assert raw.execute("PRAGMA user_version").fetchone()[0] == 1
+        assert raw.execute("SELECT COUNT(*) FROM route_updates").fetchone()[0] == 2
+    finally:
+        raw.close()
+    assert {t: _columns(db, t) for t in before} == before
+    assert "created_by" not in before["missions"]
 
 
 def test_body_hash_is_canonical() -> None:
