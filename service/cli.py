@@ -16,6 +16,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("service.serve", "run the mission service (FastAPI on uvicorn)"),
     "demo": ("service.demo", "service + simulated fleet + the report's parade, on loopback"),
     "buildings": ("service.osm", "OSM (.osm.pbf, .osm) or GeoJSON buildings -> mission GeoJSON"),
+    "tokens": ("service.tokens", "make, hash and check bearer tokens for the tokens file"),
 }
 
 

@@ -31,6 +31,7 @@ def test_tokens_file_format(tmp_path: Path) -> None:
     op = table.authenticate(OP)
     ob = table.authenticate(OB)
     assert op is not None and op.role is Role.OPERATOR and op.name == f"{path}:3"
+    assert op.source == op.name  # no NAME: the principal is named by where it is defined
     assert ob is not None and ob.role is Role.OBSERVER
     assert table.authenticate(OP + "x") is None and table.authenticate("") is None
 
@@ -61,10 +62,13 @@ def test_settings_read_the_environment(monkeypatch: pytest.MonkeyPatch, tmp_path
 @pytest.mark.parametrize(
     ("text", "reason"),
     [
-        (f"{OP}\n", "expected 'TOKEN ROLE'"),
+        (f"{OP}\n", r"expected 'TOKEN ROLE \[NAME\]', got 1 fields"),
         (f"{OP} admin\n", "unknown role 'admin'"),
-        (f"{OP} operator extra\n", "expected 'TOKEN ROLE'"),
+        (f"{OP} operator alice extra\n", "got 4 fields"),
         (f"{OP} operator\n{OP} observer\n", "already defined at"),
+        (f"{OP} operator al!ce\n", "token name must be"),
+        (f"{OP} operator observer\n", "may not be a role word"),
+        ("sha256:0123abc operator\n", "hashed token must be"),
     ],
 )
 def test_bad_tokens_file_refuses_to_start(tmp_path: Path, text: str, reason: str) -> None:
