@@ -14,7 +14,7 @@ from pydantic import SecretStr
 from websockets.exceptions import ConnectionClosed
 
 from planner.scenarios import report_city
-from service.events import EventBus, EventKind
+from service.events import EventBus, EventKind, SlowSubscriberError, SubscriptionClosedError
 from service.scenario_geojson import scenario_mission_body, scenario_route_bodies
 from service.settings import Settings
 from tests.service.fleet_support import (
@@ -160,24 +160,54 @@ async def test_a_token_in_the_url_is_refused_and_a_bearer_subprotocol_accepted(
             assert hello["type"] == "hello" and hello["role"] == "observer"
 
 
-async def test_a_slow_subscriber_loses_its_oldest_events_not_the_publisher() -> None:
-    """A full queue drops its oldest events and counts them; other subscribers get all."""
+async def test_a_full_subscriber_is_dropped_and_told_how_many_events_it_lost() -> None:
+    """A subscriber whose queue overflows is dropped (no gap, no silent loss): it keeps no
+    events, ``get`` says how many it lost; the publisher and the others go on with all."""
     bus = EventBus()
-    slow = bus.subscribe(maxsize=3)
+    slow = bus.subscribe(maxsize=3, client="192.0.2.7")
     fast = bus.subscribe(maxsize=100)
+    assert (bus.subscribers, bus.clients, bus.next_id) == (2, 1, 1)
     for i in range(10):
         bus.publish(EventKind.TELEMETRY, {"i": i})
-    assert slow.dropped == 7
-    got = [(await slow.get(1.0)).data["i"] for _ in range(3)]
-    assert got == [7, 8, 9]
-    assert [(await fast.get(1.0)).data["i"] for _ in range(10)] == list(range(10))
-    only_plans = bus.subscribe(kinds={EventKind.PLAN})
+    assert slow.overflowed and slow.closed and slow.pending == 0
+    assert slow.undelivered == 4  # the three waiting and the fourth that found them there
+    with pytest.raises(SlowSubscriberError) as lost:
+        await slow.get(1.0)
+    assert lost.value.undelivered == 4 and "4 events undelivered" in str(lost.value)
+    with pytest.raises(SlowSubscriberError):
+        slow.get_nowait()
+    assert (bus.subscribers, bus.clients) == (1, 0)
+    got = [await fast.get(1.0) for _ in range(10)]
+    assert [e.data["i"] for e in got] == list(range(10))
+    assert [e.id for e in got] == list(range(1, 11))
+    assert [e.type_seq for e in got] == list(range(1, 11))
+    fast.close()
+    with pytest.raises(SubscriptionClosedError):
+        await fast.get(1.0)
+
+
+async def test_a_filtered_subscriber_can_check_each_type_for_gaps() -> None:
+    """With kinds, ids skip the other kinds but each kind's ``type_seq`` counts up by one
+    from what the bus announced at subscription; an iterator ends when closed."""
+    bus = EventBus()
+    bus.publish(EventKind.PLAN, {"seq": 0})
     bus.publish(EventKind.HEALTH, {})
-    bus.publish(EventKind.PLAN, {"seq": 1})
-    assert (await only_plans.get(1.0)).type is EventKind.PLAN
-    assert only_plans.get_nowait() is None
-    slow.close()
-    assert bus.subscribers == 2
+    only = bus.subscribe(kinds={EventKind.PLAN, EventKind.DISPATCH})
+    assert bus.next_id == 3
+    assert bus.next_type_seq(EventKind.PLAN) == 2
+    assert bus.next_type_seq(EventKind.DISPATCH) == 1
+    for kind in (EventKind.HEALTH, EventKind.PLAN, EventKind.TELEMETRY, EventKind.DISPATCH):
+        bus.publish(kind, {})
+    bus.publish(EventKind.PLAN, {"seq": 2})
+    only.close()  # what it holds is still handed out, then iteration stops
+    got = [event async for event in only]
+    assert [(e.type, e.id, e.type_seq) for e in got] == [
+        (EventKind.PLAN, 4, 2),
+        (EventKind.DISPATCH, 6, 1),
+        (EventKind.PLAN, 7, 3),
+    ]
+    assert got[0].json_text() is got[0].json_text()  # serialized once for every client
+    assert json.loads(got[2].json_text())["data"] == {"seq": 2}
 
 
 async def test_a_failed_replan_holds_the_vehicles_and_is_an_event(
