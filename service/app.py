@@ -35,7 +35,7 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.api import missions
+from service.api import commands, missions
 from service.auth import load_token_table
 from service.auth_limits import AuthFailureLimiter
 from service.deps import MetricsDep, StoreDep
@@ -108,8 +108,8 @@ def create_app(
     settings
         Where the database, fleet file and tokens are.
     routers
-        Extra routers to mount, each with its full prefix (``/v1/fleet``); the mission
-        router is always there.
+        Extra routers to mount, each with its full prefix (``/v1/fleet``); the mission and
+        command log routers are always there.
     extensions
         Async context managers factories run by the lifespan after the store is open
         (``app.state.store`` is set), innermost last; they may put more on ``app.state``.
@@ -128,7 +128,12 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         async with AsyncExitStack() as stack:
-            store = Store(settings.db_path)
+            store = Store(
+                settings.db_path,
+                on_fault=lambda kind: app.state.metrics.inc(
+                    "paradeguard_store_errors_total", error=kind
+                ),
+            )
             stack.callback(store.close)
             app.state.store = store
             stack.callback(setattr, app.state, "store", None)
@@ -166,6 +171,7 @@ def create_app(
     # Routers carry their full path (``/v1/...``), so the route template the metrics label
     # requests with is the public path.
     app.include_router(missions.router)
+    app.include_router(commands.router)
     for router in routers:
         app.include_router(router)
     return app

@@ -44,7 +44,8 @@ import numpy as np
 import numpy.typing as npt
 from fastapi import FastAPI
 
-from service.errors import ConflictError, FieldError, ServiceError
+from service.actor import actor_name
+from service.errors import ConflictError, FieldError, ServiceError, UnavailableError
 from service.frames import LocalFrame
 from service.metrics import Metrics
 from service.plan_geojson import guard_positions_enu, guards_of, plan_geojson, plan_public
@@ -229,7 +230,7 @@ class MissionService:
         state = await asyncio.to_thread(PlanningState, body, candidates)
         spec = body.model_dump(mode="json")
         spec["candidates"] = candidates
-        record = self.store.create_mission(body.name, spec)
+        record = self.store.create_mission(body.name, spec, actor=actor_name())
         public = mission_public(record)
         self._public[record.id] = public
         self._keep(record.id, _Runtime(spec=public, state=state))
@@ -451,9 +452,14 @@ class MissionService:
                 raise
             text = raw if raw is not None else body.model_dump_json()
             try:
-                accepted = self.store.add_route_update(key, body.seq, text, digest, plan=data)
+                accepted = self.store.add_route_update(
+                    key, body.seq, text, digest, plan=data, actor=actor_name()
+                )
             except ConflictError:
                 self.metrics.inc("paradeguard_route_updates_total", result="conflict")
+                raise
+            except UnavailableError:  # nothing stored: the planning state stays as it was
+                self.metrics.inc("paradeguard_route_updates_total", result="unavailable")
                 raise
             if not accepted.created and accepted.plan is not None:
                 # another writer stored this very update (and its plan) first

@@ -34,12 +34,14 @@ from fleet.manager import Fleet
 from fleet.safety import SafetyGate
 from fleet.types import CommandOutcome, GeoPosition, HealthState, Telemetry
 from planner.layers import plan_layers
+from service.actor import actor_name
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints, mission_gate, vehicle_fence
 from service.dispatch.layers import Layers, mission_layers, return_altitudes
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
 from service.dispatch.takeover import Takeover, foreign_mode, reason_of
+from service.errors import UnavailableError
 from service.events import EventBus, EventKind
 from service.metrics import Metrics
 from service.schemas import (
@@ -49,7 +51,7 @@ from service.schemas import (
     MissionPublic,
     PlanPublic,
 )
-from service.store import Store
+from service.store import CommandRecord, Store
 
 __all__ = ["LIVE_CACHE_S", "Dispatcher"]
 
@@ -57,6 +59,9 @@ logger = logging.getLogger(__name__)
 
 #: Seconds one snapshot of the vehicles' live positions serves the airspace checks.
 LIVE_CACHE_S = 0.02
+#: Commands that start a flight go out only once the command log has their row; the others
+#: (hold, land, return, fence, speeds) make a vehicle safer and go out even when it cannot.
+NEEDS_RECORD = frozenset({"goto", "takeoff", "arm"})
 
 
 class Dispatcher:
@@ -101,6 +106,9 @@ class Dispatcher:
         # One command at a time per vehicle: an operator's hold must not land between the
         # DO_SET_MODE and DO_REPOSITION of a pilot's goto already on its way.
         self._command_locks: dict[str, asyncio.Lock] = {}
+        # the mission each vehicle last flew for: an operator's command to the vehicle (hold,
+        # land, resume ...) is logged under it, so the mission's command log tells it all
+        self._mission_of: dict[str, int] = {}
         # Vehicles someone else took (service.dispatch.takeover); each is in ``manual`` too.
         self.taken_over: dict[str, Takeover] = {}
         #: called (on the loop) when a vehicle is taken over: the fleet link re-plans
@@ -259,12 +267,21 @@ class Dispatcher:
     ) -> CommandOutcome:
         """Log, send and complete one command to one vehicle; its outcome (never raises).
 
+        The log row names the mission (``order``'s, ``mission_id``, or else the one the
+        vehicle last flew for) and the actor (the order's, or the current request's token
+        name, :func:`service.actor.actor_name`). A goto, take-off or arm whose row cannot be
+        written is not sent (a refusal, ``StoreUnavailable``); anything else goes out anyway.
+
         With ``gate``, the fleet's safety gate is set to it for this command (no await
         between setting it and the fleet's check, so concurrent missions cannot mix gates).
         """
         vid = order.vehicle_id if order is not None else vehicle_id
         assert vid is not None
         mid = order.mission_id if order is not None else mission_id
+        if mid is None:
+            mid = self._mission_of.get(vid)
+        else:
+            self._mission_of[vid] = mid
         async with self._command_locks.setdefault(vid, asyncio.Lock()):
             if order is not None and vid not in self.manual:
                 # the freshest telemetry decides: a goto now would switch it back (MAVSDK's
@@ -284,7 +301,18 @@ class Dispatcher:
                     else f"{vid}: under manual control",
                     error_type="TakenOver" if taken is not None else "ManualControl",
                 )
-            record = self.store.log_command(vid, command, payload, mission_id=mid)
+            actor = order.actor if order is not None else actor_name()
+            try:
+                record: CommandRecord | None = self.store.log_command(
+                    vid, command, payload, mission_id=mid, actor=actor
+                )
+            except UnavailableError as exc:
+                # no durable record, no new flight: a goto or take-off waits for the store (the
+                # vehicle holds where it is); a hold, land or return goes out regardless
+                record = None
+                logger.error("%s %s to %s not in the command log: %s", actor, command, vid, exc)
+                if command in NEEDS_RECORD:
+                    return self._refused_unlogged(vid, command, payload, mid, exc)
             if order is not None and order.record is not None and command in ("goto", "takeoff"):
                 order.record.first_sent_s.setdefault(vid, time.monotonic())
             if gate is not None:
@@ -298,10 +326,42 @@ class Dispatcher:
                 )
             self._answered_s[vid] = time.monotonic()
         word = _result_word(outcome)
-        self.store.finish_command(record.id, word, outcome.error)
+        if record is not None:
+            try:
+                self.store.finish_command(record.id, word, outcome.error)
+            except UnavailableError as exc:
+                logger.error("result of command %d (%s) not logged: %s", record.id, word, exc)
         if self.metrics is not None:
             self.metrics.inc("paradeguard_commands_total", command=command, result=word)
-        if not outcome.ok and self.bus is not None:
+        if not outcome.ok:
+            self._publish_refusal(command, payload, outcome, mid)
+        return outcome
+
+    def _refused_unlogged(
+        self,
+        vid: str,
+        command: str,
+        payload: dict[str, Any],
+        mission_id: int | None,
+        exc: UnavailableError,
+    ) -> CommandOutcome:
+        """The outcome of a command not sent because its log row could not be written."""
+        outcome = CommandOutcome(
+            vid,
+            command,
+            ok=False,
+            error=f"{vid}: {command} not sent: the command log cannot be written ({exc.reason})",
+            error_type="StoreUnavailable",
+        )
+        if self.metrics is not None:
+            self.metrics.inc("paradeguard_commands_total", command=command, result="unlogged")
+        self._publish_refusal(command, payload, outcome, mission_id)
+        return outcome
+
+    def _publish_refusal(
+        self, command: str, payload: dict[str, Any], outcome: CommandOutcome, mid: int | None
+    ) -> None:
+        if self.bus is not None:
             self.bus.publish(
                 EventKind.COMMAND_REFUSED,
                 {
@@ -311,9 +371,8 @@ class Dispatcher:
                     "error_type": outcome.error_type,
                 },
                 mission=mid,
-                vehicle=vid,
+                vehicle=outcome.vehicle_id,
             )
-        return outcome
 
     async def dispatch(
         self, mission: MissionPublic, plan: PlanPublic, *, wait: bool = True
@@ -391,6 +450,7 @@ class Dispatcher:
                     footprints=footprints,
                     first=future,
                     record=record,
+                    actor=actor_name(),
                 )
             )
         on_layer = self._plan_layers(orders, layers)

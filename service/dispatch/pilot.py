@@ -38,6 +38,7 @@ from fleet.types import (
     Telemetry,
 )
 from planner.kinematics import motion_time_s, travel_time_s
+from service.actor import SERVICE_ACTOR
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints
@@ -102,6 +103,8 @@ class FlightOrder:
     record: DispatchRecord | None = field(default=None, repr=False)
     #: the dispatch planned a direct hop at the guard altitude (:func:`planner.layers.plan_layers`)
     hop: bool = False
+    #: whose request the plan answers (a token's name, or the service): the command log's actor
+    actor: str = SERVICE_ACTOR
 
     @property
     def guard(self) -> GeoPosition:

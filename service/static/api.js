@@ -71,6 +71,7 @@ export const api = {
   scene: (id) => request("GET", `/v1/missions/${id}/scene`),
   latestPlan: (id) => request("GET", `/v1/missions/${id}/plans/latest`),
   fleet: () => request("GET", "/v1/fleet"),
+  commands: (id, params) => request("GET", `/v1/missions/${id}/commands?${new URLSearchParams(params)}`),
   dispatch: (id) => request("POST", `/v1/missions/${id}/dispatch`),
   command: (vehicle, command) =>
     request("POST", `/v1/fleet/${encodeURIComponent(vehicle)}/commands`, { command }),

@@ -5,6 +5,7 @@
 // telemetry moves the drones, a plan event fetches that plan, the rest goes to the log.
 
 import { api, ApiError, EventStream, getToken, setToken, takeTokenFromFragment } from "./api.js";
+import { CommandLog } from "./commands.js";
 import { heightLegend, MapView } from "./map.js";
 import { Panel } from "./panel.js";
 
@@ -27,6 +28,13 @@ const state = {
 const map = new MapView($("map"));
 map.reserveRight = $("map").parentElement.querySelector(".legend").offsetWidth + 20;
 const panel = new Panel({ onVehicleCommand: (vehicle, command) => vehicleCommand(vehicle, command) });
+
+const commandLog = new CommandLog({
+  body: $("command-rows"),
+  count: $("commands-count"),
+  older: $("commands-older"),
+  onError: (err) => reportError("command log", err),
+});
 
 const COMMAND_WORDS = { hold: "Hold", return_to_launch: "Return to launch", land: "Land", resume: "Resume" };
 
@@ -163,8 +171,11 @@ async function loadMission() {
     state.plan = null;
     panel.showMission(null);
     panel.showPlan(null);
+    commandLog.show(null);
     return;
   }
+  if (id !== commandLog.missionId) commandLog.show(id);
+  else commandLog.poke();
   const [scene, plan] = await Promise.all([api.scene(id), latestPlanOrNull(id)]);
   if (id !== state.missionId) return;
   state.scene = scene;
@@ -262,8 +273,12 @@ function resultText(r) {
   return r.ok ? `${r.vehicle} ${what} ok` : `${r.vehicle} ${what}: ${r.error_type || "failed"} — ${withoutVehicle(r.error || "", r.vehicle)}`;
 }
 
+// events after which the selected mission's command log has new rows
+const COMMAND_EVENTS = new Set(["plan", "dispatch", "dispatch_vehicle", "command_refused", "replan", "takeover"]);
+
 function onEvent(event) {
   const d = event.data || {};
+  if (COMMAND_EVENTS.has(event.type) && !forOtherMission(event)) commandLog.poke();
   switch (event.type) {
     case "telemetry":
       showVehicles(d.vehicles || []);
@@ -439,6 +454,7 @@ async function commandAll(command) {
 }
 
 function commandDone(result) {
+  commandLog.poke();
   panel.log(result.ok ? "ok" : "error", "command", resultText(result));
   if (result.ok && result.command === "resume") setTask(result.vehicle, "resumed", "ok", "back under the planner");
   else if (result.ok) setTask(result.vehicle, result.command === "return_to_launch" ? "RTL" : result.command, "warn", "manual command");

@@ -123,7 +123,7 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Env]:
     try:
         settings = Settings(
             db_path=tmp / "pg.db",
-            tokens=SecretStr(f"{OPERATOR}:operator,{OBSERVER}:observer"),
+            tokens=SecretStr(f"{OPERATOR}:operator:ops-desk,{OBSERVER}:observer:wall"),
             fleet_file=write_fleet_file(tmp / "fleet.toml", sims),
         )
         server = ServerThread(settings, free_port())
@@ -381,6 +381,50 @@ def test_controls_need_an_operator_token(env: Env) -> None:
         page.locator("#event-log li[data-kind=command]", has_text=f"dispatch seq {seq}:")
     ).to_contain_text("of 6 accepted")
     shot(page, "dashboard_operator_hold_all")
+    assert errors == []
+    page.context.close()
+
+
+def test_the_command_log_shows_who_asked(env: Env) -> None:
+    """The command log card lists the mission's newest commands with who asked for them (the
+    token's name, never the token); a command from the page appears among the newest within
+    a couple of seconds; "Older" pages back through the rest."""
+    env.ensure_plan()
+    page, errors = env.page(OBSERVER)
+    rows = page.locator("#command-rows tr")
+    expect(rows.first).to_be_visible()
+    assert set(page.locator("#command-rows td.actor").all_inner_texts()) <= {
+        "ops-desk",
+        "(service)",
+    }
+    expect(page.locator("#command-rows td.actor", has_text="ops-desk").first).to_be_visible()
+    total = env.client.get(f"/v1/missions/{env.mission}/commands", headers=HEADERS).json()
+    if total["count"] > 25:
+        shown = rows.count()
+        page.click("#commands-older")
+        wait_for(lambda: rows.count() > shown, 10.0, "older command rows")
+    # an operator's hold from the page: on top, with its name
+    page.click("#signin-button")
+    page.fill("#token-input", OPERATOR)
+    page.locator("#token-ok").click()
+    expect(page.locator("#role-badge")).to_have_text("operator")
+    confirm(page, "#vehicle-rows tr[data-vehicle=d2] button[data-command=hold]")
+    # (the other vehicles' gotos may land above it: find its row among the newest)
+    hold = (
+        page.locator("#command-rows tr")
+        .filter(has=page.locator("td.vehicle", has_text="d2"))
+        .filter(has=page.locator("td.what", has_text="hold"))
+    )
+    expect(hold.first).to_be_visible(timeout=5_000)
+    expect(hold.first.locator("td.result")).to_have_text("ok")
+    expect(hold.first.locator("td.actor")).to_have_text("ops-desk")
+    html = page.content()
+    assert OPERATOR not in html and OBSERVER not in html
+    shot(page, "dashboard_command_log")
+    # hand d2 back for the tests that follow
+    confirm(page, "#vehicle-rows tr[data-vehicle=d2] button[data-command=resume]")
+    # (the re-plan that follows may put its gotos above it at once)
+    expect(page.locator("#command-rows td.what", has_text="resume").first).to_be_visible()
     assert errors == []
     page.context.close()
 
