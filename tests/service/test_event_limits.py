@@ -27,7 +27,6 @@ from service.app import create_app
 from service.auth import TokenTable
 from service.events import EventBus, EventKind
 from service.settings import Settings
-from service.tokens import parse_tokens_env
 
 OPERATOR = "op-7d1c2b9e8f4a6c3d5e0b1a2f"
 OBSERVER = "ob-4e8a1c7d2b9f0e6a3c5d8b1f"
@@ -282,12 +281,14 @@ async def test_a_client_that_sends_no_token_is_not_counted_as_a_failure(
 
 
 async def test_a_revoked_token_closes_its_stream_with_4401(
-    settings: Settings, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Once the observer's token no longer authenticates, its stream is closed with 4401
-    "token revoked" within a few re-check intervals; the operator's stream goes on."""
+    """Once a reload of the tokens file leaves the observer's token out, its stream is
+    closed with 4401 "token revoked" within a few re-check intervals; the operator's goes on."""
     monkeypatch.setattr(events_api, "REAUTH_INTERVAL_S", 0.5)
-    app = events_app(settings)
+    tokens = tmp_path / "tokens.txt"
+    tokens.write_text(f"{OPERATOR} operator control\n{OBSERVER} observer screen\n")
+    app = events_app(Settings(db_path=tmp_path / "pg.db", tokens_file=tokens))
     async with serve(app) as where:
         watcher = Reader(await open_stream(where, token=OPERATOR))
         revoked = await open_stream(where, token=OBSERVER)
@@ -296,8 +297,10 @@ async def test_a_revoked_token_closes_its_stream_with_4401(
         bus = bus_of(app)
         bus.publish(EventKind.HEALTH, {"n": 1})
         assert json.loads(await asyncio.wait_for(revoked.recv(), 10.0))["data"] == {"n": 1}
-        # a reload that leaves the observer out (the table replaced, as a reload may do)
-        app.state.tokens = TokenTable(parse_tokens_env(f"{OPERATOR}:operator"))
+        tokens.write_text(f"{OPERATOR} operator control\n")
+        table = app.state.tokens
+        assert isinstance(table, TokenTable)
+        table.reload()  # what SIGHUP or the file watcher does, in place
         started = time.monotonic()
         message, code, reason = await refusal(revoked)
         assert time.monotonic() - started < 10.0
