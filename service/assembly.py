@@ -2,11 +2,13 @@
 
 Extensions, in lifespan order (each entered after the store is open, exited in reverse):
 
-1. :func:`service.fleet_link.fleet_extension` -- the fleet (fleet file, MAVSDK, watchdog),
+1. :func:`service.token_reload.token_reload_extension` -- the bearer tokens re-read on SIGHUP
+   and when the tokens file changes (first in, last out: tokens outlive the fleet);
+2. :func:`service.fleet_link.fleet_extension` -- the fleet (fleet file, MAVSDK, watchdog),
    the dispatcher and the event bus;
-2. :func:`service.missions.mission_extension` -- the mission service, with the fleet as its
+3. :func:`service.missions.mission_extension` -- the mission service, with the fleet as its
    vehicle directory;
-3. :func:`service.fleet_link.coupling_extension` -- plans become events and (auto-)dispatches,
+4. :func:`service.fleet_link.coupling_extension` -- plans become events and (auto-)dispatches,
    lost and returned vehicles re-plan.
 
 Routers: missions (always, from :func:`service.app.create_app`), route updates and plans,
@@ -23,6 +25,7 @@ from service.app import create_app
 from service.fleet_link import FleetOptions, coupling_extension, fleet_extension, link_of
 from service.missions import mission_extension
 from service.settings import Settings
+from service.token_reload import token_reload_extension
 
 
 def build_app(settings: Settings, *, fleet_options: FleetOptions | None = None) -> FastAPI:
@@ -46,6 +49,7 @@ def build_app(settings: Settings, *, fleet_options: FleetOptions | None = None) 
             dashboard.router,
         ],
         extensions=[
+            token_reload_extension,
             fleet_extension(fleet_options),
             mission_extension(lambda app: link_of(app).directory),
             coupling_extension,

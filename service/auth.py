@@ -126,8 +126,9 @@ class TokenSources:
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
         if not entries and not self.insecure_dev:
+            held = "" if self.file is None else f" ({self.file} holds none)"
             raise ConfigError(
-                "no bearer token configured: give a tokens file (--tokens /"
+                f"no bearer token configured{held}: give a tokens file (--tokens /"
                 " PARADEGUARD_TOKENS_FILE) or PARADEGUARD_TOKENS, or run with --insecure-dev"
             )
         return entries
