@@ -28,6 +28,7 @@ new tokens, hashes one, and checks a tokens file before it is reloaded.
 from __future__ import annotations
 
 import argparse
+import getpass
 import hashlib
 import re
 import secrets
@@ -256,8 +257,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     actions.add_parser(
         "hash",
         help="read a token on stdin, print its sha256:... form",
-        description="Read one token from stdin (one line) and print sha256:<hex>, the form a"
-        " tokens file may hold instead of the token. A placeholder or short token is refused.",
+        description="Read one token from stdin (one line; asked for without echo at a"
+        " terminal) and print sha256:<hex>, the form a tokens file may hold instead of the"
+        " token. A placeholder or short token is refused.",
     )
     check = actions.add_parser(
         "check",
@@ -278,7 +280,9 @@ def run(args: argparse.Namespace) -> int:
         if action == "new":
             return _new(args.role, args.name, plain=args.plain)
         if action == "hash":
-            return _hash(sys.stdin.readline())
+            # typed at a terminal the token is not echoed (nor left in the scrollback)
+            line = getpass.getpass("token: ") if sys.stdin.isatty() else sys.stdin.readline()
+            return _hash(line)
         return _check(args.file, insecure_dev=args.insecure_dev)
     except (ConfigError, ValueError) as exc:
         print(f"paradeguard tokens {action}: {exc}", file=sys.stderr)
