@@ -4,7 +4,7 @@ Nothing here runs at import time: ``paradeguard serve`` (or a test) builds a
 :class:`Settings` and passes it to :func:`service.app.create_app`.
 
 Tokens (see :mod:`service.tokens` for the file format) come from ``PARADEGUARD_TOKENS_FILE``
-and/or ``PARADEGUARD_TOKENS`` (``"token:role,token:role"``). Outside insecure-dev mode a
+and/or ``PARADEGUARD_TOKENS`` (``"token:role[:name],..."``). Outside insecure-dev mode a
 placeholder or short token is refused; in insecure-dev it is only warned about.
 """
 
@@ -32,9 +32,11 @@ class Settings(BaseSettings):
     db_path: Path = Field(default=Path("paradeguard.db"), description="SQLite database file")
     fleet_file: Path | None = Field(default=None, description="fleet file (vehicle ids and URLs)")
     tokens_file: Path | None = Field(
-        default=None, description="bearer tokens file, 'token role' lines"
+        default=None, description="bearer tokens file, 'TOKEN ROLE [NAME]' lines"
     )
-    tokens: SecretStr | None = Field(default=None, description="bearer tokens, 'token:role,...'")
+    tokens: SecretStr | None = Field(
+        default=None, description="bearer tokens, 'token:role[:name],...'"
+    )
     insecure_dev: bool = Field(default=False, description="allow no tokens / placeholder tokens")
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65_535)
@@ -118,6 +120,8 @@ class Settings(BaseSettings):
             except ConfigError as exc:
                 raise ValueError(str(exc)) from None
             for entry in entries:
+                if entry.hashed:  # nothing to judge in a digest
+                    continue
                 check_secret(
                     f"token at {entry.source}", entry.token, insecure_dev=self.insecure_dev
                 )
