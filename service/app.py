@@ -130,6 +130,9 @@ def create_app(
         async with AsyncExitStack() as stack:
             store = Store(
                 settings.db_path,
+                # the store is called from the event loop: a lock held by another process
+                # stalls every client for this long before the write is a 503
+                timeout_s=1.0,
                 on_fault=lambda kind: app.state.metrics.inc(
                     "paradeguard_store_errors_total", error=kind
                 ),

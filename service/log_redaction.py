@@ -18,10 +18,12 @@ from typing import Any
 __all__ = ["REDACTED", "RedactSecrets", "redact", "uvicorn_log_config"]
 
 REDACTED = "<redacted>"
-# a query parameter named like a token, a Bearer credential, a subprotocol carrying one
+# a query parameter named like a token, a Bearer credential, a subprotocol carrying one, a
+# JSON member named token (the event stream's first message, in websockets' debug frame log)
 _PATTERNS = (
     re.compile(r"(?i)((?:^|[?&\s])(?:access_)?token=)[^&\s\"'%][^&\s\"']*"),
     re.compile(r"(?i)(\bbearer[ .])[A-Za-z0-9._~+/=-]+"),
+    re.compile(r"(?i)([\"'](?:access_)?token\\?[\"']\s*:\s*\\?[\"'])[^\"'\\]+"),
 )
 
 

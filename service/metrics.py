@@ -49,7 +49,7 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec(
         "paradeguard_store_errors_total",
         "counter",
-        "writes the database refused (read-only, disk full, I/O), answered 503",
+        "database operations refused (read-only, disk full, I/O, locked), answered 503",
     ),
 )
 

@@ -511,6 +511,15 @@ class MissionService:
                 data, plan, state = await self._plan(runtime, body, key, trigger)
                 record = self.store.add_plan(key, update.seq, data)
                 runtime.state = state
+            except UnavailableError:
+                if trigger == "manual":
+                    raise  # an operator's request: 503 with the store's reason
+                logger.error(
+                    "re-plan not stored (trigger %s): the database cannot be written",
+                    trigger,
+                    extra={"mission": key, "seq": update.seq},
+                )
+                return None
             except Exception:  # a planner or store failure must not reach the caller's loop
                 logger.exception(
                     "re-plan failed (trigger %s)",

@@ -20,11 +20,14 @@ SECRET = "eeeeffffgggghhhh5678"
         f"Authorization: Bearer {SECRET}",
         f"subprotocols ['bearer.{SECRET}']",
         f"/v1/events?access_token={SECRET}&types=plan",
+        # websockets' debug log of the event stream's first message, raw and as bytes
+        f"< TEXT '{{\"token\": \"{SECRET}\"}}' [45 bytes]",
+        f"< BINARY b'{{\\\"token\\\":\\\"{SECRET}\\\"}}'",
     ],
 )
 def test_token_values_are_blanked_out(line: str) -> None:
-    """A query token, a Bearer credential and a bearer subprotocol lose their value; the rest
-    of the line stays."""
+    """A query token, a Bearer credential, a bearer subprotocol and a JSON token member lose
+    their value; the rest of the line stays."""
     out = redact(line)
     assert SECRET not in out and REDACTED in out
     assert out.split(REDACTED)[0] == line.split(SECRET)[0]

@@ -35,15 +35,25 @@ class ServeProcess:
 
     Entering waits for uvicorn's "running on" line and sets :attr:`url`; leaving sends
     SIGTERM and waits for the exit status (:attr:`returncode`). stderr, uvicorn's and the
-    service's log lines, is read in a thread (:attr:`lines`).
+    service's log lines (and with ``access_log`` the access log), is read in a thread
+    (:attr:`lines`); ``env`` adds variables to the (PARADEGUARD_-free) environment.
     """
 
-    def __init__(self, *args: str, cwd: Path, startup_timeout_s: float = 60.0) -> None:
+    def __init__(
+        self,
+        *args: str,
+        cwd: Path,
+        startup_timeout_s: float = 60.0,
+        access_log: bool = False,
+        env: dict[str, str] | None = None,
+    ) -> None:
         script = Path(sys.executable).with_name("paradeguard")
         command = [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
         self.argv = [*command, "serve", "--port", "0", "--host", "127.0.0.1", *args]
         self.cwd = cwd
         self.startup_timeout_s = startup_timeout_s
+        self.access_log = access_log
+        self.extra_env = env or {}
         self.url = ""
         self.lines: list[str] = []
         self.returncode: int | None = None
@@ -55,10 +65,11 @@ class ServeProcess:
         self.proc = subprocess.Popen(
             self.argv,
             cwd=self.cwd,
-            stdout=subprocess.DEVNULL,  # the access log
-            stderr=subprocess.PIPE,
+            # the access log goes to stdout: merged with stderr into the lines, when asked for
+            stdout=subprocess.PIPE if self.access_log else subprocess.DEVNULL,
+            stderr=subprocess.STDOUT if self.access_log else subprocess.PIPE,
             text=True,
-            env={**env, "PYTHONUNBUFFERED": "1"},
+            env={**env, **self.extra_env, "PYTHONUNBUFFERED": "1"},
         )
         threading.Thread(target=self._read, daemon=True).start()
         try:
@@ -84,8 +95,9 @@ class ServeProcess:
         return self.proc.pid
 
     def _read(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
+        stream = self.proc.stdout if self.access_log else self.proc.stderr
+        assert stream is not None
+        for line in stream:
             self._queue.put(line.rstrip("\n"))
         self._queue.put(None)
 
