@@ -27,6 +27,9 @@ from pydantic import ValidationError
 from service.errors import ConfigError
 from service.settings import Settings
 
+#: The largest WebSocket message a client may send.
+WS_MAX_MESSAGE_BYTES = 64 * 1024
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``serve`` sub-command's flags."""
@@ -111,6 +114,9 @@ def run(args: argparse.Namespace) -> int:
         # uvicorn refuses a request once open connections >= the limit, counting the asking
         # one: +1 serves max_connections at once and refuses the one past them.
         limit_concurrency=settings.max_connections + 1,
+        # the event stream only ever receives its token message: a client cannot make the
+        # service buffer a 16 MiB frame (uvicorn's default)
+        ws_max_size=WS_MAX_MESSAGE_BYTES,
     )
     return 0
 

@@ -232,3 +232,20 @@ def test_max_connections_is_exact(tmp_path: Path) -> None:
                     assert time.monotonic() < deadline, status
                     time.sleep(0.05)
     assert server.stopped_cleanly()
+
+
+def test_a_huge_websocket_message_closes_the_stream(tmp_path: Path) -> None:
+    """The event stream reads one small token message: a 1 MB frame is refused by the
+    server (close 1009, message too big) instead of being buffered."""
+    import websockets.sync.client
+    from websockets.exceptions import ConnectionClosed
+
+    write_tokens(tmp_path / "tokens.txt", "op-7d1c2b9e8f4a6c3d5e0b1a2f operator alice\n")
+    with ServeProcess("--tokens", "tokens.txt", "--db", "x.db", cwd=tmp_path) as server:
+        url = server.url.replace("http://", "ws://") + "/v1/events"
+        with websockets.sync.client.connect(url, max_size=None) as ws:
+            ws.send("x" * (1024 * 1024))
+            with pytest.raises(ConnectionClosed) as closed:
+                ws.recv(timeout=10)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
+        assert serve.WS_MAX_MESSAGE_BYTES < 1024 * 1024
