@@ -34,6 +34,16 @@ from service.tokens import Role
 AUTH_RESPONSES: dict[int | str, dict[str, Any]] = {
     401: {"model": ErrorBody, "description": "missing or invalid bearer token"},
     403: {"model": ErrorBody, "description": "the token's role may not do this"},
+    413: {"model": ErrorBody, "description": "the request body is larger than max_body_bytes"},
+    429: {
+        "model": ErrorBody,
+        "description": "too many failed authentications from this address (Retry-After)",
+    },
+    503: {
+        "model": ErrorBody,
+        "description": "too many requests in flight, or the database cannot be written now"
+        " (Retry-After; nothing was applied)",
+    },
 }
 
 _bearer = HTTPBearer(

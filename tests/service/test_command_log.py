@@ -92,9 +92,10 @@ async def test_the_command_log_says_who_asked(tmp_path: Path) -> None:
 
             rows = await _all_pages(client, mission, order="asc", limit=3)
             newest_first = await _all_pages(client, mission, order="desc", limit=4)
-            assert [r["id"] for r in newest_first] == [r["id"] for r in reversed(rows)][
-                : len(newest_first)
-            ]
+            # the pilots may log more while we page: compare the rows both walks saw
+            last = rows[-1]["id"]
+            back = [r["id"] for r in newest_first if r["id"] <= last]
+            assert back == [r["id"] for r in reversed(rows)]
             full = await client.get(f"/v1/missions/{mission}/commands", headers=_auth(OBSERVER))
             # rows may be added while we page (the pilots keep flying): compare the prefix
             assert full.json()["count"] >= len(rows) >= 5

@@ -19,6 +19,8 @@ def test_no_operation_answers_5xx_or_off_schema(
     settings: Settings, operator: dict[str, str]
 ) -> None:
     """Every operation, schema-derived input, operator or no token: conforming answers, no 5xx."""
+    # guesses never lock the fuzzer out: it would see only 429s after the allowance
+    settings = settings.model_copy(update={"auth_failures_allowed": 1_000_000})
     app = create_app(settings)
     # schemathesis' ASGI client does not run the lifespan: open the store as it would
     with Store(settings.db_path) as store:

@@ -29,6 +29,8 @@ def test_route_and_plan_operations_never_5xx(
 ) -> None:
     """Schema-derived inputs to /route and /plans of a real mission (one plan stored) answer
     schema-conforming 2xx/4xx, never 5xx."""
+    # guesses never lock the fuzzer out: it would see only 429s after the allowance
+    settings = settings.model_copy(update={"auth_failures_allowed": 1_000_000})
     app = create_app(settings, routers=mission_routers())
     with Store(settings.db_path) as store:  # schemathesis' ASGI client skips the lifespan
         app.state.store = store
