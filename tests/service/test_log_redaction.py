@@ -21,8 +21,8 @@ SECRET = "eeeeffffgggghhhh5678"
         f"subprotocols ['bearer.{SECRET}']",
         f"/v1/events?access_token={SECRET}&types=plan",
         # websockets' debug log of the event stream's first message, raw and as bytes
-        f"< TEXT '{{\"token\": \"{SECRET}\"}}' [45 bytes]",
-        f"< BINARY b'{{\\\"token\\\":\\\"{SECRET}\\\"}}'",
+        f'< TEXT \'{{"token": "{SECRET}"}}\' [45 bytes]',
+        f'< BINARY b\'{{\\"token\\":\\"{SECRET}\\"}}\'',
     ],
 )
 def test_token_values_are_blanked_out(line: str) -> None:
