@@ -23,8 +23,12 @@ chromium:
 	  else echo "chromium is missing: run 'apt-get install -y chromium' as root" >&2; exit 1; fi; \
 	  $$SUDO apt-get update && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y chromium; }
 
+# Two workers, a test file per worker at a time (module fixtures such as the dashboard's
+# browser and fleet stay in one process): most tests wait on simulated flights in real time,
+# so the suite takes ~60 % of the serial time. TEST_WORKERS=0 runs it serially.
+TEST_WORKERS ?= 2
 test: $(STAMP) chromium
-	$(PY) -m pytest
+	$(PY) -m pytest $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check planner fleet service tests benchmarks
