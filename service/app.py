@@ -35,7 +35,7 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.api import commands, missions
+from service.api import commands, coverage, missions
 from service.auth import load_token_table
 from service.auth_limits import AuthFailureLimiter
 from service.deps import MetricsDep, StoreDep
@@ -108,8 +108,8 @@ def create_app(
     settings
         Where the database, fleet file and tokens are.
     routers
-        Extra routers to mount, each with its full prefix (``/v1/fleet``); the mission and
-        command log routers are always there.
+        Extra routers to mount, each with its full prefix (``/v1/fleet``); the mission,
+        command log and coverage routers are always there.
     extensions
         Async context managers factories run by the lifespan after the store is open
         (``app.state.store`` is set), innermost last; they may put more on ``app.state``.
@@ -175,6 +175,7 @@ def create_app(
     # requests with is the public path.
     app.include_router(missions.router)
     app.include_router(commands.router)
+    app.include_router(coverage.router)
     for router in routers:
         app.include_router(router)
     return app

@@ -41,6 +41,7 @@ from fleet.health import HealthConfig
 from fleet.manager import Fleet
 from fleet.mavsdk_adapter import MavsdkHub
 from fleet.types import HealthEvent, HealthState
+from service.coverage_monitor import MONITOR_ATTR, CoverageMonitor
 from service.dispatch.config import DispatchConfig
 from service.dispatch.dispatcher import Dispatcher
 from service.dispatch.takeover import Takeover
@@ -398,9 +399,23 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
         raise RuntimeError("coupling_extension needs the mission extension before it")
     link.missions = service
     service.add_plan_listener(link.on_plan)
+    monitor = CoverageMonitor(
+        service.coverage_views,
+        link.fleet.telemetry,
+        app.state.store,
+        app.state.metrics,
+        publish=None,
+    )
+    setattr(app.state, MONITOR_ATTR, monitor)
+    task = link.spawn(monitor.run(), "realized-coverage")
     try:
         yield
     finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        monitor.flush()
+        setattr(app.state, MONITOR_ATTR, None)
         with contextlib.suppress(ValueError):
             service.remove_plan_listener(link.on_plan)
         link.missions = None

@@ -47,6 +47,26 @@ METRICS: tuple[MetricSpec, ...] = (
         "requests refused at the edge, by reason (missing, invalid, forbidden, rate_limited)",
     ),
     MetricSpec(
+        "paradeguard_realized_min_coverage",
+        "gauge",
+        "least coverage of the latest route from where the mission's vehicles are, by mission",
+    ),
+    MetricSpec(
+        "paradeguard_planned_min_coverage",
+        "gauge",
+        "least coverage the mission's latest plan promised, by mission",
+    ),
+    MetricSpec(
+        "paradeguard_coverage_below_plan_seconds_total",
+        "counter",
+        "seconds the realized least coverage was under 98 % of the plan's, by mission",
+    ),
+    MetricSpec(
+        "paradeguard_coverage_unseen_seconds_total",
+        "counter",
+        "seconds some route point was seen by no vehicle, by mission",
+    ),
+    MetricSpec(
         "paradeguard_store_errors_total",
         "counter",
         "database operations refused (read-only, disk full, I/O, locked), answered 503",
@@ -95,6 +115,13 @@ class Metrics:
         with self._lock:
             series = self._values[name]
             series[key] = series.get(key, 0.0) + amount
+
+    def set(self, name: str, value: float, **labels: str) -> None:
+        """Set gauge ``name`` with ``labels`` to ``value``."""
+        self._spec(name, "gauge")
+        key = tuple(sorted(labels.items()))
+        with self._lock:
+            self._values[name][key] = float(value)
 
     def observe(self, name: str, value: float, **labels: str) -> None:
         """Record one observation of summary ``name`` (exported as ``_count`` and ``_sum``)."""

@@ -45,10 +45,17 @@ import numpy.typing as npt
 from fastapi import FastAPI
 
 from service.actor import actor_name
+from service.coverage_monitor import CoverageView
 from service.errors import ConflictError, FieldError, ServiceError, UnavailableError
 from service.frames import LocalFrame
 from service.metrics import Metrics
-from service.plan_geojson import guard_positions_enu, guards_of, plan_geojson, plan_public
+from service.plan_geojson import (
+    guard_positions_enu,
+    guards_of,
+    plan_geojson,
+    plan_public,
+    route_points_enu,
+)
 from service.planning import PlanningState
 from service.schemas import PLAN_TRIGGERS, MissionCreate, MissionPublic, PlanPublic, RouteUpdateIn
 from service.settings import Settings
@@ -117,6 +124,8 @@ class _Runtime:
     state: PlanningState
     positions: dict[str, FloatArray] = field(default_factory=dict)
     selection: npt.NDArray[np.int64] | None = None
+    #: what the latest plan promises: its route points and their least coverage
+    plan_view: CoverageView | None = None
 
 
 def _rebuilt_state(spec: MissionPublic, updates: Sequence[str]) -> PlanningState:
@@ -319,6 +328,24 @@ class MissionService:
         indices = [g.properties.candidate for g in guards_of(plan)]
         if indices and all(i is not None for i in indices):
             runtime.selection = np.array(indices, dtype=np.int64)
+        props = plan.properties
+        runtime.plan_view = CoverageView(
+            mission=props.mission,
+            seq=props.seq,
+            revision=props.revision,
+            scene=runtime.state.scene,
+            camera=runtime.state.camera,
+            frame=frame,
+            points=route_points_enu(plan, frame),
+            planned_min=float(props.min_coverage),
+            vehicles=tuple(runtime.spec.vehicles),
+            ground_amsl_m=runtime.spec.origin.ground_alt_amsl_m,
+        )
+
+    def coverage_views(self) -> list[CoverageView]:
+        """The latest plan of every mission in memory (one that has a plan): what the
+        coverage monitor compares the vehicles' real positions with."""
+        return [r.plan_view for r in self._runtimes.values() if r.plan_view is not None]
 
     # -- planning -------------------------------------------------------------------------
 

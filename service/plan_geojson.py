@@ -31,7 +31,7 @@ import numpy.typing as npt
 from planner.camera import heading_to_yaw_deg
 from service.frames import LocalFrame
 from service.planning import PlanResult
-from service.schemas import GuardFeature, PlanPublic
+from service.schemas import GuardFeature, PlanPublic, RoutePointFeature
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -161,3 +161,11 @@ def guard_positions_enu(plan: PlanPublic, frame: LocalFrame) -> dict[str, FloatA
     lonlat = np.array([g.geometry.coordinates[:2] for g in guards], dtype=np.float64)
     enu = frame.to_enu(lonlat, field="plan")
     return {g.properties.vehicle: enu[i] for i, g in enumerate(guards)}
+
+
+def route_points_enu(plan: PlanPublic, frame: LocalFrame) -> FloatArray:
+    """The plan's route points in ENU, ``(m, 2)``, in their order (what its coverage is of)."""
+    lonlat = [f.geometry.coordinates[:2] for f in plan.features if isinstance(f, RoutePointFeature)]
+    if not lonlat:
+        return np.zeros((0, 2))
+    return frame.to_enu(np.array(lonlat, dtype=np.float64), field="plan")

@@ -50,6 +50,7 @@ from types import TracebackType
 from typing import Any, Self
 
 from service.errors import ConflictError, NotFoundError, ServiceError, UnavailableError
+from service.store_coverage import CoverageHistory, CoverageMinute
 from service.store_records import (
     CommandRecord,
     MissionRecord,
@@ -69,6 +70,7 @@ from service.store_schema import SCHEMA_VERSION, SchemaVersionError, install
 __all__ = [
     "SCHEMA_VERSION",
     "CommandRecord",
+    "CoverageMinute",
     "MissionRecord",
     "PlanRecord",
     "RouteAccepted",
@@ -158,7 +160,7 @@ def _json_text(value: str | Mapping[str, Any] | None) -> str:
     return json.dumps(value, separators=(",", ":"), ensure_ascii=False)
 
 
-class Store:
+class Store(CoverageHistory):
     """The service's SQLite database. Thread-safe; open once per process, close at exit.
 
     Parameters

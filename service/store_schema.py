@@ -10,6 +10,8 @@ Versions
 1. missions, route updates, plans, the command log.
 2. who did what: ``missions.created_by``, ``route_updates.actor``, ``commands.actor`` (a
    token's name; NULL for rows from before, and for commands the service decided itself).
+3. ``coverage_minutes``: realized coverage per mission per minute
+   (:mod:`service.store_coverage`).
 """
 
 from __future__ import annotations
@@ -18,7 +20,26 @@ import sqlite3
 from collections.abc import Mapping
 
 #: Version of :data:`SCHEMA`, kept in ``PRAGMA user_version``.
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+
+#: Realized coverage per mission per minute (version 3).
+COVERAGE_TABLE: tuple[str, ...] = (
+    """
+CREATE TABLE coverage_minutes (
+    id                INTEGER PRIMARY KEY AUTOINCREMENT,
+    mission_id        INTEGER NOT NULL REFERENCES missions(id),
+    minute            TEXT NOT NULL,
+    observed_s        REAL NOT NULL CHECK (observed_s >= 0),
+    realized_min_mean REAL NOT NULL,
+    realized_min_low  REAL NOT NULL,
+    planned_min_mean  REAL NOT NULL,
+    ratio_mean        REAL,
+    below_plan_s      REAL NOT NULL CHECK (below_plan_s >= 0),
+    unseen_s          REAL NOT NULL CHECK (unseen_s >= 0)
+)
+""",
+    "CREATE INDEX coverage_by_mission ON coverage_minutes (mission_id, minute)",
+)
 
 SCHEMA: tuple[str, ...] = (
     """
@@ -77,6 +98,7 @@ CREATE TABLE commands (
 """,
     "CREATE INDEX commands_by_vehicle ON commands (vehicle, id)",
     "CREATE INDEX commands_by_mission ON commands (mission_id, id)",
+    *COVERAGE_TABLE,
 )
 
 #: ``MIGRATIONS[v]`` takes a file from version ``v`` to ``v + 1``. Columns are appended
@@ -88,6 +110,7 @@ MIGRATIONS: Mapping[int, tuple[str, ...]] = {
         "ALTER TABLE route_updates ADD COLUMN actor TEXT",
         "ALTER TABLE commands ADD COLUMN actor TEXT",
     ),
+    2: COVERAGE_TABLE,
 }
 
 

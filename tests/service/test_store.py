@@ -431,10 +431,11 @@ def _columns(path: Path, table: str) -> list[str]:
 
 
 def test_a_schema_1_file_is_migrated_in_place(db: Path) -> None:
-    """Opening a v1 file adds the actor columns (v2), keeps every row, and the rules go on."""
+    """Opening a v1 file adds the actor columns (v2) and the coverage minutes (v3), keeps
+    every row, and the rules go on."""
     _v1_file(db)
     with Store(db) as store:
-        assert store.schema_version == SCHEMA_VERSION == 2
+        assert store.schema_version == SCHEMA_VERSION == 3
         mission = store.require_mission(1)
         assert (mission.name, mission.spec, mission.latest_seq) == ("old", SPEC, 2)
         assert mission.created_by is None
@@ -448,13 +449,13 @@ def test_a_schema_1_file_is_migrated_in_place(db: Path) -> None:
         added = store.add_route_update(1, 3, _route(3), body_hash(_route(3)), actor="post-2")
         assert added.created and added.update.actor == "post-2"
         assert store.log_command("d1", "hold", mission_id=1, actor="ops").actor == "ops"
-    # same columns, same order, as a file made at v2
+    # same columns, same order, as a file made at the current version
     fresh = db.with_name("fresh.db")
     Store(fresh).close()
-    for table in ("missions", "route_updates", "plans", "commands"):
+    for table in ("missions", "route_updates", "plans", "commands", "coverage_minutes"):
         assert _columns(db, table) == _columns(fresh, table)
     with Store(db) as again:  # opened once more: nothing to migrate, nothing lost
-        assert again.schema_version == 2
+        assert again.schema_version == SCHEMA_VERSION
         assert [u.actor for u in again.route_updates(1)] == [None, None, "post-2"]
 
 

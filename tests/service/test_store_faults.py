@@ -34,7 +34,7 @@ from pydantic import SecretStr
 
 from service.errors import UnavailableError
 from service.settings import Settings
-from service.store import SeqConflictError, SeqStatus, Store, body_hash
+from service.store import SCHEMA_VERSION, SeqConflictError, SeqStatus, Store, body_hash
 from tests.service.mission_helpers import mission_app
 
 SPEC = {"name": "parade", "robots": 2, "vehicles": ["d1", "d2"]}
@@ -119,7 +119,7 @@ def test_disk_full_mid_transaction_stores_nothing_and_recovers(
     assert store.check_route_seq(mission.id, 2, body_hash(_route(2))).status is SeqStatus.NEW
     assert [p.seq for p in store.plans_after(mission.id)] == [1]
     assert _stored(tmp_path / "store.db", mission.id) == ([1], [(1, 0)])
-    assert store.count_commands() == 0 and store.schema_version == 2
+    assert store.count_commands() == 0 and store.schema_version == SCHEMA_VERSION
     # a refusal that is the request's fault is not a store fault
     with pytest.raises(SeqConflictError):
         store.add_route_update(mission.id, 1, _route(9), body_hash(_route(9)))
