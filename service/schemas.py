@@ -24,6 +24,7 @@ from typing import Annotated, Any, Literal, Self
 import numpy as np
 from geojson_pydantic import Feature, FeatureCollection, MultiPolygon, Point
 from pydantic import (
+    AwareDatetime,
     BaseModel,
     ConfigDict,
     Field,
@@ -33,6 +34,7 @@ from pydantic import (
 )
 
 from fleet.types import Autopilot, CommandOutcome, GpsFix, HealthState, Telemetry
+from service.anticipation_options import AnticipationOptions
 from service.errors import FieldError
 from service.frames import FloatArray, LocalFrame, Origin
 from service.geojson_schemas import (
@@ -147,6 +149,11 @@ class MissionBase(BaseModel):
         description="the parade's whole planned route (GeoJSON LineString, [lon, lat]), when "
         "event control knows it before the day: the candidates are placed where they see it "
         "at mission creation",
+    )
+    anticipation: AnticipationOptions = Field(
+        default_factory=AnticipationOptions,
+        description="plan for where the parade will be when the vehicles get there (see "
+        "service/anticipation_options.py)",
     )
     candidate_sampling: Literal["route", "uniform"] = Field(
         default="route",
@@ -289,11 +296,15 @@ class MissionsPublic(BaseModel):
 
 
 class RouteProperties(BaseModel):
-    """A route update's properties: ``seq`` strictly increases per mission; others kept."""
+    """A route update's properties: ``seq`` strictly increases per mission; others kept.
+
+    ``timestamp`` (RFC 3339 with a zone) is when the route was observed; with it the service
+    can tell how fast the parade walks and plan ahead of it (a mission's ``anticipation``)."""
 
     model_config = ConfigDict(extra="allow")
 
     seq: StrictInt64
+    timestamp: AwareDatetime | None = None
 
 
 class RouteUpdateIn(Feature[RouteLine, RouteProperties]):

@@ -1,0 +1,36 @@
+"""A mission's ``anticipation``: how far ahead of the parade the service plans.
+
+``mode``
+    ``"ahead"`` (default): the parade's progress is estimated from the route updates'
+    ``properties.timestamp`` (and the mission's ``planned_route`` when given), and each plan is
+    for where the parade will be while the vehicles can serve it: the stretch it occupies from
+    ``lead_s`` to ``lead_s + hold_s`` seconds after the update, re-planned every ``replan_s``
+    between updates (trigger ``predicted``). Updates without a timestamp, a single update and a
+    stopped parade fall back to the reactive plan. ``"reactive"``: every plan is for the route
+    as posted (the report's loop).
+``lead_s``
+    Seconds from an update to when the vehicles are expected on station; ``null`` (default):
+    estimated per plan from the vehicles' flight times to the guards they are assigned.
+``hold_s``
+    Seconds a plan must serve the parade after the vehicles arrive (the union of the instances
+    over that time is what it maximises the least coverage of).
+``replan_s``
+    Seconds between predicted re-plans while no update arrives; 0 = only on updates.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class AnticipationOptions(BaseModel):
+    """See the module docstring."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    mode: Literal["ahead", "reactive"] = "ahead"
+    lead_s: float | None = Field(default=None, ge=0.0, le=600.0)
+    hold_s: float = Field(default=20.0, ge=0.0, le=600.0)
+    replan_s: float = Field(default=10.0, ge=0.0, le=600.0)
