@@ -304,7 +304,8 @@ class RouteProperties(BaseModel):
     model_config = ConfigDict(extra="allow")
 
     seq: StrictInt64
-    timestamp: AwareDatetime | None = None
+    # left out of a dump when absent: a body's hash (replay detection) is what it was before
+    timestamp: AwareDatetime | None = Field(default=None, exclude_if=lambda v: v is None)
 
 
 class RouteUpdateIn(Feature[RouteLine, RouteProperties]):
