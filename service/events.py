@@ -35,6 +35,9 @@ Event kinds (:class:`EventKind`) and their ``data``:
 ``takeover``           a pilot, another ground station or a failsafe took a vehicle (mode,
                        reason): the service sends it nothing until an operator's ``resume``
 ``statustext``         a STATUSTEXT from a vehicle (severity 0 emergency .. 7 debug, text)
+``coverage``           once a second per mission: the realized least coverage of its latest
+                       route beside the plan's, and the time below the plan / unseen
+                       (:mod:`service.coverage_monitor`)
 =====================  ======================================================================
 """
 
@@ -70,6 +73,7 @@ class EventKind(StrEnum):
     PLANNER_ERROR = "planner_error"
     TAKEOVER = "takeover"
     STATUSTEXT = "statustext"
+    COVERAGE = "coverage"
 
 
 class SlowSubscriberError(ServiceError):

@@ -404,7 +404,7 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
         link.fleet.telemetry,
         app.state.store,
         app.state.metrics,
-        publish=None,
+        publish=lambda mission, data: link.bus.publish(EventKind.COVERAGE, data, mission=mission),
     )
     setattr(app.state, MONITOR_ATTR, monitor)
     task = link.spawn(monitor.run(), "realized-coverage")

@@ -8,6 +8,7 @@ import { api, ApiError, EventStream, getToken, setToken, takeTokenFromFragment }
 import { CommandLog } from "./commands.js";
 import { heightLegend, MapView } from "./map.js";
 import { Panel } from "./panel.js";
+import { Sparkline } from "./sparkline.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -28,6 +29,8 @@ const state = {
 const map = new MapView($("map"));
 map.reserveRight = $("map").parentElement.querySelector(".legend").offsetWidth + 20;
 const panel = new Panel({ onVehicleCommand: (vehicle, command) => vehicleCommand(vehicle, command) });
+
+const realizedPlot = new Sparkline($("realized-plot"));
 
 const commandLog = new CommandLog({
   body: $("command-rows"),
@@ -174,8 +177,11 @@ async function loadMission() {
     commandLog.show(null);
     return;
   }
-  if (id !== commandLog.missionId) commandLog.show(id);
-  else commandLog.poke();
+  if (id !== commandLog.missionId) {
+    commandLog.show(id);
+    realizedPlot.clear();
+    panel.showCoverage(null);
+  } else commandLog.poke();
   const [scene, plan] = await Promise.all([api.scene(id), latestPlanOrNull(id)]);
   if (id !== state.missionId) return;
   state.scene = scene;
@@ -282,6 +288,11 @@ function onEvent(event) {
   switch (event.type) {
     case "telemetry":
       showVehicles(d.vehicles || []);
+      return;
+    case "coverage":
+      if (forOtherMission(event) || event.mission == null) return;
+      panel.showCoverage(d);
+      if (d.current) realizedPlot.add(d.current.at, d.current.realized_min, d.current.planned_min);
       return;
     case "plan":
       if (!state.missions.some((m) => m.id === event.mission)) {

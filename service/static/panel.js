@@ -64,6 +64,25 @@ export class Panel {
     );
   }
 
+  /** The latest realized coverage sample ({current, observed_s, below_plan_s, unseen_s}). */
+  showCoverage(state) {
+    const value = $("stat-realized");
+    const cur = state && state.current;
+    if (!cur) {
+      value.textContent = "—";
+      value.className = "realized-value";
+      $("realized-meta").textContent = "";
+      return;
+    }
+    value.textContent = fmt(cur.realized_min);
+    const below = cur.realized_min < 0.98 * cur.planned_min;
+    value.className = `realized-value ${below ? "below" : "ok"}`;
+    const pct = cur.ratio == null ? "" : `${(100 * cur.ratio).toFixed(0)}% of the plan`;
+    const share = state.observed_s > 0 ? ` · below plan ${(100 * state.below_plan_s / state.observed_s).toFixed(1)}% of the time` : "";
+    const unseen = cur.unseen_points ? ` · ${cur.unseen_points} point${cur.unseen_points === 1 ? "" : "s"} unseen` : "";
+    $("realized-meta").textContent = `${pct}${share}${unseen}`;
+  }
+
   /** `tasks`: per vehicle what it was last told, {text, level} (from dispatches and commands). */
   showVehicles(vehicles, order, tasks = {}) {
     const body = $("vehicle-rows");

@@ -429,6 +429,25 @@ def test_the_command_log_shows_who_asked(env: Env) -> None:
     page.context.close()
 
 
+def test_realized_coverage_is_shown_beside_the_plan(env: Env) -> None:
+    """The mission card shows the realized least coverage (from the coverage events) with
+    its share of the plan, and the plot gathers a point a second."""
+    env.ensure_plan()
+    page, errors = env.page(OBSERVER)
+    value = page.locator("#stat-realized")
+    expect(value).not_to_have_text("—", timeout=10_000)
+    assert float(value.inner_text()) >= 0.0
+    expect(page.locator("#realized-meta")).to_contain_text("of the plan")
+    wait_for(
+        lambda: int(page.eval_on_selector("#realized-plot", "c => c.dataset.points || '0'")) >= 3,
+        10.0,
+        "three points on the realized plot",
+    )
+    shot(page, "dashboard_realized")
+    assert errors == []
+    page.context.close()
+
+
 def test_page_recovers_after_a_service_restart(env: Env) -> None:
     """Stop uvicorn: the banner shows; start it again on the same port and database: the
     banner goes, the page re-fetches its state (missions, plan, fleet) and stays live."""
