@@ -31,6 +31,7 @@ BENCHMARKS: tuple[str, ...] = (
     "benchmarks.real_city",
     "benchmarks.sight",
     "benchmarks.paths",
+    "benchmarks.soak",
 )
 
 
