@@ -87,7 +87,10 @@ Failure modes
   ``stop_after_s`` plus one update): until then the prediction overshoots or lags.
 * A parade restarting mid-interval is first credited with the average pace since it stood,
   which is below its real pace, for one update.
-* Without a route: no turn ahead of the head (above); the heading is that of the latest
+* Without a route: no turn ahead of the head (above). On the report's route (legs of 115 to
+  260 m), updates 10 to 60 s apart with 1 m of jitter, the head 60 s ahead is off by 31 m on
+  average and 110 m at worst, against 1.1 and 3.4 m along the planned route (at 300 s: 390
+  against 3.3 m); a planned route is worth giving. The heading is that of the latest
   observation's last ``heading_span_m``, so a jittered short last segment is smoothed but a
   fresh turn shorter than that span gives a direction between the two streets.
 * With a route: a parade on a street walked twice, first seen there, is placed on the earlier
@@ -96,9 +99,10 @@ Failure modes
 Cost
 ----
 :meth:`ParadeTrack.observe` projects two points onto the route segments inside the windows
-(numpy, no shapely) and fits two lines through at most a window of observations: tens of
-microseconds. :meth:`ParadeTrack.predict` and :meth:`ParadeTrack.union` are one
-:func:`~planner.scenarios.route_stretch` (linear in the route's vertices).
+(numpy, no shapely) and fits two lines through at most a window of observations: about
+0.2 ms. :meth:`ParadeTrack.predict` and :meth:`ParadeTrack.union` are one
+:func:`~planner.scenarios.route_stretch` (linear in the route's vertices): about 0.05 ms on
+the report's route.
 """
 
 from __future__ import annotations
@@ -124,9 +128,6 @@ _LENGTH_WEIGHT = 0.25
 
 _EARLIER_PASS = 1e-4
 """Cost per metre of head arc length: breaks exact ties (a street walked twice) to the first."""
-
-_TAIL_AHEAD_WEIGHT = 10.0
-"""Cost per metre of a tail located ahead of the head (kept finite so a pair always exists)."""
 
 _MAX_CANDIDATES = 8
 _MAX_FIXES = 512
@@ -316,7 +317,6 @@ def _locate(
         hd[:, None]
         + td[None, :]
         + _LENGTH_WEIGHT * np.abs(gap - obs.end_m)
-        + _TAIL_AHEAD_WEIGHT * np.maximum(-gap, 0.0)
         + _EARLIER_PASS * ha[:, None]
     )
     i, j = np.unravel_index(int(np.argmin(cost)), cost.shape)
@@ -779,8 +779,8 @@ class ParadeTrack:
 
     @property
     def stopped(self) -> bool:
-        """Whether both ends stand (only when :attr:`predictive`: an unknown pace is not a
-        stop; check both to fall back to reactive planning)."""
+        """Whether both ends stand. False when not :attr:`predictive` (an unknown pace is not
+        a stop): plan reactively when ``not track.predictive or track.stopped``."""
         return self.predictive and self._head.stopped and self._tail.stopped
 
     def __repr__(self) -> str:
