@@ -399,12 +399,11 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
         raise RuntimeError("coupling_extension needs the mission extension before it")
     link.missions = service
     service.add_plan_listener(link.on_plan)
+    def publish(mission: int, data: dict[str, Any]) -> None:
+        link.bus.publish(EventKind.COVERAGE, data, mission=mission)
+
     monitor = CoverageMonitor(
-        service.coverage_views,
-        link.fleet.telemetry,
-        app.state.store,
-        app.state.metrics,
-        publish=lambda mission, data: link.bus.publish(EventKind.COVERAGE, data, mission=mission),
+        service.coverage_views, link.fleet.telemetry, app.state.store, app.state.metrics, publish
     )
     setattr(app.state, MONITOR_ATTR, monitor)
     task = link.spawn(monitor.run(), "realized-coverage")
