@@ -5,6 +5,9 @@ builds the app (:func:`service.assembly.build_app`: SQLite on a temporary file, 
 the dispatcher, MAVSDK over loopback UDP) with bench-friendly fleet options, waits until every
 vehicle is connected with a position, and yields an ASGI httpx client, the fleet link, the
 simulated fleet and the operator's headers.
+
+:func:`real_speed_configs` is the fleet of the service benchmarks that fly at the real
+autopilots' default speeds, run ``speedup`` times faster than life (:func:`scale_to_speedup`).
 """
 
 from __future__ import annotations
@@ -22,13 +25,13 @@ from pydantic import SecretStr
 from fleet.fleetfile import dump_fleet
 from fleet.health import HealthConfig
 from fleet.sim import SimConfig, SimFleet, SimFleetThread
-from fleet.types import HealthState, VehicleSpec
+from fleet.types import Autopilot, GeoPosition, HealthState, VehicleSpec
 from service.assembly import build_app
 from service.dispatch import DispatchConfig
 from service.fleet_link import FleetLink, FleetOptions, link_of
 from service.settings import Settings
 
-__all__ = ["service_on_sims", "wait"]
+__all__ = ["real_speed_configs", "scale_to_speedup", "service_on_sims", "wait"]
 
 OPERATOR = "bench-operator-7d1c2b9e8f4a6c3d"
 HEADERS = {"Authorization": f"Bearer {OPERATOR}"}
@@ -42,6 +45,41 @@ async def wait(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 
             return True
         await asyncio.sleep(poll_s)
     return bool(predicate())
+
+
+def scale_to_speedup(config: SimConfig, speedup: float) -> SimConfig:
+    """``config`` (in place, and returned) flown ``speedup`` times faster than life: speeds and
+    the yaw rate x X, accelerations x X^2 -- the same trajectories in 1/X of the time -- as
+    :mod:`benchmarks.real_speeds` flies them; the ArduPilot start-up delays, the heartbeat and
+    the auto-disarm are the bench's (they shape no flight, only how soon it starts)."""
+    x = speedup
+    for name in ("max_speed_m_s", "climb_rate_m_s", "descent_rate_m_s", "takeoff_rate_m_s"):
+        setattr(config, name, getattr(config, name) * x)
+    for name in ("accel_m_s2", "accel_z_m_s2"):
+        setattr(config, name, getattr(config, name) * x * x)
+    config.yaw_rate_deg_s = (config.yaw_rate_deg_s or 60.0) * x
+    config.gps_fix_delay_s = config.ekf_origin_delay_s = config.ekf_gps_delay_s = 0.5
+    config.heartbeat_hz = 2.0
+    config.auto_disarm_s = 120.0
+    return config
+
+
+def real_speed_configs(homes: Sequence[GeoPosition], speedup: float) -> list[SimConfig]:
+    """A mixed fleet at the autopilots' default speeds, one vehicle per home (sysid 1..n, PX4
+    first half, ArduCopter second, as :func:`fleet.sim.fleet_configs`), scaled by
+    :func:`scale_to_speedup`."""
+    half = (len(homes) + 1) // 2
+    return [
+        scale_to_speedup(
+            SimConfig(
+                sysid=i + 1,
+                autopilot=Autopilot.PX4 if i < half else Autopilot.ARDUPILOT,
+                home=home,
+            ),
+            speedup,
+        )
+        for i, home in enumerate(homes)
+    ]
 
 
 @contextlib.asynccontextmanager
