@@ -29,6 +29,7 @@ BENCHMARKS: tuple[str, ...] = (
     "benchmarks.service_latency",
     "benchmarks.real_speeds",
     "benchmarks.real_city",
+    "benchmarks.realized",
     "benchmarks.sight",
     "benchmarks.paths",
     "benchmarks.soak",
