@@ -34,3 +34,17 @@ class AnticipationOptions(BaseModel):
     lead_s: float | None = Field(default=None, ge=0.0, le=600.0)
     hold_s: float = Field(default=20.0, ge=0.0, le=600.0)
     replan_s: float = Field(default=10.0, ge=0.0, le=600.0)
+
+
+class PlannedFor(BaseModel):
+    """Which stretch and time a plan (and each of its guards) is for: ``mode`` ``ahead``
+    (the union of the predicted instances from ``from`` to ``until``, parade clock) or
+    ``reactive`` (the route as posted; ``from`` is its timestamp when it had one)."""
+
+    model_config = ConfigDict(populate_by_name=True)
+
+    mode: Literal["ahead", "reactive"]
+    from_: str | None = Field(default=None, alias="from", description="RFC 3339, parade clock")
+    until: str | None = Field(default=None, description="RFC 3339, parade clock")
+    lead_s: float | None = Field(default=None, description="flight time assumed, seconds")
+    speed_m_s: float | None = Field(default=None, description="the parade's estimated speed")

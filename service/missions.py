@@ -33,7 +33,9 @@ a pure memo (a rejected update leaves at most cached rays behind, which change n
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import time
 from collections import OrderedDict
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from contextlib import AbstractAsyncContextManager, asynccontextmanager
@@ -45,6 +47,7 @@ import numpy.typing as npt
 from fastapi import FastAPI
 
 from service.actor import actor_name
+from service.anticipation import Anticipation, Target, flight_times_s
 from service.coverage_monitor import CoverageView
 from service.errors import ConflictError, FieldError, ServiceError, UnavailableError
 from service.frames import LocalFrame
@@ -56,7 +59,7 @@ from service.plan_geojson import (
     plan_public,
     route_points_enu,
 )
-from service.planning import PlanningState
+from service.planning import PlanningState, PlanResult
 from service.schemas import PLAN_TRIGGERS, MissionCreate, MissionPublic, PlanPublic, RouteUpdateIn
 from service.settings import Settings
 from service.store import (
@@ -116,6 +119,10 @@ def mission_public(record: MissionRecord) -> MissionPublic:
     )
 
 
+#: Seconds between checks for a due predicted re-plan.
+PREDICT_POLL_S = 1.0
+
+
 @dataclass
 class _Runtime:
     """In-memory state of one mission; rebuilt lazily from the store after a restart."""
@@ -126,6 +133,17 @@ class _Runtime:
     selection: npt.NDArray[np.int64] | None = None
     #: what the latest plan promises: its route points and their least coverage
     plan_view: CoverageView | None = None
+    #: the parade's progress as the route updates tell it (None until first needed)
+    anticipation: Anticipation | None = None
+
+    def ahead(self) -> Anticipation:
+        """The mission's anticipation, started from its spec on first use."""
+        if self.anticipation is None:
+            spec = self.spec
+            self.anticipation = Anticipation.start(
+                spec.anticipation, spec.planned_route_enu(self.state.frame)
+            )
+        return self.anticipation
 
 
 def _rebuilt_state(spec: MissionPublic, updates: Sequence[str]) -> PlanningState:
@@ -293,9 +311,20 @@ class MissionService:
             return runtime
         record = self.store.require_mission(mission_id)
         spec = mission_public(record)
-        updates = [u.body for u in self.store.route_updates(mission_id)]
+        stored = self.store.route_updates(mission_id)
+        updates = [u.body for u in stored]
         state = await asyncio.to_thread(_rebuilt_state, spec, updates)
         runtime = _Runtime(spec=spec, state=state)
+        ahead = runtime.ahead()
+        for update in stored:  # the parade's progress as it was told
+            body = RouteUpdateIn.model_validate_json(update.body)
+            with contextlib.suppress(FieldError):
+                ahead = ahead.observe(
+                    body.properties.timestamp,
+                    body.to_enu(state.frame),
+                    update.received_at.timestamp(),
+                )
+        runtime.anticipation = ahead
         latest = self.store.latest_plan(mission_id)
         if latest is not None:
             self._remember(runtime, plan_public(latest.geojson))
@@ -342,6 +371,22 @@ class MissionService:
             ground_amsl_m=runtime.spec.origin.ground_alt_amsl_m,
         )
 
+    def predictions_due(self, wall_s: float) -> list[int]:
+        """Missions in memory whose anticipation wants a predicted re-plan at ``wall_s``."""
+        return [
+            key
+            for key, r in self._runtimes.items()
+            if r.anticipation is not None and r.anticipation.replan_due(wall_s)
+        ]
+
+    async def anticipate(self, poll_s: float = PREDICT_POLL_S) -> None:
+        """Forever: re-plan (trigger ``predicted``) each mission whose parade has walked on
+        ``replan_s`` since its last plan (:mod:`service.anticipation`)."""
+        while True:
+            await asyncio.sleep(poll_s)
+            for key in self.predictions_due(time.time()):
+                await self.replan(key, trigger="predicted")
+
     def coverage_views(self) -> list[CoverageView]:
         """The latest plan of every mission in memory (one that has a plan): what the
         coverage monitor compares the vehicles' real positions with."""
@@ -382,19 +427,25 @@ class MissionService:
         return vehicles, starts, speeds
 
     async def _plan(
-        self, runtime: _Runtime, body: RouteUpdateIn, mission_id: int, trigger: str
-    ) -> tuple[dict[str, Any], PlanPublic, PlanningState]:
-        """Plan ``body`` for the vehicles available now (mission locked): the plan as
-        JSON-ready data (to store), as the validated model (revision 0), and the planning
-        state it was made with (the runtime's, or one with candidates appended for new ground:
-        the caller keeps it once the plan is stored).
+        self,
+        runtime: _Runtime,
+        body: RouteUpdateIn,
+        mission_id: int,
+        trigger: str,
+        ahead: Anticipation,
+    ) -> tuple[dict[str, Any], PlanPublic, PlanningState, Anticipation]:
+        """Plan for the vehicles available now (mission locked) what ``ahead`` says the
+        parade needs (the union ahead of it, or ``body``'s route as posted): the plan as
+        JSON-ready data (to store), as the validated model (revision 0), the planning state it
+        was made with (the runtime's, or one with candidates appended for new ground) and the
+        anticipation after it (its next lead); the caller keeps both once the plan is stored.
 
         The directory is asked on the event loop (it reads the fleet's live state); the
         planning runs in a worker thread.
         """
         vehicles, starts, speeds = self._fleet_now(runtime)
         return await asyncio.to_thread(
-            self._plan_sync, runtime, body, mission_id, trigger, vehicles, starts, speeds
+            self._plan_sync, runtime, body, mission_id, trigger, vehicles, starts, speeds, ahead
         )
 
     def _plan_sync(
@@ -405,9 +456,52 @@ class MissionService:
         trigger: str,
         vehicles: list[str],
         starts: FloatArray,
-        speeds: FloatArray | None = None,
-    ) -> tuple[dict[str, Any], PlanPublic, PlanningState]:
-        route_enu = body.to_enu(runtime.state.frame)
+        speeds: FloatArray | None,
+        ahead: Anticipation,
+    ) -> tuple[dict[str, Any], PlanPublic, PlanningState, Anticipation]:
+        wall = time.time()
+        posted = body.to_enu(runtime.state.frame)
+        target = ahead.target(posted, wall)
+        try:
+            result, state = self._planned(runtime, target.route, vehicles, starts, speeds)
+        except FieldError as exc:
+            if target.mode == "reactive":
+                raise
+            # a predicted stretch the planner refuses (through a building, say): as posted
+            logger.info(
+                "predicted stretch not planned (%s): the posted route is",
+                exc.reason,
+                extra={"mission": mission_id},
+            )
+            target = Target.reactive(posted, target.from_t)
+            result, state = self._planned(runtime, posted, vehicles, starts, speeds)
+        data = plan_geojson(
+            result,
+            state.frame,
+            mission=mission_id,
+            seq=body.seq,
+            altitude_m=runtime.spec.camera.altitude_m,
+            trigger=trigger,
+            planned_for=target.public(),
+        )
+        known = (
+            {}
+            if speeds is None
+            else {
+                v: (float(row[0]), float(row[1])) for v, row in zip(vehicles, speeds, strict=True)
+            }
+        )
+        flights = flight_times_s(result.vehicles, result.flight_m, known)
+        return data, plan_public(data), state, ahead.planned(wall, flights)
+
+    def _planned(
+        self,
+        runtime: _Runtime,
+        route_enu: FloatArray,
+        vehicles: list[str],
+        starts: FloatArray,
+        speeds: FloatArray | None,
+    ) -> tuple[PlanResult, PlanningState]:
         route, points = runtime.state.route_points(route_enu)
         state = runtime.state.extended(route, points) or runtime.state
         robots = min(runtime.spec.robots, len(vehicles))
@@ -421,15 +515,7 @@ class MissionService:
             time_limit_s=self.settings.planner_timeout_s,
             speeds=speeds,
         )
-        data = plan_geojson(
-            result,
-            state.frame,
-            mission=mission_id,
-            seq=body.seq,
-            altitude_m=runtime.spec.camera.altitude_m,
-            trigger=trigger,
-        )
-        return data, plan_public(data), state
+        return result, state
 
     async def update_route(
         self, mission_id: int | str, body: RouteUpdateIn, *, raw: bytes | str | None = None
@@ -469,7 +555,10 @@ class MissionService:
                 raise SeqConflictError(key, body.seq, check.latest_seq)
             runtime = await self._runtime(key)
             try:
-                data, plan, state = await self._plan(runtime, body, key, "route")
+                observed = runtime.ahead().observe(
+                    body.properties.timestamp, body.to_enu(runtime.state.frame), time.time()
+                )
+                data, plan, state, ahead = await self._plan(runtime, body, key, "route", observed)
             except (FieldError, ValueError):
                 self.metrics.inc("paradeguard_route_updates_total", result="rejected")
                 raise
@@ -497,6 +586,7 @@ class MissionService:
                 stored = self.store.add_plan(key, body.seq, data)
             plan.properties.revision = stored.revision
             runtime.state = state
+            runtime.anticipation = ahead
             self._remember(runtime, plan)
         self.metrics.inc("paradeguard_route_updates_total", result="accepted")
         self.metrics.inc("paradeguard_plans_total", trigger="route")
@@ -535,9 +625,12 @@ class MissionService:
             try:
                 runtime = await self._runtime(key)
                 body = RouteUpdateIn.model_validate_json(update.body)
-                data, plan, state = await self._plan(runtime, body, key, trigger)
+                data, plan, state, ahead = await self._plan(
+                    runtime, body, key, trigger, runtime.ahead()
+                )
                 record = self.store.add_plan(key, update.seq, data)
                 runtime.state = state
+                runtime.anticipation = ahead
             except UnavailableError:
                 if trigger == "manual":
                     raise  # an operator's request: 503 with the store's reason
@@ -611,9 +704,13 @@ def mission_extension(
             metrics=app.state.metrics,
         )
         setattr(app.state, STATE_ATTR, service)
+        ahead = asyncio.get_running_loop().create_task(service.anticipate(), name="anticipate")
         try:
             yield
         finally:
+            ahead.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await ahead
             setattr(app.state, STATE_ATTR, None)
 
     return run

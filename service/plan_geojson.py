@@ -56,6 +56,7 @@ def plan_geojson(
     altitude_m: float,
     trigger: str = "route",
     revision: int = 0,
+    planned_for: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The plan of ``result`` as a GeoJSON FeatureCollection (plain Python, JSON-ready).
 
@@ -67,6 +68,9 @@ def plan_geojson(
         The mission's frame.
     mission, seq, revision, trigger
         Copied into the collection's ``properties``.
+    planned_for
+        The stretch and time the plan is for (:meth:`service.anticipation.Target.public`):
+        on the collection and on every guard.
     altitude_m
         The camera altitude above the mission's ground; guards and paths are at
         ``frame.alt_amsl(altitude_m)``.
@@ -96,6 +100,7 @@ def plan_geojson(
                         "coverage": float(mean_cov[j]),
                         "covers": np.flatnonzero(seen[:, j]).tolist(),
                         "candidate": int(result.candidate_indices[j]),
+                        "planned_for": planned_for,
                     },
                 }
             )
@@ -137,6 +142,7 @@ def plan_geojson(
             "robots": S,
             "compute_ms": round(result.compute_ms, 3),
             "paths": paths,
+            "planned_for": planned_for,
         },
     }
 

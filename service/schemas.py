@@ -34,7 +34,7 @@ from pydantic import (
 )
 
 from fleet.types import Autopilot, CommandOutcome, GpsFix, HealthState, Telemetry
-from service.anticipation_options import AnticipationOptions
+from service.anticipation_options import AnticipationOptions, PlannedFor
 from service.errors import FieldError
 from service.frames import FloatArray, LocalFrame, Origin
 from service.geojson_schemas import (
@@ -355,6 +355,9 @@ class GuardProperties(BaseModel):
     candidate: int | None = Field(
         default=None, description="index of the guard among the mission's fixed candidates"
     )
+    planned_for: PlannedFor | None = Field(
+        default=None, description="the stretch and time this position is for"
+    )
 
 
 class GuardFeature(Feature[Point, GuardProperties]):
@@ -383,8 +386,17 @@ class RoutePointFeature(Feature[Point, RoutePointProperties]):
 PlanFeature = GuardFeature | RoutePointFeature
 
 #: Why a plan was made: a route update, a vehicle lost or back, an operator's request.
-PlanTrigger = Literal["route", "vehicle_lost", "vehicle_back", "manual", "taken_over"]
-PLAN_TRIGGERS: tuple[str, ...] = ("route", "vehicle_lost", "vehicle_back", "manual", "taken_over")
+PlanTrigger = Literal[
+    "route", "vehicle_lost", "vehicle_back", "manual", "taken_over", "predicted"
+]
+PLAN_TRIGGERS: tuple[str, ...] = (
+    "route",
+    "vehicle_lost",
+    "vehicle_back",
+    "manual",
+    "taken_over",
+    "predicted",
+)
 
 
 class PlanProperties(BaseModel):
@@ -401,6 +413,9 @@ class PlanProperties(BaseModel):
     paths: dict[str, list[tuple[float, float, float]]] = Field(
         default_factory=dict,
         description="per vehicle, its waypoints in order, (lon, lat, alt AMSL)",
+    )
+    planned_for: PlannedFor | None = Field(
+        default=None, description="the stretch and time the plan is for (anticipation)"
     )
 
 
