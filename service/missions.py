@@ -37,29 +37,24 @@ import contextlib
 import logging
 import time
 from collections import OrderedDict
-from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import AbstractAsyncContextManager, asynccontextmanager
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from fastapi import FastAPI
 
 from service.actor import actor_name
-from service.anticipation import Anticipation, Target, flight_times_s
+from service.anticipation import Anticipation
 from service.coverage_monitor import CoverageView
 from service.errors import ConflictError, FieldError, ServiceError, UnavailableError
-from service.frames import LocalFrame
 from service.metrics import Metrics
+from service.mission_runtime import DEFAULT_METHOD, MissionRuntime, VehicleDirectory
 from service.plan_geojson import (
-    guard_positions_enu,
-    guards_of,
-    plan_geojson,
     plan_public,
-    route_points_enu,
 )
-from service.planning import PlanningState, PlanResult
+from service.planning import PlanningState
 from service.schemas import PLAN_TRIGGERS, MissionCreate, MissionPublic, PlanPublic, RouteUpdateIn
 from service.settings import Settings
 from service.store import (
@@ -71,6 +66,17 @@ from service.store import (
     body_hash,
 )
 
+# the planning constants and the vehicle directory are part of this module's interface
+__all__ = [
+    "DEFAULT_METHOD",
+    "STATE_ATTR",
+    "MissionService",
+    "VehicleDirectory",
+    "mission_extension",
+    "mission_public",
+    "mission_service_of",
+]
+
 logger = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
@@ -78,33 +84,11 @@ PlanListener = Callable[[PlanPublic], Awaitable[None]]
 #: An app extension (same shape as :data:`service.app.Extension`).
 Extension = Callable[[FastAPI], AbstractAsyncContextManager[None]]
 
-#: The solver method of every plan.
-DEFAULT_METHOD = "l1+swap"
 #: Where the service sits on ``app.state``.
 STATE_ATTR = "mission_service"
 #: Missions whose planning state (candidates, sight cache, graphs: up to ~100 MB each at
 #: large ``n``) is kept in memory; the least recently used beyond this is rebuilt on demand.
 MAX_RESIDENT_MISSIONS = 16
-
-
-class VehicleDirectory(Protocol):
-    """What the mission service needs to know about the fleet (S2b implements it)."""
-
-    def available(self) -> set[str]:
-        """Vehicle ids healthy enough to fly now."""
-        ...
-
-    def position_lonlat_amsl(self, vehicle_id: str) -> tuple[float, float, float] | None:
-        """Where the vehicle is (lon, lat, alt AMSL), or None when unknown."""
-        ...
-
-    def known(self) -> set[str]:
-        """Every vehicle id of the fleet file."""
-        ...
-
-    def speeds(self, vehicle_id: str) -> tuple[float, float] | None:
-        """The vehicle's cruise speed (m/s) and acceleration (m/s²), or None when unknown."""
-        ...
 
 
 def mission_public(record: MissionRecord) -> MissionPublic:
@@ -121,44 +105,6 @@ def mission_public(record: MissionRecord) -> MissionPublic:
 
 #: Seconds between checks for a due predicted re-plan.
 PREDICT_POLL_S = 1.0
-
-
-@dataclass
-class _Runtime:
-    """In-memory state of one mission; rebuilt lazily from the store after a restart."""
-
-    spec: MissionPublic
-    state: PlanningState
-    positions: dict[str, FloatArray] = field(default_factory=dict)
-    selection: npt.NDArray[np.int64] | None = None
-    #: what the latest plan promises: its route points and their least coverage
-    plan_view: CoverageView | None = None
-    #: the parade's progress as the route updates tell it (None until first needed)
-    anticipation: Anticipation | None = None
-
-    def ahead(self) -> Anticipation:
-        """The mission's anticipation, started from its spec on first use."""
-        if self.anticipation is None:
-            spec = self.spec
-            self.anticipation = Anticipation.start(
-                spec.anticipation, spec.planned_route_enu(self.state.frame)
-            )
-        return self.anticipation
-
-
-def _rebuilt_state(spec: MissionPublic, updates: Sequence[str]) -> PlanningState:
-    """A mission's planning state as it was after its stored route updates: built from the
-    spec, then extended by each update in seq order exactly as when it was planned, so the
-    candidates (and their ids) are the same."""
-    state = PlanningState(spec, spec.candidates)
-    for text in updates:
-        body = RouteUpdateIn.model_validate_json(text)
-        try:
-            route, points = state.route_points(body.to_enu(state.frame))
-            state = state.extended(route, points) or state
-        except FieldError:  # stored by an older version with other limits: nothing to place
-            continue
-    return state
 
 
 def _mission_key(mission_id: int | str) -> int:
@@ -198,7 +144,7 @@ class MissionService:
         self.settings = settings
         self.vehicles = vehicles
         self.metrics = metrics if metrics is not None else Metrics()
-        self._runtimes: OrderedDict[int, _Runtime] = OrderedDict()
+        self._runtimes: OrderedDict[int, MissionRuntime] = OrderedDict()
         self._public: OrderedDict[int, MissionPublic] = OrderedDict()
         self._locks: dict[int, asyncio.Lock] = {}
         self._listeners: list[PlanListener] = []
@@ -260,7 +206,7 @@ class MissionService:
         record = self.store.create_mission(body.name, spec, actor=actor_name())
         public = mission_public(record)
         self._public[record.id] = public
-        self._keep(record.id, _Runtime(spec=public, state=state))
+        self._keep(record.id, MissionRuntime(spec=public, state=state))
         logger.info(
             "mission planning state built in %.0f ms (%d candidates)",
             state.setup_s * 1000.0,
@@ -303,7 +249,7 @@ class MissionService:
             lock = self._locks[mission_id] = asyncio.Lock()
         return lock
 
-    async def _runtime(self, mission_id: int) -> _Runtime:
+    async def _runtime(self, mission_id: int) -> MissionRuntime:
         """The mission's in-memory state, built from the store on first use (call locked)."""
         runtime = self._runtimes.get(mission_id)
         if runtime is not None:
@@ -312,27 +258,14 @@ class MissionService:
         record = self.store.require_mission(mission_id)
         spec = mission_public(record)
         stored = self.store.route_updates(mission_id)
-        updates = [u.body for u in stored]
-        state = await asyncio.to_thread(_rebuilt_state, spec, updates)
-        runtime = _Runtime(spec=spec, state=state)
-        ahead = runtime.ahead()
-        for update in stored:  # the parade's progress as it was told
-            body = RouteUpdateIn.model_validate_json(update.body)
-            with contextlib.suppress(FieldError):
-                ahead = ahead.observe(
-                    body.properties.timestamp,
-                    body.to_enu(state.frame),
-                    update.received_at.timestamp(),
-                )
-        runtime.anticipation = ahead
         latest = self.store.latest_plan(mission_id)
-        if latest is not None:
-            self._remember(runtime, plan_public(latest.geojson))
+        plan = None if latest is None else plan_public(latest.geojson)
+        runtime = await asyncio.to_thread(MissionRuntime.rebuilt, spec, stored, plan)
         self._keep(mission_id, runtime)
         logger.info("mission planning state rebuilt", extra={"mission": mission_id})
         return runtime
 
-    def _keep(self, mission_id: int, runtime: _Runtime) -> None:
+    def _keep(self, mission_id: int, runtime: MissionRuntime) -> None:
         """Hold a mission's state in memory, dropping the least recently used beyond
         :data:`MAX_RESIDENT_MISSIONS` (rebuilt identically from the store when needed)."""
         self._runtimes[mission_id] = runtime
@@ -350,26 +283,6 @@ class MissionService:
         key = _mission_key(mission_id)
         async with self._lock(key):
             return (await self._runtime(key)).state
-
-    def _remember(self, runtime: _Runtime, plan: PlanPublic) -> None:
-        frame = runtime.state.frame
-        runtime.positions.update(guard_positions_enu(plan, frame))
-        indices = [g.properties.candidate for g in guards_of(plan)]
-        if indices and all(i is not None for i in indices):
-            runtime.selection = np.array(indices, dtype=np.int64)
-        props = plan.properties
-        runtime.plan_view = CoverageView(
-            mission=props.mission,
-            seq=props.seq,
-            revision=props.revision,
-            scene=runtime.state.scene,
-            camera=runtime.state.camera,
-            frame=frame,
-            points=route_points_enu(plan, frame),
-            planned_min=float(props.min_coverage),
-            vehicles=tuple(runtime.spec.vehicles),
-            ground_amsl_m=runtime.spec.origin.ground_alt_amsl_m,
-        )
 
     def predictions_due(self, wall_s: float) -> list[int]:
         """Missions in memory whose anticipation wants a predicted re-plan at ``wall_s``."""
@@ -394,41 +307,9 @@ class MissionService:
 
     # -- planning -------------------------------------------------------------------------
 
-    def _fleet_now(self, runtime: _Runtime) -> tuple[list[str], FloatArray, FloatArray | None]:
-        """Available mission vehicles (mission order), their ENU positions and their
-        ``(cruise m/s, acceleration m/s²)`` (None when the directory knows none)."""
-        spec = runtime.spec
-        frame: LocalFrame = runtime.state.frame
-        if self.vehicles is None:
-            vehicles = list(spec.vehicles)
-        else:
-            available = self.vehicles.available()
-            vehicles = [v for v in spec.vehicles if v in available]
-        starts = np.zeros((len(vehicles), 2))
-        for i, vehicle in enumerate(vehicles):
-            where = None
-            if self.vehicles is not None:
-                position = self.vehicles.position_lonlat_amsl(vehicle)
-                if position is not None:
-                    try:
-                        where = frame.to_enu(np.array(position[:2]), field="position")
-                    except FieldError as exc:
-                        logger.warning(
-                            "vehicle position ignored: %s", exc.reason, extra={"vehicle": vehicle}
-                        )
-            if where is None:
-                where = runtime.positions.get(vehicle)
-            if where is not None:
-                starts[i] = where
-        known = [None if self.vehicles is None else self.vehicles.speeds(v) for v in vehicles]
-        speeds = None
-        if vehicles and all(k is not None for k in known):
-            speeds = np.array(known, dtype=np.float64)
-        return vehicles, starts, speeds
-
     async def _plan(
         self,
-        runtime: _Runtime,
+        runtime: MissionRuntime,
         body: RouteUpdateIn,
         mission_id: int,
         trigger: str,
@@ -443,79 +324,18 @@ class MissionService:
         The directory is asked on the event loop (it reads the fleet's live state); the
         planning runs in a worker thread.
         """
-        vehicles, starts, speeds = self._fleet_now(runtime)
+        vehicles, starts, speeds = runtime.fleet_now(self.vehicles)
         return await asyncio.to_thread(
-            self._plan_sync, runtime, body, mission_id, trigger, vehicles, starts, speeds, ahead
-        )
-
-    def _plan_sync(
-        self,
-        runtime: _Runtime,
-        body: RouteUpdateIn,
-        mission_id: int,
-        trigger: str,
-        vehicles: list[str],
-        starts: FloatArray,
-        speeds: FloatArray | None,
-        ahead: Anticipation,
-    ) -> tuple[dict[str, Any], PlanPublic, PlanningState, Anticipation]:
-        wall = time.time()
-        posted = body.to_enu(runtime.state.frame)
-        target = ahead.target(posted, wall)
-        try:
-            result, state = self._planned(runtime, target.route, vehicles, starts, speeds)
-        except FieldError as exc:
-            if target.mode == "reactive":
-                raise
-            # a predicted stretch the planner refuses (through a building, say): as posted
-            logger.info(
-                "predicted stretch not planned (%s): the posted route is",
-                exc.reason,
-                extra={"mission": mission_id},
-            )
-            target = Target.reactive(posted, target.from_t)
-            result, state = self._planned(runtime, posted, vehicles, starts, speeds)
-        data = plan_geojson(
-            result,
-            state.frame,
-            mission=mission_id,
-            seq=body.seq,
-            altitude_m=runtime.spec.camera.altitude_m,
-            trigger=trigger,
-            planned_for=target.public(),
-        )
-        known = (
-            {}
-            if speeds is None
-            else {
-                v: (float(row[0]), float(row[1])) for v, row in zip(vehicles, speeds, strict=True)
-            }
-        )
-        flights = flight_times_s(result.vehicles, result.flight_m, known)
-        return data, plan_public(data), state, ahead.planned(wall, flights)
-
-    def _planned(
-        self,
-        runtime: _Runtime,
-        route_enu: FloatArray,
-        vehicles: list[str],
-        starts: FloatArray,
-        speeds: FloatArray | None,
-    ) -> tuple[PlanResult, PlanningState]:
-        route, points = runtime.state.route_points(route_enu)
-        state = runtime.state.extended(route, points) or runtime.state
-        robots = min(runtime.spec.robots, len(vehicles))
-        result = state.plan(
-            route,
+            runtime.plan,
+            body,
+            mission_id,
+            trigger,
             vehicles,
             starts,
-            robots,
-            warm_start=runtime.selection,
-            method=DEFAULT_METHOD,
-            time_limit_s=self.settings.planner_timeout_s,
-            speeds=speeds,
+            speeds,
+            ahead,
+            self.settings.planner_timeout_s,
         )
-        return result, state
 
     async def update_route(
         self, mission_id: int | str, body: RouteUpdateIn, *, raw: bytes | str | None = None
@@ -587,7 +407,7 @@ class MissionService:
             plan.properties.revision = stored.revision
             runtime.state = state
             runtime.anticipation = ahead
-            self._remember(runtime, plan)
+            runtime.remember(plan)
         self.metrics.inc("paradeguard_route_updates_total", result="accepted")
         self.metrics.inc("paradeguard_plans_total", trigger="route")
         logger.info(
@@ -648,7 +468,7 @@ class MissionService:
                 )
                 return None
             plan.properties.revision = record.revision
-            self._remember(runtime, plan)
+            runtime.remember(plan)
         self.metrics.inc("paradeguard_plans_total", trigger=trigger)
         logger.info(
             "re-planned (%s): revision %d, %d robots",

@@ -1,0 +1,251 @@
+"""One mission in memory: its planning state, where its guards are, its parade's progress,
+and how it plans a route update (the CPU-bound part of :mod:`service.missions`)."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from service.anticipation import Anticipation, Target, flight_times_s
+from service.coverage_monitor import CoverageView
+from service.errors import FieldError
+from service.frames import LocalFrame
+from service.plan_geojson import (
+    guard_positions_enu,
+    guards_of,
+    plan_geojson,
+    plan_public,
+    route_points_enu,
+)
+from service.planning import PlanningState, PlanResult
+from service.schemas import MissionPublic, PlanPublic, RouteUpdateIn
+from service.store import RouteUpdateRecord
+
+logger = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+#: The solver method of every plan.
+DEFAULT_METHOD = "l1+swap"
+
+
+class VehicleDirectory(Protocol):
+    """What the mission service needs to know about the fleet (S2b implements it)."""
+
+    def available(self) -> set[str]:
+        """Vehicle ids healthy enough to fly now."""
+        ...
+
+    def position_lonlat_amsl(self, vehicle_id: str) -> tuple[float, float, float] | None:
+        """Where the vehicle is (lon, lat, alt AMSL), or None when unknown."""
+        ...
+
+    def known(self) -> set[str]:
+        """Every vehicle id of the fleet file."""
+        ...
+
+    def speeds(self, vehicle_id: str) -> tuple[float, float] | None:
+        """The vehicle's cruise speed (m/s) and acceleration (m/s²), or None when unknown."""
+        ...
+
+
+@dataclass
+class MissionRuntime:
+    """In-memory state of one mission; rebuilt lazily from the store after a restart."""
+
+    spec: MissionPublic
+    state: PlanningState
+    positions: dict[str, FloatArray] = field(default_factory=dict)
+    selection: npt.NDArray[np.int64] | None = None
+    #: what the latest plan promises: its route points and their least coverage
+    plan_view: CoverageView | None = None
+    #: the parade's progress as the route updates tell it (None until first needed)
+    anticipation: Anticipation | None = None
+
+    def ahead(self) -> Anticipation:
+        """The mission's anticipation, started from its spec on first use."""
+        if self.anticipation is None:
+            spec = self.spec
+            self.anticipation = Anticipation.start(
+                spec.anticipation, spec.planned_route_enu(self.state.frame)
+            )
+        return self.anticipation
+
+    @classmethod
+    def rebuilt(
+        cls,
+        spec: MissionPublic,
+        updates: Sequence[RouteUpdateRecord],
+        latest: PlanPublic | None,
+    ) -> MissionRuntime:
+        """A mission's state as it was after its stored route updates (``updates`` in seq
+        order) and its latest plan: the same candidates (and ids), the parade's progress as it
+        was told (a CPU-bound build: call it in a worker thread)."""
+        state = rebuilt_state(spec, [u.body for u in updates])
+        runtime = cls(spec=spec, state=state)
+        ahead = runtime.ahead()
+        for update in updates:
+            body = RouteUpdateIn.model_validate_json(update.body)
+            with contextlib.suppress(FieldError):
+                ahead = ahead.observe(
+                    body.properties.timestamp,
+                    body.to_enu(state.frame),
+                    update.received_at.timestamp(),
+                )
+        runtime.anticipation = ahead
+        if latest is not None:
+            runtime.remember(latest)
+        return runtime
+
+    def remember(self, plan: PlanPublic) -> None:
+        """Take in a stored plan: where its guards are, its selection, what it promises."""
+        frame = self.state.frame
+        self.positions.update(guard_positions_enu(plan, frame))
+        indices = [g.properties.candidate for g in guards_of(plan)]
+        if indices and all(i is not None for i in indices):
+            self.selection = np.array(indices, dtype=np.int64)
+        props = plan.properties
+        self.plan_view = CoverageView(
+            mission=props.mission,
+            seq=props.seq,
+            revision=props.revision,
+            scene=self.state.scene,
+            camera=self.state.camera,
+            frame=frame,
+            points=route_points_enu(plan, frame),
+            planned_min=float(props.min_coverage),
+            vehicles=tuple(self.spec.vehicles),
+            ground_amsl_m=self.spec.origin.ground_alt_amsl_m,
+        )
+
+    def fleet_now(
+        self, directory: VehicleDirectory | None
+    ) -> tuple[list[str], FloatArray, FloatArray | None]:
+        """Available mission vehicles (mission order), their ENU positions and their
+        ``(cruise m/s, acceleration m/s²)`` (None when the directory knows none); without a
+        directory every mission vehicle, where its last guard was."""
+        spec = self.spec
+        frame: LocalFrame = self.state.frame
+        if directory is None:
+            vehicles = list(spec.vehicles)
+        else:
+            available = directory.available()
+            vehicles = [v for v in spec.vehicles if v in available]
+        starts = np.zeros((len(vehicles), 2))
+        for i, vehicle in enumerate(vehicles):
+            where = None
+            if directory is not None:
+                position = directory.position_lonlat_amsl(vehicle)
+                if position is not None:
+                    try:
+                        where = frame.to_enu(np.array(position[:2]), field="position")
+                    except FieldError as exc:
+                        logger.warning(
+                            "vehicle position ignored: %s", exc.reason, extra={"vehicle": vehicle}
+                        )
+            if where is None:
+                where = self.positions.get(vehicle)
+            if where is not None:
+                starts[i] = where
+        known = [None if directory is None else directory.speeds(v) for v in vehicles]
+        speeds = None
+        if vehicles and all(k is not None for k in known):
+            speeds = np.array(known, dtype=np.float64)
+        return vehicles, starts, speeds
+
+    def plan(
+        self,
+        body: RouteUpdateIn,
+        mission_id: int,
+        trigger: str,
+        vehicles: list[str],
+        starts: FloatArray,
+        speeds: FloatArray | None,
+        ahead: Anticipation,
+        time_limit_s: float,
+    ) -> tuple[dict[str, Any], PlanPublic, PlanningState, Anticipation]:
+        """Plan for ``vehicles`` (at ``starts``, flying at ``speeds``) what ``ahead`` says the
+        parade needs: the union ahead of it, or ``body``'s route as posted. Returns the plan as
+        JSON-ready data (to store), as the validated model (revision 0), the planning state it
+        was made with (this one's, or one with candidates appended for new ground) and the
+        anticipation after it (its next lead); the caller keeps both once the plan is stored.
+        """
+        wall = time.time()
+        posted = body.to_enu(self.state.frame)
+        target = ahead.target(posted, wall)
+        try:
+            result, state = self._planned(target.route, vehicles, starts, speeds, time_limit_s)
+        except FieldError as exc:
+            if target.mode == "reactive":
+                raise
+            # a predicted stretch the planner refuses (through a building, say): as posted
+            logger.info(
+                "predicted stretch not planned (%s): the posted route is",
+                exc.reason,
+                extra={"mission": mission_id},
+            )
+            target = Target.reactive(posted, target.from_t)
+            result, state = self._planned(posted, vehicles, starts, speeds, time_limit_s)
+        data = plan_geojson(
+            result,
+            state.frame,
+            mission=mission_id,
+            seq=body.seq,
+            altitude_m=self.spec.camera.altitude_m,
+            trigger=trigger,
+            planned_for=target.public(),
+        )
+        known = (
+            {}
+            if speeds is None
+            else {
+                v: (float(row[0]), float(row[1])) for v, row in zip(vehicles, speeds, strict=True)
+            }
+        )
+        flights = flight_times_s(result.vehicles, result.flight_m, known)
+        return data, plan_public(data), state, ahead.planned(wall, flights)
+
+    def _planned(
+        self,
+        route_enu: FloatArray,
+        vehicles: list[str],
+        starts: FloatArray,
+        speeds: FloatArray | None,
+        time_limit_s: float,
+    ) -> tuple[PlanResult, PlanningState]:
+        route, points = self.state.route_points(route_enu)
+        state = self.state.extended(route, points) or self.state
+        robots = min(self.spec.robots, len(vehicles))
+        result = state.plan(
+            route,
+            vehicles,
+            starts,
+            robots,
+            warm_start=self.selection,
+            method=DEFAULT_METHOD,
+            time_limit_s=time_limit_s,
+            speeds=speeds,
+        )
+        return result, state
+
+
+def rebuilt_state(spec: MissionPublic, updates: Sequence[str]) -> PlanningState:
+    """A mission's planning state as it was after its stored route updates: built from the
+    spec, then extended by each update in seq order exactly as when it was planned, so the
+    candidates (and their ids) are the same."""
+    state = PlanningState(spec, spec.candidates)
+    for text in updates:
+        body = RouteUpdateIn.model_validate_json(text)
+        try:
+            route, points = state.route_points(body.to_enu(state.frame))
+            state = state.extended(route, points) or state
+        except FieldError:  # stored by an older version with other limits: nothing to place
+            continue
+    return state
