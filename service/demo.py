@@ -45,6 +45,7 @@ import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -556,7 +557,14 @@ class Demo:
                     self.stop.set()
                     return 0
                 seq += 1
-                body = route_feature(self.scenario.instances[k], frame, seq, step=k)
+                # timestamped as observed now: the service plans ahead of the parade with it
+                body = route_feature(
+                    self.scenario.instances[k],
+                    frame,
+                    seq,
+                    step=k,
+                    timestamp=datetime.now(UTC).isoformat(),
+                )
                 r = await client.post(f"/v1/missions/{self.mission_id}/route", json=body)
                 next_at += self.interval_s
                 if r.status_code != 200:
