@@ -189,6 +189,20 @@ class SoakReport:
         base = self.rss_baseline_kb
         return (self.rss_max_kb - base) / base if base else float("nan")
 
+    @property
+    def rss_slope_mb_per_min(self) -> float:
+        """Least-squares slope of RSS after the warm-up, MB per minute: what a growth of a
+        few per cent in minutes would come to over an event's hours."""
+        after = [(t, rss) for t, rss, _ in self.samples if t >= self.config["warmup_s"]]
+        if len(after) < 2:
+            return float("nan")
+        ts = [t for t, _ in after]
+        mean_t = statistics.fmean(ts)
+        mean_r = statistics.fmean(rss for _, rss in after)
+        var = sum((t - mean_t) ** 2 for t in ts)
+        cov = sum((t - mean_t) * (rss - mean_r) for t, rss in after)
+        return cov / var / 1024.0 * 60.0 if var else float("nan")
+
     def stats(self, which: str) -> tuple[float, float]:
         """Median and p95 of ``unloaded`` or ``loaded`` latencies, ms."""
         values = self.unloaded_ms if which == "unloaded" else self.loaded_ms
@@ -212,8 +226,7 @@ class SoakReport:
 
     def to_json(self) -> dict[str, Any]:
         doc = asdict(self)
-        doc.pop("samples")
-        doc["samples_count"] = len(self.samples)
+        doc["samples"] = [[round(t, 1), rss, fds] for t, rss, fds in self.samples]
         (um, up), (lm, lp) = self.stats("unloaded"), self.stats("loaded")
         rm, rp = self.ratios()
         doc.update(
@@ -224,6 +237,7 @@ class SoakReport:
             ratio_median=rm,
             ratio_p95=rp,
             rss_growth=self.rss_growth,
+            rss_slope_mb_per_min=self.rss_slope_mb_per_min,
             failures=self.failures(),
         )
         doc["meets_targets"] = bool(
@@ -357,7 +371,8 @@ async def run_soak(
     crowd = await _Child.start("crowd", setup)
     try:
         for child in (poster, crowd):
-            assert (await child.recv()) == {"ready": True}
+            if (await child.recv()) != {"ready": True}:
+                raise RuntimeError(f"the {child.role} load process did not start")
         # unloaded: the same mission at the same rate, no clients, no polling, no commands
         answered: set[int] = set()
         statuses: dict[str, Counter[int]] = {k: Counter() for k in DOCUMENTED}
@@ -373,7 +388,6 @@ async def run_soak(
 
         report.fds_before_load = open_fds()
         connected = await crowd.ask({"op": "connect"})
-        assert connected["connected"] == config.clients, connected
         first_id = int(connected["first_id"])
         started = time.monotonic()
         op = {"op": "routes", "count": None, "duration_s": config.duration_s}
@@ -928,6 +942,7 @@ def _print(result: dict[str, Any]) -> None:
                     "",
                 ],
                 ["RSS growth after warm-up", f"{result['rss_growth'] * 100:.1f} %", "< 10 %"],
+                ["RSS slope after warm-up", f"{result['rss_slope_mb_per_min']:.1f} MB/min", ""],
                 [
                     "open fds after warm-up / max",
                     f"{result['fds_baseline']} / {result['fds_max']}",

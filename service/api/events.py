@@ -196,10 +196,11 @@ async def events(ws: WebSocket) -> None:
     if bus.clients >= settings.max_event_clients:
         limit = settings.max_event_clients
         logger.warning(
-            "event client %s refused: %d streams open (max_event_clients)",
+            "event client %s (%s) refused: %d streams open (max_event_clients)",
             address,
+            admitted.principal.name,
             limit,
-            extra={"client": address},
+            extra={"client": address, "actor": admitted.principal.name},
         )
         await _refuse(
             ws,
@@ -232,11 +233,12 @@ async def events(ws: WebSocket) -> None:
         sub.close()
     if close is not None:
         logger.warning(
-            "event client %s closed with %d: %s",
+            "event client %s (%s) closed with %d: %s",
             address,
+            admitted.principal.name,
             close.code,
             close.reason,
-            extra={"client": address},
+            extra={"client": address, "actor": admitted.principal.name},
         )
         await _refuse(ws, close)
 

@@ -281,11 +281,13 @@ async def test_a_client_that_sends_no_token_is_not_counted_as_a_failure(
 
 
 async def test_a_revoked_token_closes_its_stream_with_4401(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     """Once a reload of the tokens file leaves the observer's token out, its stream is
-    closed with 4401 "token revoked" within a few re-check intervals; the operator's goes on."""
+    closed with 4401 "token revoked" within a few re-check intervals, logged with the
+    token's name (never the token); the operator's stream goes on."""
     monkeypatch.setattr(events_api, "REAUTH_INTERVAL_S", 0.5)
+    caplog.set_level("WARNING", logger="service.api.events")
     tokens = tmp_path / "tokens.txt"
     tokens.write_text(f"{OPERATOR} operator control\n{OBSERVER} observer screen\n")
     app = events_app(Settings(db_path=tmp_path / "pg.db", tokens_file=tokens))
@@ -310,3 +312,6 @@ async def test_a_revoked_token_closes_its_stream_with_4401(
         await wait_for(lambda: after.id in watcher.ids, 10, "the operator's stream goes on")
         assert bus.clients == 1
         await watcher.stop()
+    closes = [r.getMessage() for r in caplog.records if "closed with 4401" in r.getMessage()]
+    assert closes == ["event client 127.0.0.1 (screen) closed with 4401: token revoked"]
+    assert OBSERVER not in caplog.text

@@ -89,7 +89,7 @@ async def test_soak_nothing_lost_nothing_growing_store_consistent(tmp_path: Path
     finally:
         sims.stop()
     summary = report.to_json()
-    print({k: summary[k] for k in sorted(summary) if k not in ("config",)})
+    print({k: summary[k] for k in sorted(summary) if k not in ("config", "samples")})
 
     # events: all 50 alive, none lost or out of order, each got plenty
     assert report.clients_alive == CONFIG.clients, report.clients_dropped
