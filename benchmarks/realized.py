@@ -14,15 +14,17 @@ The fleet and the clock
     The production app on simulated vehicles (:func:`benchmarks.sim_service.service_on_sims`),
     half PX4 (5 m/s), half ArduCopter (10 m/s), each with its autopilot's accelerations, all
     ``SPEEDUP`` times faster than life (:func:`benchmarks.sim_service.scale_to_speedup`: speeds
-    x X, accelerations x X^2), so a parade second is 1/X wall second. Every rate the service
-    sees must scale alike, the parade's included, or an anticipatory planner (which cannot know
-    the speed-up) would see drones X times faster than in life against a parade walking at its
-    life pace. So by default (``--stamps scaled``) a timestamp is the wall-clock moment the
-    instance is true (UTC now at the parade's start + parade seconds / X) and the mission's
-    ``anticipation.hold_s`` / ``replan_s`` (20 s and 10 s of parade) are divided by X: the
-    service lives the parade X times faster, consistently. ``--stamps parade`` sends a
-    synthetic epoch + parade seconds and the durations unscaled instead (a literal parade
-    clock; an anticipatory planner then under-predicts the parade's progress X-fold).
+    x X, accelerations x X^2), so a parade second is 1/X wall second. The parade's clock is
+    the timestamps' (default ``--stamps parade``): a synthetic epoch + parade seconds, the
+    updates posted at wall = parade / X, the mission's ``anticipation`` durations in parade
+    seconds (``hold_s`` 20, ``replan_s`` 10, ``lead_s`` from the flight times); the service
+    maps its own clock onto it from the updates' arrival (``service.anticipation``: the rate
+    of timestamps over arrivals, X here, 1 in life). ``--stamps scaled`` instead gives the
+    service a world that is life sped up with no clock rate to find: each timestamp is the
+    wall-clock moment its instance is true (UTC now at the parade's start + parade seconds /
+    X) and the durations are divided by X. Both are consistent; comparing them checks the
+    service's clock mapping (its constants in parade seconds, such as a default lead, do not
+    scale under ``scaled``).
     Auto-dispatch is on. Before the parade starts, the vehicles take off and form up for the
     first instance (a route update without a timestamp, seq 1; the warm-up is not measured):
     the table is about keeping up with a walking parade, not about the take-off.
@@ -127,10 +129,12 @@ QUICK_MINUTES = 3.0
 #: The mission's anticipation durations, parade seconds (the options' defaults).
 HOLD_S = 20.0
 REPLAN_S = 10.0
-#: The warm-up's longest wait for the first formation, parade seconds.
-WARMUP_S = 400.0
-#: The parade clock of ``--stamps parade``.
-SYNTHETIC_EPOCH = datetime(2030, 6, 1, 10, 0, tzinfo=UTC)
+#: The warm-up's longest wait for the first formation, parade seconds (Munich's PX4s, taking
+#: off to transit layers of 40-80 m at 1.5 m/s, take ~410 s).
+WARMUP_S = 900.0
+#: The parade clock of ``--stamps parade``: in the past, so no check against the service's
+#: clock can take it for a future observation.
+SYNTHETIC_EPOCH = datetime(2025, 6, 1, 10, 0, tzinfo=UTC)
 TARGET_RATIO = 0.90
 TARGET_UNSEEN_PCT = 0.5
 #: "Clearly above": ahead's mean ratio at least this much above reactive's.
@@ -180,7 +184,7 @@ class Options:
     """How a run is played: the speed-up, the timestamps' clock, parade minutes per city."""
 
     speedup: float = SPEEDUP
-    stamps: str = "scaled"
+    stamps: str = "parade"
     minutes: dict[str, float | None] = field(default_factory=lambda: dict(MINUTES))
 
 
@@ -204,6 +208,7 @@ class Setup:
 
     def body(self, mode: str, opts: Options) -> dict[str, Any]:
         """The mission body (the same one best(t)'s planning state is built from)."""
+        # under "scaled" the service's clock is the wall's: parade durations shrink with it
         scale = opts.speedup if opts.stamps == "scaled" else 1.0
         return scenario_mission_body(
             self.scenario,
@@ -784,10 +789,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument(
         "--stamps",
-        choices=("scaled", "parade"),
-        default="scaled",
-        help="route timestamps on the sped-up clock the service lives on (scaled, default) "
-        "or a synthetic parade clock (parade)",
+        choices=("parade", "scaled"),
+        default="parade",
+        help="route timestamps on the parade's clock (parade, default: the service finds "
+        "the rate of its clock to it) or on the wall clock, the parade's durations divided by "
+        "the speed-up (scaled)",
     )
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args(argv)
