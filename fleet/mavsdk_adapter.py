@@ -68,6 +68,7 @@ from fleet.errors import (
     DuplicateSystemId,
     VehicleLost,
 )
+from fleet.mavsdk_callbacks import FiredCallbacks, newest_callback
 from fleet.mavsdk_log import route_mavsdk_log
 from fleet.types import (
     Autopilot,
@@ -296,6 +297,8 @@ class MavsdkHub:
         # the binding drops its last reference to the trampoline there (a segfault seen in
         # the test suite once a vehicle had three message subscriptions)
         self._retired: list[Any] = []
+        #: the one-shot command callbacks that fired, released a few seconds later
+        self.fired = FiredCallbacks()
         self._closed = False
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
@@ -984,11 +987,14 @@ class MavsdkVehicle:
             action = self._action
             if action is None:
                 raise ConnectionFailed(self.vehicle_id, self.spec.url, f"{command}: closed")
+            self._hub.fired.prune()
             start(action, _result_callback(setter))
+            kept = newest_callback(action)
             try:
                 result = await asyncio.wait_for(fut, remaining)
             except TimeoutError:
-                break
+                break  # it may still fire: the plugin keeps it
+            self._hub.fired.fired(action, kept)
             if result == ActionResult.SUCCESS or (confirm is not None and confirm()):
                 return
             if result not in _RETRYABLE:
@@ -1049,13 +1055,16 @@ class MavsdkVehicle:
             direct = self._direct
             if direct is None:
                 raise ConnectionFailed(self.vehicle_id, self.spec.url, f"{command}: closed")
+            self._hub.fired.prune()
             direct.send_command_async(
                 message, lambda res, ack, _ud, setter=setter: setter((res, ack))
             )
+            kept = newest_callback(direct)
             try:
                 res, ack = await asyncio.wait_for(fut, remaining)
             except TimeoutError:
-                break
+                break  # it may still fire: the plugin keeps it
+            self._hub.fired.fired(direct, kept)
             if res == MavlinkDirectResult.SUCCESS:
                 mav_result = int(json.loads(ack.fields_json).get("result", -1))
                 if mav_result == 0:
