@@ -123,6 +123,7 @@ export class EventStream {
     const ws = new WebSocket(`${scheme}://${window.location.host}/v1/events`);
     this.ws = ws;
     let authFailed = false;
+    let retryAfterMs = 0; // the service said when to try again (4429: too many failures)
     ws.onopen = () => ws.send(JSON.stringify({ token: getToken() }));
     ws.onmessage = (message) => {
       let data;
@@ -138,6 +139,7 @@ export class EventStream {
       } else if (data.type === "error") {
         authFailed = data.error === "unauthorized" || data.error === "forbidden";
         if (authFailed) this.handlers.onAuthError(data.reason || data.error);
+        if (data.retry_after_s) retryAfterMs = 1000 * Number(data.retry_after_s);
       } else {
         this.handlers.onEvent(data);
       }
@@ -148,7 +150,8 @@ export class EventStream {
       const wasUp = this.up;
       this.up = false;
       if (this.stopped || authFailed) return;
-      const delay = Math.min(8000, 500 * 2 ** this.attempt) * (0.8 + 0.4 * Math.random());
+      const backoff = Math.min(8000, 500 * 2 ** this.attempt) * (0.8 + 0.4 * Math.random());
+      const delay = Math.max(backoff, retryAfterMs);
       this.attempt += 1;
       this.handlers.onDown({ wasUp, attempt: this.attempt, delayMs: delay });
       this.timer = setTimeout(() => this.connect(), delay);
