@@ -33,7 +33,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.api import commands, coverage, missions
 from service.auth import load_token_table
@@ -49,7 +49,7 @@ from service.errors import (
     UnavailableError,
 )
 from service.metrics import CONTENT_TYPE, Metrics
-from service.request_guard import RequestGuard, body_limit_reason
+from service.request_guard import RequestGuard, StatusSend, body_limit_reason
 from service.schemas import ErrorBody, ErrorDetail, HealthPublic, error_details
 from service.settings import Settings
 from service.store import Store
@@ -302,16 +302,9 @@ class _RequestMetrics:
             await self.app(scope, receive, send)
             return
         started = time.perf_counter()
-        status_code = 500
-
-        async def send_wrapper(message: Message) -> None:
-            nonlocal status_code
-            if message["type"] == "http.response.start":
-                status_code = int(message["status"])
-            await send(message)
-
+        sent = StatusSend(send)
         try:
-            await self.app(scope, receive, send_wrapper)
+            await self.app(scope, receive, sent)
         finally:
             route = scope.get("route")
             template = str(getattr(route, "path", "unmatched"))
@@ -320,7 +313,7 @@ class _RequestMetrics:
                 "paradeguard_http_requests_total",
                 method=method,
                 route=template,
-                status=str(status_code),
+                status=str(sent.status),
             )
             self.metrics.observe(
                 "paradeguard_http_request_duration_seconds",

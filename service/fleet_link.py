@@ -41,6 +41,7 @@ from fleet.health import HealthConfig
 from fleet.manager import Fleet
 from fleet.mavsdk_adapter import MavsdkHub
 from fleet.types import HealthEvent, HealthState
+from service.background import background
 from service.coverage_monitor import MONITOR_ATTR, CoverageMonitor
 from service.dispatch.config import DispatchConfig
 from service.dispatch.dispatcher import Dispatcher
@@ -399,6 +400,7 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
         raise RuntimeError("coupling_extension needs the mission extension before it")
     link.missions = service
     service.add_plan_listener(link.on_plan)
+
     def publish(mission: int, data: dict[str, Any]) -> None:
         link.bus.publish(EventKind.COVERAGE, data, mission=mission)
 
@@ -406,13 +408,10 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
         service.coverage_views, link.fleet.telemetry, app.state.store, app.state.metrics, publish
     )
     setattr(app.state, MONITOR_ATTR, monitor)
-    task = link.spawn(monitor.run(), "realized-coverage")
     try:
-        yield
+        async with background(monitor.run(), "realized-coverage"):
+            yield
     finally:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
         monitor.flush()
         setattr(app.state, MONITOR_ATTR, None)
         with contextlib.suppress(ValueError):

@@ -33,7 +33,6 @@ a pure memo (a rejected update leaves at most cached rays behind, which change n
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import time
 from collections import OrderedDict
@@ -47,6 +46,7 @@ from fastapi import FastAPI
 
 from service.actor import actor_name
 from service.anticipation import Anticipation
+from service.background import background
 from service.coverage_monitor import CoverageView
 from service.errors import ConflictError, FieldError, ServiceError, UnavailableError
 from service.metrics import Metrics
@@ -524,13 +524,10 @@ def mission_extension(
             metrics=app.state.metrics,
         )
         setattr(app.state, STATE_ATTR, service)
-        ahead = asyncio.get_running_loop().create_task(service.anticipate(), name="anticipate")
         try:
-            yield
+            async with background(service.anticipate(), "anticipate"):
+                yield
         finally:
-            ahead.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await ahead
             setattr(app.state, STATE_ATTR, None)
 
     return run

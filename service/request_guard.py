@@ -69,6 +69,20 @@ def principal_of(scope: Scope) -> Principal | None:
     return principal if isinstance(principal, Principal) else None
 
 
+class StatusSend:
+    """An ASGI ``send`` that passes every message on and keeps the response's status (500
+    until a response starts: what an app that raised before answering amounts to)."""
+
+    def __init__(self, send: Send) -> None:
+        self._send = send
+        self.status = 500
+
+    async def __call__(self, message: Message) -> None:
+        if message["type"] == "http.response.start":
+            self.status = int(message["status"])
+        await self._send(message)
+
+
 class _Refusal(Exception):
     def __init__(
         self, status: int, error: Any, field: str, reason: str, headers: dict[str, str] | None
@@ -158,18 +172,11 @@ class RequestGuard:
             return
         if principal is not None:
             scope[PRINCIPAL_SCOPE_KEY] = principal
-        status = 500
-
-        async def send_status(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = int(message["status"])
-            await send(message)
-
+        sent = StatusSend(send)
         token = current_actor.set(principal.name if principal is not None else None)
         self.in_flight += 1
         try:
-            await self.app(scope, self._limited(receive), send_status)
+            await self.app(scope, self._limited(receive), sent)
         finally:
             self.in_flight -= 1
             current_actor.reset(token)
@@ -179,12 +186,12 @@ class RequestGuard:
                     "%s %s -> %d by %s (%s) from %s in %.0f ms",
                     method,
                     path,
-                    status,
+                    sent.status,
                     principal.name,
                     principal.role.value,
                     address,
                     (time.perf_counter() - started) * 1e3,
-                    extra={"actor": principal.name, "client": address, "status": status},
+                    extra={"actor": principal.name, "client": address, "status": sent.status},
                 )
 
     # -- checks ---------------------------------------------------------------------------

@@ -28,6 +28,7 @@ from collections.abc import AsyncIterator, Callable, Iterator
 from fastapi import FastAPI
 
 from service.auth import FileStamp, TokenTable, file_stamp
+from service.background import background
 from service.errors import ConfigError
 from service.tokens import Role
 
@@ -167,12 +168,9 @@ async def token_reload_extension(app: FastAPI) -> AsyncIterator[None]:
     reloader = TokenReloader(table)
     app.state.token_reloader = reloader
     with _on_sighup(reloader.request) as hup:
-        task = asyncio.get_running_loop().create_task(reloader.run(), name="token-reload")
         logger.debug("token reload: watching %s, SIGHUP %s", table.sources.file, hup)
         try:
-            yield
+            async with background(reloader.run(), "token-reload"):
+                yield
         finally:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
             app.state.token_reloader = None
