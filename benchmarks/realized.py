@@ -42,28 +42,34 @@ Realized coverage
 
 best(t)
     On a grid of moments every :data:`GRID_S` of parade time, the instance of that moment
-    planned alone by the default planner as the service would plan it: a
+    planned by the default planner as the service would plan it: a
     :class:`service.planning.PlanningState` built from the very mission body the service got,
-    extended for that instance (the service's candidates for new ground and for points no
-    candidate sees), then :meth:`~service.planning.PlanningState.plan` with the service's
-    method and time limit, from scratch (no warm start; the assignment does not change the
-    min coverage, so the starts are the vehicles' homes). A sample uses the nearest grid
-    moment's value (nothing is interpolated). The service chains its extensions from update to
-    update, this planning state does not: each grid moment has the candidates of the planned
-    route plus its own.
+    then :meth:`~service.planning.PlanningState.plan` with the service's method and time
+    limit, from scratch (no warm start; the assignment does not change the min coverage, so
+    the starts are the vehicles' homes). The state is extended two ways, and best(t) is the
+    better plan of the two: for that instance alone (the service's candidates for new ground
+    and for points no candidate sees), and for every grid instance so far, in order (the
+    candidates pile up as the service's own do: in Munich the service's plans beat the first
+    way alone by 10 % on average at the update moments, and equal the second). A sample uses
+    the nearest grid moment's value (nothing is interpolated).
 
 Reported per (city, vehicles, mode), over the samples where ``best > 0``: the time-averaged
-``realized / best``, the % of time with a route point unseen (realized coverage 0), the % of
-time below 0.9 x best, the worst 60 s window's mean ratio; then the route updates, the plans
-(every revision of every seq from ``GET /v1/missions/{id}/plans``, by trigger), the gotos and
-holds sent (the command log), the vehicles' share of time moving and distance flown, the wall
-time, and how well the loop kept up (the event loop's worst stall, the sampler's and the
-updates' worst lateness, in parade seconds). ``plan/best`` is each update's planned min over
-best at its moment (reactive: ~1 by construction; ahead plans for later instances).
+``realized / best`` (each sample's ratio capped at 1; uncapped and median in the JSON, with
+every sample's realized and best), the % of time with a route point unseen (realized coverage
+0), the % of time below 0.9 x best, the worst 60 s window's mean ratio; then the route updates,
+the plans (every revision of every seq from ``GET /v1/missions/{id}/plans``, by trigger), the
+gotos and holds sent (the command log), the vehicles' share of time moving and distance flown,
+the wall time, and how well the loop kept up (the event loop's worst stall, the sampler's and
+the updates' worst lateness, in parade seconds). ``plan/best`` is each update's planned min
+over best at its moment (reactive: ~1 by construction; ahead plans for later instances).
 
 Targets (issue #13), printed PASS/MISS beside the figures, never asserted: ahead's
 ``realized / best >= 0.90`` on average, a point unseen <= 0.5 % of the time where best > 0,
 and clearly above reactive in the same run (by :data:`CLEAR_MARGIN` or more).
+
+``python -m benchmarks --only realized`` plays every city, fleet size and mode (~22 min on two
+cores at 8x); ``python -m benchmarks.realized --quick`` 3 minutes of the report's city, 6
+vehicles, both modes (~75 s: too long for ``tests/test_bench_smoke.py``).
 """
 
 from __future__ import annotations
@@ -85,6 +91,7 @@ from typing import Any
 import httpx
 import numpy as np
 import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
 
 from benchmarks.common import table
 from benchmarks.sim_service import real_speed_configs, service_on_sims, wait
@@ -436,23 +443,27 @@ def planning_state(setup: Setup) -> PlanningState:
 
 
 def best_on_grid(setup: Setup, state: PlanningState) -> FloatArray:
-    """best(t) at ``t = 0, GRID_S, 2 GRID_S, ...`` up to the parade's end (module docstring)."""
+    """best(t) at ``t = 0, GRID_S, 2 GRID_S, ...`` up to the parade's end (module docstring):
+    the better of the instance planned with ``state`` extended for it alone and with
+    ``state`` extended for every grid instance so far."""
     time_limit = Settings().planner_timeout_s
-    vehicles = setup.vehicle_ids
     moments = np.arange(0.0, setup.parade.duration_s + GRID_S, GRID_S)
     out = np.zeros(len(moments))
+    chained = state
     for i, t in enumerate(moments):
         route, points = state.route_points(setup.parade.instance(float(t)))
         alone = state.extended(route, points) or state
-        result = alone.plan(
-            route,
-            vehicles,
-            setup.homes,
-            setup.vehicles,
-            method=DEFAULT_METHOD,
-            time_limit_s=time_limit,
-        )
-        out[i] = result.min_coverage
+        chained = chained.extended(route, points) or chained
+        for planner in (alone,) if chained is alone else (alone, chained):
+            result = planner.plan(
+                route,
+                setup.vehicle_ids,
+                setup.homes,
+                setup.vehicles,
+                method=DEFAULT_METHOD,
+                time_limit_s=time_limit,
+            )
+            out[i] = max(out[i], result.min_coverage)
     return out
 
 
@@ -506,6 +517,37 @@ def _worst_window(times: FloatArray, ratio: FloatArray, end_s: float) -> float |
     return worst
 
 
+def guard_moves(setup: Setup, plans: Sequence[dict[str, Any]]) -> tuple[float, float]:
+    """Over consecutive plans: the distance the vehicles' guards moved (km), and how much of it
+    a least-total matching of the old guards to the new would have saved (km): vehicles
+    swapping places (the service matches by the longest flight time first, so some of it is
+    by design: a fast vehicle takes the long leg)."""
+    moved = excess = 0.0
+    previous: dict[str, FloatArray] | None = None
+    for plan in plans:
+        guards = {
+            f["properties"]["vehicle"]: f["geometry"]["coordinates"][:2]
+            for f in plan["features"]
+            if f["properties"].get("kind") == "guard"
+        }
+        if not guards:
+            continue
+        enu = setup.frame.to_enu(np.asarray(list(guards.values()), dtype=np.float64))
+        now = dict(zip(guards, enu, strict=True))
+        if previous is not None:
+            common = [v for v in now if v in previous]
+            if common:
+                old = np.asarray([previous[v] for v in common])
+                new = np.asarray([now[v] for v in common])
+                dist = np.linalg.norm(old[:, None, :] - new[None, :, :], axis=2)
+                rows, cols = linear_sum_assignment(dist)
+                actual = float(np.trace(dist))
+                moved += actual
+                excess += actual - float(dist[rows, cols].sum())
+        previous = now
+    return moved / 1e3, excess / 1e3
+
+
 def evaluate(
     setup: Setup, mode: str, flight: Flight, best: FloatArray, realized: FloatArray, seen: Truth
 ) -> dict[str, Any]:
@@ -514,7 +556,11 @@ def evaluate(
     grid = np.clip(np.rint(times / GRID_S).astype(int), 0, len(best) - 1)
     b = best[grid]
     ok = b > 0
-    ratio = np.where(ok, realized / np.where(ok, b, 1.0), np.nan)
+    raw = np.where(ok, realized / np.where(ok, b, 1.0), np.nan)
+    # capped at 1: a realized min above the instance's best (a drone in transit, higher, sees
+    # over a low roof; the service's candidates pile up) must not buy back the time below it,
+    # and a ratio over a best near 0 would swamp the time-average
+    ratio = np.minimum(raw, 1.0)
     n_ok = int(ok.sum())
     plans = flight.plans
     triggers: dict[str, int] = {}
@@ -533,6 +579,7 @@ def evaluate(
         minutes.append(round(float(ratio[inside].mean()), 4) if inside.any() else None)
     steps = np.linalg.norm(np.diff(seen.positions, axis=0), axis=2) if len(times) > 1 else None
     goto = [c for c in flight.commands if c["command"] == "goto"]
+    moved_km, reshuffle_km = guard_moves(setup, plans)
     return {
         "city": setup.city,
         "vehicles": setup.vehicles,
@@ -542,6 +589,9 @@ def evaluate(
         "samples": len(times),
         "samples_best_pos": n_ok,
         "ratio_mean": float(np.nanmean(ratio)) if n_ok else None,
+        "ratio_mean_uncapped": float(np.nanmean(raw)) if n_ok else None,
+        "ratio_median": float(np.nanmedian(ratio)) if n_ok else None,
+        "above_best_pct": 100.0 * float(np.mean(raw[ok] > 1.0)) if n_ok else None,
         "unseen_pct": 100.0 * float(np.mean(realized[ok] <= 0)) if n_ok else None,
         "below90_pct": 100.0 * float(np.mean(ratio[ok] < 0.9)) if n_ok else None,
         "worst60_ratio": _worst_window(times, ratio, setup.parade.duration_s),
@@ -561,6 +611,8 @@ def evaluate(
         "holds": sum(c["command"] == "hold" for c in flight.commands),
         "moving_pct": 100.0 * float(np.mean(seen.speeds_m_s > MOVING_M_S)) if len(times) else 0,
         "flown_km": float(steps.sum()) / 1e3 if steps is not None else 0.0,
+        "guard_moves_km": moved_km,
+        "reshuffle_km": reshuffle_km,
         "warmup_s": flight.warmup_s,
         "warmup_complete": flight.warmup_complete,
         "wall_s": flight.wall_s,
@@ -568,6 +620,12 @@ def evaluate(
         "sample_late_max_s": flight.sample_late_max_s,
         "update_late_max_s": max((u["late_s"] for u in flight.updates), default=0.0),
         "update_latency_max_ms": max((u["latency_ms"] for u in flight.updates), default=0.0),
+        # every sample, so other statistics can be taken from the JSON
+        "series": {
+            "t_s": [round(float(v), 2) for v in times],
+            "realized": [round(float(v), 4) for v in realized],
+            "best": [round(float(v), 4) for v in b],
+        },
     }
 
 
@@ -700,6 +758,7 @@ def print_result(result: dict[str, Any]) -> None:
                 r["holds"],
                 _num(r["moving_pct"], 0),
                 _num(r["flown_km"], 1),
+                _num(r["reshuffle_km"], 1),
                 f"{r['wall_s']:.0f}",
                 _num(max(r["loop_lag_max_s"], r["sample_late_max_s"]), 1),
             ]
@@ -723,6 +782,7 @@ def print_result(result: dict[str, Any]) -> None:
         "holds",
         "moving%",
         "km",
+        "swap km",
         "wall s",
         "lag s",
     ]
@@ -735,8 +795,10 @@ def print_result(result: dict[str, Any]) -> None:
                 f" {_verdict(v['above_reactive'])}"
             )
     print(
-        "  min = parade minutes; plans r/p/o = route / predicted / other triggers; lag = the"
-        " event loop's or the sampler's worst stall, parade s"
+        "  min = parade minutes; real/best: each sample's ratio capped at 1; plans r/p/o ="
+        " route / predicted / other triggers; km flown; swap km = guard moves a least-total"
+        " matching of old to new guards saves; lag = the event loop's or the sampler's worst"
+        " stall, parade s"
     )
     print(f"  targets met: {result['meets_targets']}")
 
