@@ -16,6 +16,10 @@
     over that time is what it maximises the least coverage of).
 ``replan_s``
     Seconds between predicted re-plans while no update arrives; 0 = only on updates.
+``stay_margin``
+    A plan ahead keeps the current guards when their least coverage of the new stretch is
+    within this fraction of the best new arrangement's (a drone in transit sees little: a
+    move must pay for itself). 0 = always take the best.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ class AnticipationOptions(BaseModel):
     lead_s: float | None = Field(default=None, ge=0.0, le=600.0)
     hold_s: float = Field(default=20.0, ge=0.0, le=600.0)
     replan_s: float = Field(default=10.0, ge=0.0, le=600.0)
+    stay_margin: float = Field(default=0.05, ge=0.0, lt=1.0)
 
 
 class PlannedFor(BaseModel):

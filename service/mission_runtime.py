@@ -180,8 +180,11 @@ class MissionRuntime:
         wall = time.time()
         posted = body.to_enu(self.state.frame)
         target = ahead.target(posted, wall)
+        stay = ahead.options.stay_margin if target.mode == "ahead" else 0.0
         try:
-            result, state = self._planned(target.route, vehicles, starts, speeds, time_limit_s)
+            result, state = self._planned(
+                target.route, vehicles, starts, speeds, time_limit_s, stay
+            )
         except FieldError as exc:
             if target.mode == "reactive":
                 raise
@@ -219,6 +222,7 @@ class MissionRuntime:
         starts: FloatArray,
         speeds: FloatArray | None,
         time_limit_s: float,
+        stay_margin: float = 0.0,
     ) -> tuple[PlanResult, PlanningState]:
         route, points = self.state.route_points(route_enu)
         state = self.state.extended(route, points) or self.state
@@ -232,6 +236,7 @@ class MissionRuntime:
             method=DEFAULT_METHOD,
             time_limit_s=time_limit_s,
             speeds=speeds,
+            stay_margin=stay_margin,
         )
         return result, state
 
