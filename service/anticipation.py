@@ -8,7 +8,8 @@ parade clock, when the route was observed) and its polyline (tail to head) feed 
 one, else straight on from the head). The service maps its own clock onto the parade's with
 the updates it received: ``parade_now = t_last + rate x (wall_now - wall_last)``, ``rate`` the
 slope of the updates' timestamps over their arrival times (1 in real life; a simulation run
-faster than life is followed), taken as exactly 1 within 20 %.
+faster than life is followed), taken as exactly 1 within 20 %, as 1 when the arrivals span
+under 2 s (a backlog posted at once), and at most 20.
 
 A plan made at parade time ``T`` serves until the vehicles of the next one are on station: it
 maximises the least coverage over the **union of the instances from T to T + lead + hold**
@@ -53,6 +54,10 @@ FALLBACK_SPEED_M_S = 5.0
 CLOCK_SAMPLES = 6
 #: A fitted rate within this of 1 is taken as 1 (arrival jitter).
 RATE_SNAP = 0.2
+#: Wall seconds the arrivals must span before a rate other than 1 is fitted, and the
+#: largest rate believed (a backlog of updates posted at once is not a fast parade).
+MIN_RATE_SPAN_S = 2.0
+MAX_RATE = 20.0
 
 
 @dataclass(frozen=True)
@@ -122,12 +127,14 @@ class Anticipation:
             return 1.0
         walls = np.array([a[0] for a in self.arrivals])
         times = np.array([a[1] for a in self.arrivals])
-        if walls[-1] - walls[0] <= 1e-3:
-            return 1.0
+        if walls[-1] - walls[0] < MIN_RATE_SPAN_S:
+            return 1.0  # a backlog posted at once says nothing of the clock
         slope = float(np.polyfit(walls, times, 1)[0])
         if not np.isfinite(slope) or slope <= 0:
             return 1.0
-        return 1.0 if abs(slope - 1.0) <= RATE_SNAP else slope
+        if abs(slope - 1.0) <= RATE_SNAP:
+            return 1.0
+        return min(max(slope, 1.0 / MAX_RATE), MAX_RATE)
 
     def parade_now(self, wall_s: float) -> float | None:
         """The parade clock at ``wall_s`` (None without timed updates)."""

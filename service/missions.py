@@ -103,8 +103,9 @@ def mission_public(record: MissionRecord) -> MissionPublic:
     )
 
 
-#: Seconds between checks for a due predicted re-plan.
+#: Longest and shortest wall seconds between checks for a due predicted re-plan.
 PREDICT_POLL_S = 1.0
+MIN_PREDICT_POLL_S = 0.05
 
 
 def _mission_key(mission_id: int | str) -> int:
@@ -294,11 +295,21 @@ class MissionService:
 
     async def anticipate(self, poll_s: float = PREDICT_POLL_S) -> None:
         """Forever: re-plan (trigger ``predicted``) each mission whose parade has walked on
-        ``replan_s`` since its last plan (:mod:`service.anticipation`)."""
+        ``replan_s`` since its last plan (:mod:`service.anticipation`). The poll follows the
+        parade's clock: a quarter of the shortest ``replan_s`` in wall seconds, at most
+        ``poll_s`` (a simulation 8x faster than life is polled 8x as often)."""
         while True:
-            await asyncio.sleep(poll_s)
+            await asyncio.sleep(self._poll_s(poll_s))
             for key in self.predictions_due(time.time()):
                 await self.replan(key, trigger="predicted")
+
+    def _poll_s(self, longest: float) -> float:
+        poll = longest
+        for runtime in self._runtimes.values():
+            ahead = runtime.anticipation
+            if ahead is not None and ahead.predictive and ahead.options.replan_s > 0:
+                poll = min(poll, ahead.options.replan_s / ahead.rate / 4.0)
+        return max(poll, MIN_PREDICT_POLL_S)
 
     def coverage_views(self) -> list[CoverageView]:
         """The latest plan of every mission in memory (one that has a plan): what the

@@ -43,7 +43,7 @@ def _stretch(head_m: float, length_m: float = 120.0) -> np.ndarray:
 
 def test_the_parade_clock_follows_the_updates_rate() -> None:
     """Updates whose timestamps run 4x faster than they arrive (a simulation faster than life)
-    give rate 4; arrival jitter around real time stays exactly 1."""
+    give rate 4; arrival jitter around real time stays exactly 1, and so does a backlog."""
     ahead = Anticipation.start(AnticipationOptions(), SCENARIO.route)
     fast = ahead
     real = ahead
@@ -57,6 +57,12 @@ def test_the_parade_clock_follows_the_updates_rate() -> None:
         )
     assert fast.rate == pytest.approx(4.0, rel=1e-6)
     assert real.rate == 1.0
+    # a backlog of three updates posted within a second is no clock: rate 1
+    backlog = ahead
+    for k in range(3):
+        at = EPOCH + timedelta(seconds=30 * k)
+        backlog = backlog.observe(at, _stretch(150 + 39 * k), 2000 + 0.1 * k)
+    assert backlog.rate == 1.0
     assert fast.parade_now(1035.0) == pytest.approx(EPOCH.timestamp() + 120 + 4 * 5.0)
 
 
@@ -178,6 +184,8 @@ async def test_the_service_plans_ahead_and_replans_between_updates(tmp_path: Pat
         assert beyond > 25.0
         guards = [f for f in plan["features"] if f["properties"]["kind"] == "guard"]
         assert all(g["properties"]["planned_for"] == props["planned_for"] for g in guards)
+        # the re-plan loop polls at a quarter of replan_s on the parade's clock (rate 1 here)
+        assert app.state.mission_service._poll_s(1.0) == pytest.approx(0.5)
         # a predicted re-plan follows within replan_s (plus the poll)
         for _ in range(60):
             latest = (await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)).json()
@@ -187,7 +195,6 @@ async def test_the_service_plans_ahead_and_replans_between_updates(tmp_path: Pat
         assert latest["properties"]["trigger"] == "predicted"
         assert latest["properties"]["seq"] == 2 and latest["properties"]["revision"] >= 1
         assert latest["properties"]["planned_for"]["from"] > props["planned_for"]["from"]
-        del app
 
 
 @settings(
