@@ -24,6 +24,7 @@ from pydantic import SecretStr
 
 from fleet.fleetfile import dump_fleet
 from fleet.health import HealthConfig
+from fleet.manager import Fleet
 from fleet.sim import SimConfig, SimFleet, SimFleetThread
 from fleet.types import Autopilot, GeoPosition, HealthState, VehicleSpec
 from service.assembly import build_app
@@ -82,6 +83,34 @@ def real_speed_configs(homes: Sequence[GeoPosition], speedup: float) -> list[Sim
     ]
 
 
+#: The fleet options of a benchmark's service: quick health checks, short waits.
+BENCH_OPTIONS = FleetOptions(
+    health=HealthConfig(heartbeat_timeout_s=2.0, heartbeat_late_s=1.4, poll_interval_s=0.1),
+    dispatch=DispatchConfig(airspace_wait_s=15.0, poll_s=0.05),
+    connect_timeout_s=20.0,
+    command_timeout_s=4.0,
+)
+
+
+def sims_settings(tmp: Path, sims: SimFleet, tokens: str, db_name: str = "bench.db") -> Settings:
+    """Settings of a service on ``sims``: their fleet file and a database in ``tmp``."""
+    specs = [
+        VehicleSpec(f"d{h.sysid}", h.url, h.autopilot, h.sysid, h.config.home) for h in sims.handles
+    ]
+    fleet_file = tmp / "fleet.toml"
+    fleet_file.write_text(dump_fleet(specs))
+    return Settings(db_path=tmp / db_name, fleet_file=fleet_file, tokens=SecretStr(tokens))
+
+
+def sims_ready(sims: SimFleet, fleet: Fleet) -> bool:
+    """Every simulated EKF uses GPS and every vehicle is connected with a position."""
+    now = time.monotonic()
+    return all(h.vehicle.ekf_uses_gps(now) for h in sims.handles) and all(
+        fleet.health(v) is HealthState.CONNECTED and t.position is not None
+        for v, t in fleet.telemetry().items()
+    )
+
+
 @contextlib.asynccontextmanager
 async def service_on_sims(
     configs: Sequence[SimConfig],
@@ -90,38 +119,12 @@ async def service_on_sims(
     sims = runner.start()
     try:
         with tempfile.TemporaryDirectory(prefix="pg-bench-") as tmp:
-            specs = [
-                VehicleSpec(f"d{h.sysid}", h.url, h.autopilot, h.sysid, h.config.home)
-                for h in sims.handles
-            ]
-            fleet_file = Path(tmp) / "fleet.toml"
-            fleet_file.write_text(dump_fleet(specs))
-            settings = Settings(
-                db_path=Path(tmp) / "bench.db",
-                fleet_file=fleet_file,
-                tokens=SecretStr(f"{OPERATOR}:operator"),
-            )
-            options = FleetOptions(
-                health=HealthConfig(
-                    heartbeat_timeout_s=2.0, heartbeat_late_s=1.4, poll_interval_s=0.1
-                ),
-                dispatch=DispatchConfig(airspace_wait_s=15.0, poll_s=0.05),
-                connect_timeout_s=20.0,
-                command_timeout_s=4.0,
-            )
-            app = build_app(settings, fleet_options=options)
+            settings = sims_settings(Path(tmp), sims, f"{OPERATOR}:operator")
+            app = build_app(settings, fleet_options=BENCH_OPTIONS)
             async with app.router.lifespan_context(app):
                 link = link_of(app)
                 fleet = link.fleet
-
-                def ready() -> bool:
-                    now = time.monotonic()
-                    return all(h.vehicle.ekf_uses_gps(now) for h in sims.handles) and all(
-                        fleet.health(v) is HealthState.CONNECTED and t.position is not None
-                        for v, t in fleet.telemetry().items()
-                    )
-
-                if not await wait(ready, 30.0):
+                if not await wait(lambda: sims_ready(sims, fleet), 30.0):
                     raise RuntimeError("the simulated fleet did not come up")
                 transport = httpx.ASGITransport(app=app)
                 async with httpx.AsyncClient(

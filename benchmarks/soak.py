@@ -57,21 +57,17 @@ import httpx
 import uvicorn
 import websockets
 from fastapi import FastAPI
-from pydantic import SecretStr
 from websockets.exceptions import ConnectionClosed
 
 from benchmarks.common import table
-from fleet.fleetfile import dump_fleet
-from fleet.health import HealthConfig
+from benchmarks.sim_service import BENCH_OPTIONS, sims_ready, sims_settings
 from fleet.sim import FAST_OVERRIDES, SimFleetThread, fleet_configs
-from fleet.types import GeoPosition, HealthState, VehicleSpec
+from fleet.types import GeoPosition
 from planner.scenarios import report_city
 from service.assembly import build_app
-from service.dispatch import DispatchConfig
 from service.events import EventBus, EventKind
-from service.fleet_link import FleetOptions, link_of
+from service.fleet_link import link_of
 from service.scenario_geojson import scenario_frame, scenario_mission_body, scenario_route_bodies
-from service.settings import Settings
 from service.store import Store
 
 NAME = "soak"
@@ -535,38 +531,14 @@ async def _measure(config: SoakConfig) -> SoakReport:
     sims = runner.start()
     try:
         with tempfile.TemporaryDirectory(prefix="pg-soak-") as tmp:
-            specs = [
-                VehicleSpec(f"d{h.sysid}", h.url, h.autopilot, h.sysid, h.config.home)
-                for h in sims.handles
-            ]
-            fleet_file = Path(tmp) / "fleet.toml"
-            fleet_file.write_text(dump_fleet(specs))
-            settings = Settings(
-                db_path=Path(tmp) / "soak.db",
-                fleet_file=fleet_file,
-                tokens=SecretStr(f"{OPERATOR}:operator,{OBSERVER}:observer"),
+            settings = sims_settings(
+                Path(tmp), sims, f"{OPERATOR}:operator,{OBSERVER}:observer", "soak.db"
             )
-            options = FleetOptions(
-                health=HealthConfig(
-                    heartbeat_timeout_s=2.0, heartbeat_late_s=1.4, poll_interval_s=0.1
-                ),
-                dispatch=DispatchConfig(airspace_wait_s=15.0, poll_s=0.05),
-                connect_timeout_s=20.0,
-                command_timeout_s=4.0,
-            )
-            app = build_app(settings, fleet_options=options)
+            app = build_app(settings, fleet_options=BENCH_OPTIONS)
             async with serve(app) as where:
                 fleet = link_of(app).fleet
-
-                def ready() -> bool:
-                    now = time.monotonic()
-                    return all(h.vehicle.ekf_uses_gps(now) for h in sims.handles) and all(
-                        fleet.health(v) is HealthState.CONNECTED and t.position is not None
-                        for v, t in fleet.telemetry().items()
-                    )
-
                 end = time.monotonic() + 30.0
-                while not ready():
+                while not sims_ready(sims, fleet):
                     if time.monotonic() > end:
                         raise RuntimeError("the simulated fleet did not come up")
                     await asyncio.sleep(0.05)
