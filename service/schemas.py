@@ -386,9 +386,7 @@ class RoutePointFeature(Feature[Point, RoutePointProperties]):
 PlanFeature = GuardFeature | RoutePointFeature
 
 #: Why a plan was made: a route update, a vehicle lost or back, an operator's request.
-PlanTrigger = Literal[
-    "route", "vehicle_lost", "vehicle_back", "manual", "taken_over", "predicted"
-]
+PlanTrigger = Literal["route", "vehicle_lost", "vehicle_back", "manual", "taken_over", "predicted"]
 PLAN_TRIGGERS: tuple[str, ...] = (
     "route",
     "vehicle_lost",
