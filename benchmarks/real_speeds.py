@@ -37,7 +37,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any
 
-from benchmarks.sim_service import service_on_sims, wait
+from benchmarks.sim_service import scale_to_speedup, service_on_sims, wait
 from fleet.sim import fleet_configs
 from fleet.types import GeoPosition, Performance
 from planner.scenarios import report_city
@@ -56,17 +56,7 @@ TARGET_RATIO = 1.3
 
 def _configs(home: GeoPosition) -> list[Any]:
     configs = fleet_configs(VEHICLES, "mixed", home, spacing_m=15.0)
-    for cfg in configs:
-        x = SPEEDUP
-        for name in ("max_speed_m_s", "climb_rate_m_s", "descent_rate_m_s", "takeoff_rate_m_s"):
-            setattr(cfg, name, getattr(cfg, name) * x)
-        for name in ("accel_m_s2", "accel_z_m_s2"):
-            setattr(cfg, name, getattr(cfg, name) * x * x)
-        cfg.yaw_rate_deg_s = (cfg.yaw_rate_deg_s or 60.0) * x
-        cfg.gps_fix_delay_s = cfg.ekf_origin_delay_s = cfg.ekf_gps_delay_s = 0.5
-        cfg.heartbeat_hz = 2.0
-        cfg.auto_disarm_s = 120.0
-    return configs
+    return [scale_to_speedup(cfg, SPEEDUP) for cfg in configs]
 
 
 def planned_s(order: FlightOrder, here: GeoPosition, perf: Performance, tol_m: float) -> float:

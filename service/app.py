@@ -49,7 +49,7 @@ from service.errors import (
     UnavailableError,
 )
 from service.metrics import CONTENT_TYPE, Metrics
-from service.request_guard import RequestGuard, StatusSend, body_limit_reason
+from service.request_guard import RequestGuard, StatusSend
 from service.schemas import ErrorBody, ErrorDetail, HealthPublic, error_details
 from service.settings import Settings
 from service.store import Store
@@ -262,8 +262,6 @@ def _install_error_handlers(app: FastAPI) -> None:
         kind: Any = kinds.get(exc.status_code, "http_error")
         field = {404: "path", 405: "method", 413: "body"}.get(exc.status_code, "")
         reason = str(exc.detail)
-        if exc.status_code == 413:  # a body streamed past the limit (the guard counts it)
-            reason = body_limit_reason(request.app.state.settings.max_body_bytes)
         detail = [ErrorDetail(field=field, reason=reason, type=kind)]
         headers = dict(exc.headers) if exc.headers else None
         return error_response(
