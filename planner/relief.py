@@ -500,7 +500,12 @@ def plan_reliefs(state: FleetState) -> ReliefPlan:
     order = _need_order(state)
     for k in range(state.guards - 1, 0, -1):
         keep = tuple(sorted(order[state.guards - k :]))
-        if not _Simulation(_reduced(state, keep)).run().gaps:
+        reduced = _reduced(state, keep)
+        # Fewer guards are relieved less often: the same stagger, and the same share of the
+        # time between reliefs, are both tried.
+        wider = replace(reduced.times, stagger_s=state.times.stagger_s * state.guards / k)
+        tries = (reduced, replace(reduced, times=wider))
+        if any(not _Simulation(r).run().gaps for r in tries):
             kept_n, kept = k, keep
             break
     return replace(plan, guards_kept=kept_n, kept=kept)
@@ -568,6 +573,8 @@ class _Simulation:
         self.orders: list[ReliefOrder] = []
         self.units: list[_Unit] = []
         self.tails: list[_Tail | None] = [None] * state.guards
+        # Since when a guard nobody holds has been empty.
+        self.empty_since: list[float] = [state.now_s] * state.guards
 
     def run(self) -> ReliefPlan:
         self._start()
@@ -660,10 +667,9 @@ class _Simulation:
             self.gaps.append(Gap(guard, tail.leave_by_s, min(arrival, self.until)))
         self._go_home(tail, guard, departure)
 
-    def _relieve(self, g: int, need: float, target: float) -> float | None:
-        """Order the best relief for guard ``g``; its leave-by, ``None`` if nobody can go."""
+    def _candidate(self, g: int, target: float) -> tuple[_Unit, float, float, float] | None:
+        """The best vehicle for guard ``g`` (module docstring): unit, launch, arrival, leave-by."""
         state, t, now = self.state, self.t, self.now
-        tail = self.tails[g]
         best: tuple[tuple[float, float, float, int], _Unit, float, float, float] | None = None
         for u in self.units:
             if u.free_at == math.inf:
@@ -680,25 +686,34 @@ class _Simulation:
                 continue  # it would need relieving before it could hand over
             key = (_round(arrival), -_round(leave_by), u.free_at, u.index)
             if best is None or key < best[0]:
-                best = (key, u, arrival, arrival - flight, leave_by)
-        if best is None:
-            if tail is not None:
-                departure = max(now, tail.leave_by_s)
-                self._go_home(tail, g, max(departure, tail.arrival_s))
-                self.gaps.append(Gap(g, departure, self.until))
-            else:
-                self.gaps.append(Gap(g, now, self.until))
-            self.tails[g] = None
+                best = (key, u, arrival - flight, arrival, leave_by)
+        return None if best is None else best[1:]
+
+    def _relieve(self, g: int, need: float, target: float) -> float | None:
+        """Order the best relief for guard ``g``; its leave-by, ``None`` if nobody comes."""
+        t, now = self.t, self.now
+        tail = self.tails[g]
+        best = self._candidate(g, target)
+        if tail is not None and (best is None or best[2] > tail.leave_by_s):
+            # Nobody can take over in time: the tired vehicle leaves at its reserve all the
+            # same, and once swapped it may be the one that comes back.
+            self.empty_since[g] = max(now, tail.leave_by_s)
+            self._go_home(tail, g, max(self.empty_since[g], tail.arrival_s))
+            self.tails[g] = tail = None
+            best = self._candidate(g, target)
+        if best is None or best[2] >= self.until:
+            if tail is None:
+                self.gaps.append(Gap(g, self.empty_since[g], self.until))
             return None
-        _, u, arrival, launch, leave_by = best
+        u, launch, arrival, leave_by = best
         if tail is None:
+            empty = self.empty_since[g]
             self.orders.append(
                 ReliefOrder(
-                    g, u.vid, None, launch, arrival, need, math.nan, need - arrival, u.standby
+                    g, u.vid, None, launch, arrival, empty, math.nan, empty - arrival, u.standby
                 )
             )
-            if arrival > now:
-                self.gaps.append(Gap(g, now, arrival))
+            self.gaps.append(Gap(g, empty, arrival))
         else:
             self.orders.append(
                 ReliefOrder(
