@@ -51,14 +51,17 @@ async def wait(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 
 def scale_to_speedup(config: SimConfig, speedup: float) -> SimConfig:
     """``config`` (in place, and returned) flown ``speedup`` times faster than life: speeds and
     the yaw rate x X, accelerations x X^2 -- the same trajectories in 1/X of the time -- as
-    :mod:`benchmarks.real_speeds` flies them; the ArduPilot start-up delays, the heartbeat and
-    the auto-disarm are the bench's (they shape no flight, only how soon it starts)."""
+    :mod:`benchmarks.real_speeds` flies them, and the battery drains X times faster (its
+    endurance and the autopilots' battery timers / X: the same percentages at the same points
+    of the flight); the ArduPilot start-up delays, the heartbeat and the auto-disarm are the
+    bench's (they shape no flight, only how soon it starts)."""
     x = speedup
     for name in ("max_speed_m_s", "climb_rate_m_s", "descent_rate_m_s", "takeoff_rate_m_s"):
         setattr(config, name, getattr(config, name) * x)
     for name in ("accel_m_s2", "accel_z_m_s2"):
         setattr(config, name, getattr(config, name) * x * x)
     config.yaw_rate_deg_s = (config.yaw_rate_deg_s or 60.0) * x
+    config.battery_time_scale = x
     config.gps_fix_delay_s = config.ekf_origin_delay_s = config.ekf_gps_delay_s = 0.5
     config.heartbeat_hz = 2.0
     config.auto_disarm_s = 120.0

@@ -602,9 +602,9 @@ class VehicleLink(asyncio.DatagramProtocol):
                 present,
                 health,
                 200,
-                self._voltage_mv(),
-                1200 if v.armed else 50,
-                int(v.battery_percent),
+                round(v.battery.voltage() * 1000.0),
+                min(32767, round(v.battery.current_a() * 100.0)),
+                v.battery.remaining_reported(),
                 0,
                 0,
                 0,
@@ -613,10 +613,8 @@ class VehicleLink(asyncio.DatagramProtocol):
                 0,
             )
         if msg_id == MSG_BATTERY_STATUS:
-            cells = [self._voltage_mv() // 4] * 4 + [65535] * 6
-            return self.mav.battery_status_encode(
-                0, 0, 0, 32767, cells, 1200 if v.armed else 50, -1, -1, int(v.battery_percent)
-            )
+            # the fields each autopilot fills, and how (fleet.sim.battery)
+            return self.mav.battery_status_encode(*v.battery.battery_status_args())
         if msg_id == MSG_HOME_POSITION:
             if not v.ekf_origin(now):
                 return None
@@ -644,9 +642,6 @@ class VehicleLink(asyncio.DatagramProtocol):
                 flags |= 0x10 | 0x200  # POS_HORIZ_ABS, PRED_POS_HORIZ_ABS
             return self.mav.ekf_status_report_encode(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
         return None
-
-    def _voltage_mv(self) -> int:
-        return int((14.0 + 2.8 * self.vehicle.battery_percent / 100.0) * 1000)
 
     def _autopilot_version(self) -> Any:
         v = self.vehicle

@@ -73,6 +73,25 @@ class SimHandle:
     def set_battery(self, percent: float) -> None:
         self.vehicle.battery_percent = max(0.0, min(100.0, percent))
 
+    def swap_battery(self, power_cycle_s: float = 1.0) -> bool:
+        """Put in a fresh battery: only a vehicle on the ground and disarmed takes one (False
+        otherwise, the battery unchanged). Pulling the battery powers the autopilot down: it is
+        silent ``power_cycle_s`` and comes back as after a reboot (start-up delays, streams
+        to request again); 0 is a hot swap (a second battery or a tether kept it powered)."""
+        if power_cycle_s < 0:
+            raise ValueError(f"power_cycle_s must be >= 0, got {power_cycle_s}")
+        with self.link.lock:
+            swapped = self.vehicle.swap_battery()
+        if swapped and power_cycle_s > 0:
+            self.link.reboot(power_cycle_s)
+        return swapped
+
+    @property
+    def battery_failsafes(self) -> list[str]:
+        """The autopilot's battery failsafe levels reached so far (``low``, ``critical``,
+        ``emergency``), across swaps: a benchmark's proof that none ever triggered."""
+        return list(self.vehicle.battery.triggered)
+
     def reboot(self, duration_s: float = 1.0) -> None:
         self.link.reboot(duration_s)
 

@@ -29,6 +29,14 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from fleet import autopilots as ap
+from fleet.endurance import DEFAULT_ENDURANCE_MIN, DrainRates
+from fleet.sim.battery import (
+    BatteryParams,
+    SimBattery,
+    battery_for,
+    default_params,
+    phase_multiplier,
+)
 from fleet.types import Autopilot, GeoPosition
 
 EARTH_RADIUS_M = 6_378_137.0
@@ -110,6 +118,12 @@ class SimConfig:
     (:data:`FLAVOUR_DEFAULTS`); tests that must run fast give their own
     (:data:`fleet.sim.runner.FAST_OVERRIDES`). ``math.inf`` acceleration means none (the
     velocity changes at once, as the fast preset wants).
+
+    Battery (:mod:`fleet.sim.battery`): ``endurance_min`` of hover on a full charge, the other
+    phases by ``drain_rates``; ``battery_time_scale`` X drains it X times faster (a simulation
+    X times faster than life); ``battery`` the autopilot's battery parameters (``None``: its
+    defaults). ``battery_drain_pct_s_flying`` / ``_armed``, when given, fix the hover / armed
+    idle drain in %/s instead; ``battery_critical_percent`` refuses arming at or below it.
     """
 
     sysid: int
@@ -132,8 +146,12 @@ class SimConfig:
     ekf_gps_delay_s: float | None = None
     has_gps: bool = True
     battery_percent: float = 100.0
-    battery_drain_pct_s_flying: float = 0.05
-    battery_drain_pct_s_armed: float = 0.01
+    endurance_min: float = DEFAULT_ENDURANCE_MIN
+    battery_time_scale: float = 1.0
+    drain_rates: DrainRates = field(default_factory=DrainRates)
+    battery: BatteryParams | None = None
+    battery_drain_pct_s_flying: float | None = None
+    battery_drain_pct_s_armed: float | None = None
     battery_critical_percent: float = 10.0
     heartbeat_hz: float = 1.0
 
@@ -166,6 +184,9 @@ class SimConfig:
             self.ekf_gps_delay_s = 40.0 if ardu else 0.0
         if not 0.0 <= self.battery_percent <= 100.0:
             raise ValueError(f"battery_percent must be in [0, 100], got {self.battery_percent}")
+        if self.battery is None:
+            self.battery = default_params(self.autopilot is Autopilot.PX4)
+        battery_for(self)  # the battery checks its own numbers
 
 
 @dataclass
@@ -190,7 +211,7 @@ class SimVehicle:
     armed: bool = False
     nav: Nav = Nav.GROUND
     custom_mode: int = 0
-    battery_percent: float = 100.0
+    battery: SimBattery = field(init=False)
     home_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
     target_enu: tuple[float, float, float] | None = None
     yaw_target_deg: float | None = None
@@ -208,13 +229,21 @@ class SimVehicle:
 
     def __post_init__(self) -> None:
         self.heading_deg = self.config.heading_deg % 360.0
-        self.battery_percent = self.config.battery_percent
+        self.battery = battery_for(self.config)
         if self.is_px4:
             self.custom_mode = ap.px4_custom_mode(ap.PX4_MAIN_AUTO, ap.PX4_SUB_AUTO_LOITER)
         else:
             self.custom_mode = ap.COPTER_MODE_NUMBERS["stabilize"]
 
     # ---- derived state ------------------------------------------------------------------
+    @property
+    def battery_percent(self) -> float:
+        return self.battery.percent
+
+    @battery_percent.setter
+    def battery_percent(self, percent: float) -> None:
+        self.battery.percent = max(0.0, min(100.0, percent))
+
     @property
     def is_px4(self) -> bool:
         return self.config.autopilot is Autopilot.PX4
@@ -367,7 +396,10 @@ class SimVehicle:
                     return Outcome(FAILED, "Arm: Mode not armable")
             if self.battery_percent <= self.config.battery_critical_percent:
                 return Outcome(FAILED if not self.is_px4 else DENIED, "PreArm: Battery low")
+            if refusal := self.battery.arming_refusal():
+                return Outcome(FAILED, refusal)
         self.armed = True
+        self.battery.on_arm()
         self.armed_idle_since_s = now_s
         self.home_enu = (self.east_m, self.north_m, self.up_m)
         return Outcome(ACCEPTED)
@@ -524,16 +556,10 @@ class SimVehicle:
                 self.armed_idle_since_s = now_s
             elif now_s - self.armed_idle_since_s >= cfg.auto_disarm_s:
                 self._disarm()
-        drain = (
-            cfg.battery_drain_pct_s_flying
-            if self.in_air
-            else (cfg.battery_drain_pct_s_armed if self.armed else 0.0)
-        )
-        self.battery_percent = max(0.0, self.battery_percent - drain * dt)
-
         if self.nav is Nav.GROUND:
             self.vel_enu = (0.0, 0.0, 0.0)
             self.fence_breached = False
+            self._battery_step(dt)
             return
         self._check_fence()
         te, tn, tu = self._current_target()
@@ -561,6 +587,36 @@ class SimVehicle:
         self._yaw_step(dt, ve, vn)
         left_h = math.hypot(te - self.east_m, tn - self.north_m)
         self._nav_transitions(left_h, abs(tu - self.up_m))
+        self._battery_step(dt)
+
+    def _battery_step(self, dt: float) -> None:
+        """Drain at the phase's rate (this step's velocity) and let the autopilot's
+        battery failsafe react: its texts, its mode (unless already in it), a disarm."""
+        cfg = self.config
+        ve, vn, vu = self.vel_enu
+        multiplier = phase_multiplier(
+            cfg.drain_rates,
+            math.hypot(ve, vn),
+            vu,
+            cfg.max_speed_m_s or 0.0,
+            cfg.climb_rate_m_s or 0.0,
+            cfg.descent_rate_m_s or 0.0,
+        )
+        reaction = self.battery.step(
+            dt, armed=self.armed, in_air=self.in_air, multiplier=multiplier
+        )
+        self.statustexts.extend(reaction.texts)
+        if reaction.disarm:
+            self._disarm()
+        elif reaction.mode is not None and reaction.mode != self.mode_name:
+            self.take_over(reaction.mode)
+
+    def swap_battery(self) -> bool:
+        """A fresh battery, only for a vehicle on the ground and disarmed (else nothing)."""
+        if self.armed or self.in_air:
+            return False
+        self.battery.swap()
+        return True
 
     def _current_target(self) -> tuple[float, float, float]:
         if self.nav is Nav.RTL:
