@@ -307,7 +307,7 @@ def spares_required(problem: SparesProblem) -> SparesResult:
         held = [
             (plan, stagger)
             for stagger in staggers
-            if not (plan := simulate_event(problem, spares, stagger)).gaps
+            if (plan := simulate_event(problem, spares, stagger)).on_time
         ]
         if held:
             # The stagger that leaves the most room; a tie goes to the earlier (smaller) one.
@@ -316,13 +316,13 @@ def spares_required(problem: SparesProblem) -> SparesResult:
     else:  # pragma: no cover - a fresh vehicle for every stay always holds (__post_init__)
         raise AssertionError("no schedule held the event with a fresh vehicle per stay")
     unstaggered = spares
-    while simulate_event(problem, unstaggered, 0.0).gaps:
+    while not simulate_event(problem, unstaggered, 0.0).on_time:
         unstaggered += 1
     fewer = None
     if spares > 0:
         fewer = min(
             (simulate_event(problem, spares - 1, stagger) for stagger in staggers),
-            key=lambda p: p.lost_s,
+            key=lambda p: (p.lost_s, len(p.late)),
         )
     return SparesResult(problem, spares, bound, unstaggered, stagger, plan, fewer)
 

@@ -367,6 +367,9 @@ class ReliefPlan:
         Which guards those are (indices into the caller's ``S``).
     standby_home_by_s
         For each standby vehicle no order uses: when it must head home (its reserve).
+    late
+        The orders that arrive after they were needed (``margin_s`` below the planned
+        margin): the handover eats into the margin or the overlap, or a guard was empty.
     """
 
     now_s: float
@@ -380,6 +383,12 @@ class ReliefPlan:
     guards_kept: int
     kept: tuple[int, ...]
     standby_home_by_s: dict[str, float]
+    late: tuple[ReliefOrder, ...] = ()
+
+    @property
+    def on_time(self) -> bool:
+        """Every guard held throughout, every relief with its full margin and overlap."""
+        return not self.gaps and not self.late
 
     @property
     def lost_s(self) -> float:
@@ -763,6 +772,7 @@ class _Simulation:
             guards_kept=0 if gaps else n_g,
             kept=() if gaps else tuple(range(n_g)),
             standby_home_by_s=standby_home_by,
+            late=tuple(o for o in self.orders if o.margin_s < t.margin_s - _EPS_S),
         )
 
 
