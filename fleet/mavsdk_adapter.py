@@ -61,6 +61,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from fleet import autopilots
 from fleet.adapter import VehicleAdapter
 from fleet.autopilots import Flavour
+from fleet.endurance import ConsumptionEstimator
 from fleet.errors import (
     CommandError,
     CommandTimeout,
@@ -420,6 +421,9 @@ class MavsdkVehicle:
         Heartbeat age beyond which commands raise :class:`VehicleLost`.
     stream_rate_hz
         Position/attitude rate asked of autopilots that need asking (ArduPilot).
+    consumption_window_s
+        Seconds of battery percentages the time-remaining estimate looks back over, for
+        autopilots that do not report one (ArduPilot's analog monitor).
     """
 
     def __init__(
@@ -431,6 +435,7 @@ class MavsdkVehicle:
         attempts: int = 3,
         lost_after_s: float = 3.0,
         stream_rate_hz: float = 5.0,
+        consumption_window_s: float = 120.0,
     ) -> None:
         if command_timeout_s <= 0:
             raise ValueError(f"command_timeout_s must be > 0, got {command_timeout_s}")
@@ -467,6 +472,10 @@ class MavsdkVehicle:
         self._chunks: dict[int, list[str]] = {}
         self._tasks: set[asyncio.Task[None]] = set()
         self._extra = {"vehicle_id": spec.vehicle_id}
+        # the window's first sixth gives no estimate: a rate needs some fall to measure
+        self._consumption = ConsumptionEstimator(
+            consumption_window_s, min_span_s=consumption_window_s / 6.0
+        )
 
     # ---- identity -----------------------------------------------------------------------
     @property
@@ -934,6 +943,8 @@ class MavsdkVehicle:
         acked = self._arm_acked
         if acked is not None and (beat is None or beat.base_mode is None or acked[0] > beat.at_s):
             armed = acked[1]  # an arm/disarm ACK newer than the last heartbeat
+        percent = None if battery is None else _finite(battery.remaining_percent)
+        remaining_s, estimated = self._time_remaining(battery, percent, armed)
         return TelemetrySnapshot(
             vehicle_id=self.vehicle_id,
             position=position,
@@ -943,12 +954,30 @@ class MavsdkVehicle:
             armed=armed,
             in_air=bool(v.get("in_air", False)),
             flight_mode=self.flight_mode,
-            battery_percent=None if battery is None else _finite(battery.remaining_percent),
+            battery_percent=percent,
+            battery_time_remaining_s=remaining_s,
+            battery_time_remaining_estimated=estimated,
             gps_fix=GpsFix.NONE if gps is None else _FIX_TYPES.get(gps.fix_type, GpsFix.NONE),
             home=_geo(v.get("home"), "absolute_altitude_m"),
             heartbeat_age_s=age,
             health=HealthState.LOST if age > self.lost_after_s else HealthState.CONNECTED,
         )
+
+    def _time_remaining(
+        self, battery: Any, percent: float | None, armed: bool
+    ) -> tuple[float | None, bool]:
+        """The autopilot's time remaining (MAVLink 0 = not sent; MAVSDK may give NaN), else
+        the estimate from this vehicle's percentages while armed (a landed vehicle consumes
+        nothing: its samples would only flatten the next flight's slope)."""
+        reported = None if battery is None else _finite(battery.time_remaining_s)
+        if reported is not None and reported > 0:
+            return reported, False
+        if percent is None or not armed:
+            self._consumption.reset()
+            return None, False
+        self._consumption.add(time.monotonic(), percent)
+        estimate = self._consumption.time_remaining_s(percent)
+        return estimate, estimate is not None
 
     # ---- commands -----------------------------------------------------------------------
     def _check_alive(self, command: str) -> None:

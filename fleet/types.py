@@ -118,6 +118,10 @@ class VehicleSpec:
     autopilot: Autopilot = Autopilot.UNKNOWN
     sysid: int | None = None
     home: GeoPosition | None = None
+    #: minutes of hover on a full battery, for planning before any flight (None: unknown)
+    endurance_min: float | None = None
+    #: battery percent it must still have when back on the ground (None: the service's default)
+    reserve_percent: float | None = None
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,11 @@ class Telemetry:
     home: GeoPosition | None = None
     heartbeat_age_s: float = math.inf
     health: HealthState = HealthState.LOST
+    #: seconds of flight left at the current consumption: the autopilot's own figure
+    #: (BATTERY_STATUS.time_remaining) where it sends one, else (``_estimated``) the observed
+    #: rate of the percentage while armed (fleet.endurance.ConsumptionEstimator); None: unknown
+    battery_time_remaining_s: float | None = None
+    battery_time_remaining_estimated: bool = False
 
 
 @dataclass(frozen=True)

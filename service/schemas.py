@@ -458,6 +458,12 @@ class VehiclePublic(BaseModel):
     in_air: bool = False
     flight_mode: str = "unknown"
     battery_percent: float | None = None
+    battery_time_remaining_s: float | None = Field(
+        default=None,
+        description="flight seconds left at the current consumption: the autopilot's figure, "
+        "or (battery_time_remaining_estimated) one from the observed drain; null = unknown",
+    )
+    battery_time_remaining_estimated: bool = False
     gps_fix: GpsFix = GpsFix.NONE
     heartbeat_age_s: float | None = Field(default=None, description="null = never heard from")
     control: VehicleControl = Field(
@@ -494,6 +500,8 @@ class VehiclePublic(BaseModel):
             in_air=telemetry.in_air,
             flight_mode=telemetry.flight_mode,
             battery_percent=telemetry.battery_percent,
+            battery_time_remaining_s=telemetry.battery_time_remaining_s,
+            battery_time_remaining_estimated=telemetry.battery_time_remaining_estimated,
             gps_fix=telemetry.gps_fix,
             heartbeat_age_s=age if math.isfinite(age) else None,
         )
