@@ -9,6 +9,8 @@ Format (one ``[[vehicle]]`` table per vehicle; nothing else at the top level)::
                                         #   i.e. detected from the HEARTBEAT)
     sysid = 1                           # optional: expected MAVLink system id, 1..255
     home = { lat = 47.397742, lon = 8.545594, alt_amsl_m = 488.0 }   # optional, all 3 keys
+    endurance_min = 25.0                # optional: minutes of hover on a full battery, (0, 600]
+    reserve_percent = 10.0              # optional: battery left on landing, [0, 100)
 
 URL schemes are those MAVSDK 4 parses (``mavsdk::CliArg``): ``udpin://HOST:PORT`` (listen;
 ``0.0.0.0`` for all interfaces), ``udpout://HOST:PORT`` (send to a vehicle listening there),
@@ -21,8 +23,8 @@ A malformed file raises :class:`fleet.errors.FleetFileError` naming the file, wh
 errors: ``line L, column C``; content errors: the key, e.g. ``vehicle[2].sysid``, with its line
 when it can be found) and the reason. Checked: TOML syntax, unknown keys, missing and mistyped
 values, duplicate ids, duplicate system ids, two vehicles on one connection (same listening
-port, or same remote address, or same serial device), bad URL schemes, hosts and ports, and
-lat/lon out of range.
+port, or same remote address, or same serial device), bad URL schemes, hosts and ports,
+lat/lon out of range, and ``endurance_min`` / ``reserve_percent`` out of range.
 """
 
 from __future__ import annotations
@@ -46,7 +48,9 @@ __all__ = [
     "parse_fleet",
 ]
 
-_VEHICLE_KEYS = ("id", "url", "autopilot", "sysid", "home")
+_VEHICLE_KEYS = ("id", "url", "autopilot", "sysid", "home", "endurance_min", "reserve_percent")
+#: the longest endurance taken for a multicopter battery, minutes (a typo guard: 10 hours)
+MAX_ENDURANCE_MIN = 600.0
 _HOME_KEYS = ("lat", "lon", "alt_amsl_m")
 _ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,31}")
 _NETWORK_SCHEMES = ("udp", "udpin", "udpout", "tcp", "tcpin", "tcpout")
@@ -230,9 +234,38 @@ class _Parser:
                 )
             sysid = value
         home = self.home(index, entry["home"]) if "home" in entry else None
+        endurance = reserve = None
+        if "endurance_min" in entry:
+            endurance = self.number(index, "endurance_min", entry["endurance_min"])
+            if not 0.0 < endurance <= MAX_ENDURANCE_MIN:
+                raise self.error(
+                    index,
+                    "endurance_min",
+                    f"must be minutes of hover in (0, {MAX_ENDURANCE_MIN:g}], got {endurance:g}",
+                )
+        if "reserve_percent" in entry:
+            reserve = self.number(index, "reserve_percent", entry["reserve_percent"])
+            if not 0.0 <= reserve < 100.0:
+                raise self.error(
+                    index, "reserve_percent", f"must be a percentage in [0, 100), got {reserve:g}"
+                )
         return VehicleSpec(
-            vehicle_id=vehicle_id, url=url, autopilot=autopilot, sysid=sysid, home=home
+            vehicle_id=vehicle_id,
+            url=url,
+            autopilot=autopilot,
+            sysid=sysid,
+            home=home,
+            endurance_min=endurance,
+            reserve_percent=reserve,
         )
+
+    def number(self, index: int, key: str, value: object) -> float:
+        """A finite TOML integer or float (not a boolean)."""
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.error(index, key, f"must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise self.error(index, key, f"must be finite, got {value!r}")
+        return float(value)
 
     def string(self, index: int, key: str, value: object) -> str:
         if not isinstance(value, str) or not value:
@@ -351,4 +384,8 @@ def dump_fleet(specs: Sequence[VehicleSpec], header: str = "") -> str:
             lines.append(
                 f"home = {{ lat = {h.lat!r}, lon = {h.lon!r}, alt_amsl_m = {h.alt_amsl_m!r} }}"
             )
+        if spec.endurance_min is not None:
+            lines.append(f"endurance_min = {spec.endurance_min!r}")
+        if spec.reserve_percent is not None:
+            lines.append(f"reserve_percent = {spec.reserve_percent!r}")
     return "\n".join(lines) + "\n"
