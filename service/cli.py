@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("service.demo", "service + simulated fleet + the report's parade, on loopback"),
     "buildings": ("service.osm", "OSM (.osm.pbf, .osm) or GeoJSON buildings -> mission GeoJSON"),
     "tokens": ("service.tokens", "make, hash and check bearer tokens for the tokens file"),
+    "spares": ("service.spares", "spare vehicles an event needs, with the relief schedule"),
 }
 
 
