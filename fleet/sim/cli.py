@@ -56,6 +56,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="scale ArduPilot's GPS/EKF start-up delays (10/20/40 s); 0 = none",
     )
     parser.add_argument(
+        "--endurance-min",
+        type=float,
+        default=25.0,
+        help="minutes of hover on a full battery (life-like)",
+    )
+    parser.add_argument(
+        "--battery-time-scale",
+        type=float,
+        default=1.0,
+        help="batteries drain this many times faster than life (a sped-up run)",
+    )
+    parser.add_argument(
         "--duration",
         type=float,
         default=math.inf,
@@ -64,7 +76,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _configs(args: argparse.Namespace) -> list:  # type: ignore[type-arg]
-    overrides: dict[str, float] = {"max_speed_m_s": args.speed}
+    overrides: dict[str, float] = {
+        "max_speed_m_s": args.speed,
+        "endurance_min": args.endurance_min,
+        "battery_time_scale": args.battery_time_scale,
+    }
     configs = fleet_configs(
         args.vehicles,
         args.autopilot,

@@ -3,12 +3,13 @@ failsafes at the default parameters, and a battery swap (state rules, then real 
 
 from __future__ import annotations
 
+import argparse
 import math
 from typing import Any
 
 import pytest
 
-from fleet.sim import SimConfig, SimVehicle
+from fleet.sim import SimConfig, SimVehicle, cli
 from fleet.sim.battery import ArduPilotBattery, Px4Battery
 from fleet.sim.vehicle import ACCEPTED, FAILED, Nav
 from fleet.types import Autopilot, GeoPosition
@@ -285,3 +286,15 @@ async def test_swap_battery_hook_power_cycles_the_simulated_vehicle(
     status = client.wait_for("BATTERY_STATUS", 5.0, lambda m: m.battery_remaining == 100)
     assert status is not None
     assert handle.battery_failsafes == []
+
+
+def test_sim_fleet_command_takes_the_battery_settings() -> None:
+    """``paradeguard sim-fleet --endurance-min 20 --battery-time-scale 4``; bad values refused."""
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    args = parser.parse_args(
+        ["--vehicles", "2", "--endurance-min", "20", "--battery-time-scale", "4"]
+    )
+    configs = cli._configs(args)
+    assert all(c.endurance_min == 20.0 and c.battery_time_scale == 4.0 for c in configs)
+    assert cli.run(parser.parse_args(["--endurance-min", "0", "--duration", "0"])) == 2
