@@ -369,7 +369,7 @@ class ReliefPlan:
         For each standby vehicle no order uses: when it must head home (its reserve).
     late
         The orders that arrive after they were needed (``margin_s`` below the planned
-        margin): the handover eats into the margin or the overlap, or a guard was empty.
+        margin: the handover eats into the margin or the overlap) or fill an empty guard.
     """
 
     now_s: float
@@ -772,7 +772,10 @@ class _Simulation:
             guards_kept=0 if gaps else n_g,
             kept=() if gaps else tuple(range(n_g)),
             standby_home_by_s=standby_home_by,
-            late=tuple(o for o in self.orders if o.margin_s < t.margin_s - _EPS_S),
+            # A guard filled with nobody to hand over from was empty, if only for an instant.
+            late=tuple(
+                o for o in self.orders if o.relieves is None or o.margin_s < t.margin_s - _EPS_S
+            ),
         )
 
 
