@@ -1,0 +1,514 @@
+r"""Which drones to move, and where, so the parade is covered *while* they fly.
+
+A plan made for the parade a little later (:mod:`service.anticipation`) still has to be flown
+to: a drone in transit sees little, and one that leaves its spot stops covering what it saw.
+Choosing the max-min selection of the whole horizon and then assigning drones to it moves
+every guard at every re-plan (the selection is not unique, and a fresh one lies anywhere).
+This module chooses the drones' new targets instead, counting each guard's coverage from the
+moment its drone is there.
+
+The model
+---------
+The horizon is ``K`` instances of the parade at offsets :math:`\tau_k \ge 0` seconds from now
+(:math:`\tau_0 = 0`: the parade as it is). Their points are rows of one coverage matrix
+:math:`A` (``(m, n)``, route points x candidates: the union of the instances, discretized once)
+and instance :math:`k` is the row subset :math:`I_k`. Drone :math:`v` takes :math:`t_{vj}`
+seconds to reach candidate :math:`j` from where it is (0 when it is there; the caller's flight
+times, at its speed). A choice gives ``S`` guards, each a (drone, candidate) pair, and counts a
+guard in instance :math:`k` only once its drone has arrived:
+
+.. math::
+
+    c_k(p) = \sum_{(v, j)} A_{pj}\, \mathbb{1}[t_{vj} \le \tau_k], \qquad
+    \mu_k = \min_{p \in I_k} c_k(p),
+
+and scores it :math:`\sum_k \omega_k (\mu_k + \beta \lambda_k) + w\,\min_k \mu_k - \epsilon \cdot
+\text{moves}`: the horizon's time-averaged least coverage (what the parade gets; :math:`\omega_k`
+the instances' weights, ``decay_s``), with
+:math:`\lambda_k` the mean of instance :math:`k`'s lowest ``q`` share (two points at least) of
+coverages (a least
+coverage alone is flat wherever two points are at it, so a search that changes one guard at
+a time would stall there: :math:`\lambda_k` rewards the change that lifts one of them), the
+worst instance (an uncovered moment is what an operator sees), and a price per drone whose
+target changes: ``move_cost`` times the value (the score without prices) of the drones'
+current targets, so it scales with the city's coverage levels -- the transit's climb, turn and
+command round trips that the flight time does not hold, and the model's own error; it keeps a
+drone where it is for a marginal gain, and costs nothing when the current targets see nothing.
+A drone that keeps its target keeps its arrival time, so the parade is never "paid" twice for
+the same flight.
+
+In transit, a drone leaving its station (on its current candidate, arrival 0) is counted for
+what both ends of its move see, :math:`\min(A_{p,\text{held}}, A_{pj})`, and a drone
+already in flight for nothing: measured on the simulated fleet, a moving drone adds half a
+stationary one's coverage in the report's city and 88 % in Munich (a transit layer sees over
+the roofs), so a blind transit would keep stale formations too long.
+
+The search
+----------
+Local search over single-guard changes from each seed (the drones' current targets, a greedy
+choice -- the best addition to the guards before, ``robots`` times -- and the caller's fresh
+selections -- e.g. the max-min selection of the horizon assigned by flight
+time): a guard goes to another candidate, flown by its drone or by an idle one, when that
+raises the score by more than ``tol``; best change first, at most ``max_changes`` per seed.
+The candidate of a change must be allowed, unused, and ``conflicts``-free with every other
+guard, so the result keeps the separation of the solver's selections. The best seed's result
+wins (ties: the first seed). Deterministic.
+
+Each change is scored for every candidate at once: per instance, the ``(|I_k|, n)`` matrix of
+the other guards' coverage plus each candidate's column where the drone arrives in time, and
+its column minimum; ``O(S V K m n)`` per change, a few milliseconds for 6 drones over 1,024
+candidates.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from planner.errors import PlannerInputError
+from planner.separation import ConflictGraph
+
+__all__ = ["Relocation", "RelocationOptions", "horizon_value", "relocate"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class RelocationOptions:
+    r"""The score's weights and the search's limits (module docstring).
+
+    Attributes
+    ----------
+    worst_weight
+        ``w``: weight of the worst instance's least coverage beside the time average.
+    low_weight, low_share
+        ``beta`` and ``q``: each instance's value is its least coverage plus ``beta`` times
+        the mean of its lowest ``q`` share of points.
+    move_cost
+        ``epsilon``: the price of a drone whose target changes, as a share of the current
+        targets' value.
+    decay_s
+        ``T``: instance :math:`k` weighs :math:`\propto e^{-\tau_k / T}` in the time average
+        (``inf``: all alike); the near instances are the surer and the ones a re-plan cannot
+        revisit.
+    max_changes
+        Single-guard changes tried per seed, at most.
+    tol
+        A change must raise the score by more than this.
+    """
+
+    worst_weight: float = 1.0
+    low_weight: float = 0.5
+    low_share: float = 0.2
+    move_cost: float = 0.03
+    decay_s: float = math.inf
+    max_changes: int = 24
+    tol: float = 1e-9
+
+    def __post_init__(self) -> None:
+        if not 0 < self.low_share <= 1:
+            raise PlannerInputError("low_share", f"must be in (0, 1], got {self.low_share}")
+        for name in ("worst_weight", "low_weight", "move_cost", "tol"):
+            value = float(getattr(self, name))
+            if not (np.isfinite(value) and value >= 0):
+                raise PlannerInputError(name, f"must be finite and >= 0, got {value}")
+        if not self.decay_s > 0:
+            raise PlannerInputError("decay_s", f"must be > 0 (inf: none), got {self.decay_s}")
+        if self.max_changes < 0:
+            raise PlannerInputError("max_changes", f"must be >= 0, got {self.max_changes}")
+
+
+@dataclass(frozen=True)
+class Relocation:
+    r"""Result of :func:`relocate`.
+
+    Attributes
+    ----------
+    vehicles
+        ``(S,)`` drone index of each guard, ascending.
+    candidates
+        ``(S,)`` candidate of each guard.
+    arrival_s
+        ``(S,)`` each guard's arrival, seconds from now (0: there already).
+    instance_min
+        ``(K,)`` :math:`\mu_k`, arrivals counted.
+    score
+        The module docstring's score (prices included).
+    moved
+        Guards whose drone's target changed (a drone that had none counts as moved).
+    price
+        What each of them cost in the score (``move_cost`` times the current targets' value).
+    """
+
+    vehicles: IntArray
+    candidates: IntArray
+    arrival_s: FloatArray
+    instance_min: FloatArray
+    score: float
+    moved: int
+    price: float
+
+
+def _check(
+    coverage: FloatArray,
+    instances: BoolArray,
+    offsets_s: FloatArray,
+    arrival_s: FloatArray,
+    robots: int,
+    current: IntArray,
+    allowed: BoolArray,
+    conflicts: ConflictGraph,
+) -> None:
+    m, n = coverage.shape
+    if instances.ndim != 2 or instances.shape[1] != m or len(instances) == 0:
+        raise PlannerInputError(
+            "instances", f"must be (K >= 1, {m}) booleans, got {instances.shape}"
+        )
+    if not instances.any(axis=1).all():
+        raise PlannerInputError("instances", "every instance needs at least one point")
+    if offsets_s.shape != (len(instances),) or not np.isfinite(offsets_s).all():
+        raise PlannerInputError("offsets_s", f"must be ({len(instances)},) finite seconds")
+    if np.any(offsets_s < 0):
+        raise PlannerInputError("offsets_s", "must be >= 0")
+    if arrival_s.ndim != 2 or arrival_s.shape[1] != n:
+        raise PlannerInputError("arrival_s", f"must be (V, {n}), got {arrival_s.shape}")
+    if np.any(np.isnan(arrival_s)) or np.any(arrival_s < 0):
+        raise PlannerInputError("arrival_s", "must be >= 0 (inf: unreachable)")
+    v = len(arrival_s)
+    if not 0 <= robots <= v:
+        raise PlannerInputError("robots", f"must be in [0, {v}] (the drones), got {robots}")
+    if current.shape != (v,) or np.any(current < -1) or np.any(current >= n):
+        raise PlannerInputError("current", f"must be ({v},) candidates or -1")
+    if allowed.shape != (n,):
+        raise PlannerInputError("allowed", f"must be ({n},) booleans")
+    if conflicts.n != n:
+        raise PlannerInputError("conflicts", f"must be over {n} candidates, got {conflicts.n}")
+
+
+def instance_weights(offsets_s: FloatArray, decay_s: float) -> FloatArray:
+    r"""``(K,)`` the instances' weights in the time average, summing to 1:
+    :math:`\propto e^{-\tau_k / T}` (uniform for ``T = inf``)."""
+    off = np.asarray(offsets_s, dtype=np.float64)
+    w = np.ones(len(off)) if math.isinf(decay_s) else np.exp(-(off - off.min()) / decay_s)
+    return np.asarray(w / w.sum(), dtype=np.float64)
+
+
+def horizon_value(
+    instance_min: FloatArray,
+    instance_low: FloatArray,
+    options: RelocationOptions,
+    weights: FloatArray | None = None,
+) -> float:
+    """The score without prices of a choice whose instances' least coverages are
+    ``instance_min`` ``(K,)`` and their lowest shares' means ``instance_low`` ``(K,)``."""
+    mu = np.asarray(instance_min, dtype=np.float64)
+    low = np.asarray(instance_low, dtype=np.float64)
+    o = options
+    w = np.full(len(mu), 1.0 / len(mu)) if weights is None else np.asarray(weights)
+    return float(((mu + o.low_weight * low) * w).sum() + o.worst_weight * mu.min())
+
+
+def _low_mean(values: FloatArray, count: int) -> FloatArray:
+    """Mean of the ``count`` lowest of ``values`` along axis 0: ``(m,)`` -> a scalar array,
+    ``(m, n)`` -> ``(n,)``."""
+    if count >= len(values):
+        return np.asarray(values.mean(axis=0))
+    return np.asarray(np.partition(values, count - 1, axis=0)[:count].mean(axis=0))
+
+
+class _Search:
+    """The coverage of a choice per instance, and the score of every single-guard change."""
+
+    def __init__(
+        self,
+        coverage: FloatArray,
+        instances: BoolArray,
+        offsets_s: FloatArray,
+        arrival_s: FloatArray,
+        current: IntArray,
+        allowed: BoolArray,
+        conflicts: ConflictGraph,
+        options: RelocationOptions,
+    ) -> None:
+        self.rows = [np.flatnonzero(mask) for mask in instances]
+        # at least two points: the least alone is what the lowest share must see past
+        self.low_counts = [
+            min(len(r), max(2, math.ceil(options.low_share * len(r)))) for r in self.rows
+        ]
+        self.blocks = [coverage[r] for r in self.rows]  # K x (m_k, n)
+        self.offsets = offsets_s
+        self.weights = instance_weights(offsets_s, options.decay_s)
+        self.arrival = arrival_s
+        # (V, K, n): drone v at candidate j is counted in instance k
+        self.on_time = arrival_s[:, None, :] <= offsets_s[None, :, None] + 1e-9
+        self.current = current
+        self.on_station = (current >= 0) & (
+            arrival_s[np.arange(len(current)), np.maximum(current, 0)] <= 1e-9
+        )
+        self.allowed = allowed
+        self.conflicts = conflicts
+        self.options = options
+        self.price = 0.0  # per move, set once the current targets' value is known
+
+    def contribution(self, drone: int, k: int, cand: int | slice) -> FloatArray:
+        """What ``drone`` flying to ``cand`` adds to instance ``k``'s points: the
+        candidate's coverage once there, the lesser of its two ends' in transit from its
+        station, nothing in transit from elsewhere; ``(m_k,)`` or ``(m_k, len(cand))``."""
+        block = self.blocks[k]
+        there = block[:, cand]
+        on_time = self.on_time[drone, k, cand]
+        if self.on_station[drone]:
+            held = block[:, self.current[drone]]
+            transit = np.minimum(there, held if there.ndim == 1 else held[:, None])
+        else:
+            transit = np.zeros_like(there)
+        return np.asarray(np.where(on_time, there, transit), dtype=np.float64)
+
+    def totals(self, guards: Sequence[tuple[int, int]]) -> list[FloatArray]:
+        out = [np.zeros(len(r)) for r in self.rows]
+        for v, j in guards:
+            for k in range(len(self.blocks)):
+                out[k] += self.contribution(v, k, j)
+        return out
+
+    def moved(self, guards: Sequence[tuple[int, int]]) -> int:
+        return sum(int(self.current[v] != j) for v, j in guards)
+
+    def value(self, guards: Sequence[tuple[int, int]]) -> tuple[float, FloatArray]:
+        """The score without prices, and the instances' least coverages ``(K,)``."""
+        totals = self.totals(guards)
+        mu = np.array([t.min() for t in totals])
+        low = np.array([_low_mean(t, c) for t, c in zip(totals, self.low_counts, strict=True)])
+        return horizon_value(mu, low, self.options, self.weights), mu
+
+    def score(self, guards: Sequence[tuple[int, int]]) -> tuple[float, FloatArray]:
+        value, mu = self.value(guards)
+        return value - self.price * self.moved(guards), mu
+
+    def scores(self, base: Sequence[FloatArray], drone: int) -> tuple[FloatArray, FloatArray]:
+        """``(n,)`` the coverage part of the score with ``drone`` added at each candidate
+        to the coverages ``base`` (per instance), and ``(K, n)`` the instances' minima."""
+        o = self.options
+        mus, value = [], np.zeros(self.on_time.shape[2])
+        for k, b in enumerate(base):
+            x = b[:, None] + self.contribution(drone, k, slice(None))
+            mu = x.min(axis=0)
+            mus.append(mu)
+            value += self.weights[k] * (mu + o.low_weight * _low_mean(x, self.low_counts[k]))
+        mu_all = np.stack(mus)
+        return value + o.worst_weight * mu_all.min(axis=0), mu_all
+
+    def free(self, guards: Sequence[tuple[int, int]], skip: int) -> BoolArray:
+        """Candidates a guard other than ``guards[skip]`` leaves open (allowed, unused,
+        separated from every other guard)."""
+        ok = self.allowed.copy()
+        for s, (_, j) in enumerate(guards):
+            if s == skip:
+                continue
+            ok[j] = False
+            ok[self.conflicts.neighbours(j)] = False
+        return ok
+
+    def best_change(
+        self, guards: list[tuple[int, int]], idle: Sequence[int], score: float
+    ) -> tuple[float, int, int, int] | None:
+        """The best (score, guard slot, drone, candidate) change, or None if none helps."""
+        totals = self.totals(guards)
+        moved = self.moved(guards)
+        best: tuple[float, int, int, int] | None = None
+        for s, (v, j) in enumerate(guards):
+            ok = self.free(guards, s)
+            if not ok.any():
+                continue
+            base = [t - self.contribution(v, k, j) for k, t in enumerate(totals)]
+            for u in (v, *idle):
+                value, _ = self.scores(base, u)
+                # the moves count of the changed choice: this slot's drone u at each candidate
+                stays = self.current[u] == np.arange(len(ok))
+                was = int(self.current[v] != j)
+                moves = moved - was + (~stays).astype(np.int64)
+                o = self.options
+                cand = value - self.price * moves
+                cand = np.where(ok & np.isfinite(self.arrival[u]), cand, -np.inf)
+                if u == v:
+                    cand[j] = -np.inf  # not a change
+                c = int(np.argmax(cand))
+                if cand[c] > score + o.tol and (best is None or cand[c] > best[0] + o.tol):
+                    best = (float(cand[c]), s, u, c)
+        return best
+
+
+def relocate(
+    coverage: npt.ArrayLike,
+    instances: npt.ArrayLike,
+    offsets_s: npt.ArrayLike,
+    arrival_s: npt.ArrayLike,
+    robots: int,
+    conflicts: ConflictGraph,
+    current: npt.ArrayLike,
+    *,
+    allowed: npt.ArrayLike | None = None,
+    seeds: Sequence[Sequence[tuple[int, int]]] = (),
+    options: RelocationOptions | None = None,
+) -> Relocation:
+    """Choose ``robots`` guards (drone, candidate) for the horizon (module docstring).
+
+    Parameters
+    ----------
+    coverage
+        ``(m, n)`` coverage of the horizon's points by the candidates.
+    instances
+        ``(K, m)`` booleans: the points of each instance.
+    offsets_s
+        ``(K,)`` each instance's time, seconds from now.
+    arrival_s
+        ``(V, n)`` each drone's flight time to each candidate, seconds (``inf``: it cannot).
+    robots
+        Guards to choose, ``0 <= robots <= V``.
+    conflicts
+        Candidates too close to be guards together.
+    current
+        ``(V,)`` the candidate each drone holds or flies to, ``-1`` for none.
+    allowed
+        ``(n,)`` candidates a guard may take (default all).
+    seeds
+        Further starting choices, each ``robots`` (drone, candidate) pairs; drones and
+        candidates distinct, candidates separated.
+
+    Raises
+    ------
+    PlannerInputError
+        Inconsistent shapes or values, naming the argument.
+    """
+    a = np.asarray(coverage, dtype=np.float64)
+    if a.ndim != 2 or not np.isfinite(a).all():
+        raise PlannerInputError("coverage", "must be a finite (m, n) array")
+    inst = np.asarray(instances, dtype=bool)
+    off = np.asarray(offsets_s, dtype=np.float64)
+    arr = np.asarray(arrival_s, dtype=np.float64)
+    cur = np.asarray(current, dtype=np.int64)
+    ok = np.ones(a.shape[1], dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
+    opts = options or RelocationOptions()
+    _check(a, inst, off, arr, robots, cur, ok, conflicts)
+    search = _Search(a, inst, off, arr, cur, ok, conflicts, opts)
+    held = _current_seed(search, robots)
+    search.price = opts.move_cost * max(search.value(held)[0], 0.0)
+    starts = [held, _greedy_seed(search, robots), *(_valid_seed(search, s, robots) for s in seeds)]
+    best: tuple[float, list[tuple[int, int]]] | None = None
+    for guards in starts:
+        if guards is None:
+            continue
+        score = _improve(search, guards, len(arr), opts.max_changes)
+        if best is None or score > best[0] + opts.tol:
+            best = (score, guards)
+    assert best is not None  # the current seed always exists
+    guards = sorted(best[1])
+    score, mu = search.score(guards)
+    vehicles = np.array([v for v, _ in guards], dtype=np.int64)
+    cands = np.array([j for _, j in guards], dtype=np.int64)
+    return Relocation(
+        vehicles=vehicles,
+        candidates=cands,
+        arrival_s=arr[vehicles, cands] if len(guards) else np.zeros(0),
+        instance_min=mu if len(guards) else np.zeros(len(inst)),
+        score=score,
+        moved=search.moved(guards),
+        price=search.price,
+    )
+
+
+def _improve(search: _Search, guards: list[tuple[int, int]], drones: int, budget: int) -> float:
+    """Apply the best single-guard change while one helps (in place); the final score."""
+    score, _ = search.score(guards)
+    for _ in range(budget):
+        used = {v for v, _ in guards}
+        idle = [v for v in range(drones) if v not in used]
+        change = search.best_change(guards, idle, score)
+        if change is None:
+            break
+        score, slot, drone, cand = change
+        guards[slot] = (drone, cand)
+    return score
+
+
+def _current_seed(search: _Search, robots: int) -> list[tuple[int, int]]:
+    """The drones' current targets that are still allowed and separated (first drones
+    first), topped up to ``robots`` by the best single additions."""
+    guards: list[tuple[int, int]] = []
+    taken = np.zeros(len(search.allowed), dtype=bool)
+    for v, j in enumerate(search.current):
+        if len(guards) == robots:
+            break
+        if j < 0 or not search.allowed[j] or taken[j]:
+            continue
+        if not np.isfinite(search.arrival[v, j]):
+            continue
+        guards.append((v, int(j)))
+        taken[j] = True
+        taken[search.conflicts.neighbours(int(j))] = True
+    while len(guards) < robots:
+        added = _best_addition(search, guards)
+        if added is None:
+            break
+        guards.append(added)
+    return guards
+
+
+def _greedy_seed(search: _Search, robots: int) -> list[tuple[int, int]] | None:
+    """``robots`` guards added one at a time, each the best addition to those before (the
+    drones' current targets ignored, but not their arrivals): a start away from them."""
+    guards: list[tuple[int, int]] = []
+    while len(guards) < robots:
+        added = _best_addition(search, guards)
+        if added is None:
+            return None
+        guards.append(added)
+    return guards
+
+
+def _best_addition(search: _Search, guards: list[tuple[int, int]]) -> tuple[int, int] | None:
+    """The (idle drone, free candidate) that raises the score most when added."""
+    ok = search.free(guards, -1)
+    used = {v for v, _ in guards}
+    totals = search.totals(guards)
+    best: tuple[float, int, int] | None = None
+    for u in range(len(search.arrival)):
+        if u in used:
+            continue
+        cand, _ = search.scores(totals, u)
+        # among equals, the nearest (a spare reaches it first)
+        cand = np.where(
+            ok & np.isfinite(search.arrival[u]), cand - 1e-9 * search.arrival[u], -np.inf
+        )
+        c = int(np.argmax(cand))
+        if np.isfinite(cand[c]) and (best is None or cand[c] > best[0]):
+            best = (float(cand[c]), u, c)
+    return None if best is None else (best[1], best[2])
+
+
+def _valid_seed(
+    search: _Search, seed: Sequence[tuple[int, int]], robots: int
+) -> list[tuple[int, int]] | None:
+    """``seed`` as a list when it is a feasible choice of ``robots`` guards, else None."""
+    guards = [(int(v), int(j)) for v, j in seed]
+    if len(guards) != robots:
+        return None
+    vs = [v for v, _ in guards]
+    js = np.array([j for _, j in guards], dtype=np.int64)
+    if len(set(vs)) != len(vs) or len(set(js.tolist())) != len(js):
+        return None
+    if any(not 0 <= v < len(search.arrival) for v in vs):
+        return None
+    if js.size and (
+        js.min() < 0 or js.max() >= len(search.allowed) or not search.allowed[js].all()
+    ):
+        return None
+    if not search.conflicts.is_separated(js):
+        return None
+    return guards
