@@ -22,11 +22,12 @@ guard in instance :math:`k` only once its drone has arrived:
     c_k(p) = \sum_{(v, j)} A_{pj}\, \mathbb{1}[t_{vj} \le \tau_k], \qquad
     \mu_k = \min_{p \in I_k} c_k(p),
 
-and scores it :math:`\sum_k \omega_k (\mu_k + \beta \lambda_k) + w\,\min_k \mu_k - \epsilon \cdot
-\text{moves}`: the horizon's time-averaged least coverage (what the parade gets; :math:`\omega_k`
-the instances' weights, ``decay_s``), with
-:math:`\lambda_k` the mean of instance :math:`k`'s lowest ``q`` share (two points at least) of
-coverages (a least
+and scores it :math:`\frac1K \sum_k (\mu_k + \beta \lambda_k) + w\,\min_k \mu_k - \epsilon \cdot
+\text{moves}`: the horizon's time-averaged least coverage (what the parade gets; weighing the near
+instances more, :math:`e^{-\tau/20\,\mathrm{s}}`, did no better on the simulated fleet: 0.72
+against 0.77 of best in the report's city, 0.54 against 0.65 in Munich, single runs), with
+:math:`\lambda_k` the mean of instance :math:`k`'s lowest coverages -- as many as ``q`` of the
+smallest instance's points, two at least (a least
 coverage alone is flat wherever two points are at it, so a search that changes one guard at
 a time would stall there: :math:`\lambda_k` rewards the change that lifts one of them), the
 worst instance (an uncovered moment is what an operator sees), and a price per drone whose
@@ -93,10 +94,6 @@ class RelocationOptions:
     move_cost
         ``epsilon``: the price of a drone whose target changes, as a share of the current
         targets' value.
-    decay_s
-        ``T``: instance :math:`k` weighs :math:`\propto e^{-\tau_k / T}` in the time average
-        (``inf``: all alike); the near instances are the surer and the ones a re-plan cannot
-        revisit.
     max_changes
         Single-guard changes tried per seed, at most.
     tol
@@ -107,7 +104,6 @@ class RelocationOptions:
     low_weight: float = 0.5
     low_share: float = 0.2
     move_cost: float = 0.03
-    decay_s: float = math.inf
     max_changes: int = 24
     tol: float = 1e-9
 
@@ -118,8 +114,6 @@ class RelocationOptions:
             value = float(getattr(self, name))
             if not (np.isfinite(value) and value >= 0):
                 raise PlannerInputError(name, f"must be finite and >= 0, got {value}")
-        if not self.decay_s > 0:
-            raise PlannerInputError("decay_s", f"must be > 0 (inf: none), got {self.decay_s}")
         if self.max_changes < 0:
             raise PlannerInputError("max_changes", f"must be >= 0, got {self.max_changes}")
 
@@ -191,39 +185,27 @@ def _check(
         raise PlannerInputError("conflicts", f"must be over {n} candidates, got {conflicts.n}")
 
 
-def instance_weights(offsets_s: FloatArray, decay_s: float) -> FloatArray:
-    r"""``(K,)`` the instances' weights in the time average, summing to 1:
-    :math:`\propto e^{-\tau_k / T}` (uniform for ``T = inf``)."""
-    off = np.asarray(offsets_s, dtype=np.float64)
-    w = np.ones(len(off)) if math.isinf(decay_s) else np.exp(-(off - off.min()) / decay_s)
-    return np.asarray(w / w.sum(), dtype=np.float64)
-
-
 def horizon_value(
     instance_min: FloatArray,
     instance_low: FloatArray,
     options: RelocationOptions,
-    weights: FloatArray | None = None,
 ) -> float:
     """The score without prices of a choice whose instances' least coverages are
     ``instance_min`` ``(K,)`` and their lowest shares' means ``instance_low`` ``(K,)``."""
     mu = np.asarray(instance_min, dtype=np.float64)
     low = np.asarray(instance_low, dtype=np.float64)
     o = options
-    w = np.full(len(mu), 1.0 / len(mu)) if weights is None else np.asarray(weights)
-    return float(((mu + o.low_weight * low) * w).sum() + o.worst_weight * mu.min())
-
-
-def _low_mean(values: FloatArray, count: int) -> FloatArray:
-    """Mean of the ``count`` lowest of ``values`` along axis 0: ``(m,)`` -> a scalar array,
-    ``(m, n)`` -> ``(n,)``."""
-    if count >= len(values):
-        return np.asarray(values.mean(axis=0))
-    return np.asarray(np.partition(values, count - 1, axis=0)[:count].mean(axis=0))
+    return float((mu + o.low_weight * low).mean() + o.worst_weight * mu.min())
 
 
 class _Search:
-    """The coverage of a choice per instance, and the score of every single-guard change."""
+    """The coverage of a choice per instance, and the score of every single-guard change.
+
+    The instances' points are one ``(K, n, M)`` block (``M`` the largest instance, shorter
+    ones padded; points last, so the lowest share is a partition of contiguous rows):
+    coverages of padding points are ``+inf``, so no minimum or lowest share sees them, and
+    every instance is scored in one array operation.
+    """
 
     def __init__(
         self,
@@ -236,14 +218,19 @@ class _Search:
         conflicts: ConflictGraph,
         options: RelocationOptions,
     ) -> None:
-        self.rows = [np.flatnonzero(mask) for mask in instances]
-        # at least two points: the least alone is what the lowest share must see past
-        self.low_counts = [
-            min(len(r), max(2, math.ceil(options.low_share * len(r)))) for r in self.rows
-        ]
-        self.blocks = [coverage[r] for r in self.rows]  # K x (m_k, n)
-        self.offsets = offsets_s
-        self.weights = instance_weights(offsets_s, options.decay_s)
+        sizes = instances.sum(axis=1)
+        k_count, m_max = len(instances), int(sizes.max())
+        self.block = np.zeros((k_count, coverage.shape[1], m_max))
+        self.pad = np.ones((k_count, m_max), dtype=bool)
+        for k, mask in enumerate(instances):
+            rows = np.flatnonzero(mask)
+            self.block[k, :, : len(rows)] = coverage[rows].T
+            self.pad[k, : len(rows)] = False
+        # one count for every instance (they differ by a point or two; one partition then
+        # serves them all), at least two: the least alone is what the lowest share must see
+        # past
+        smallest = int(sizes.min())
+        self.low_count = min(smallest, max(2, math.ceil(options.low_share * smallest)))
         self.arrival = arrival_s
         # (V, K, n): drone v at candidate j is counted in instance k
         self.on_time = arrival_s[:, None, :] <= offsets_s[None, :, None] + 1e-9
@@ -256,53 +243,53 @@ class _Search:
         self.options = options
         self.price = 0.0  # per move, set once the current targets' value is known
 
-    def contribution(self, drone: int, k: int, cand: int | slice) -> FloatArray:
-        """What ``drone`` flying to ``cand`` adds to instance ``k``'s points: the
+    def contribution(self, drone: int, cand: int | slice) -> FloatArray:
+        """What ``drone`` flying to ``cand`` adds to each instance's points: the
         candidate's coverage once there, the lesser of its two ends' in transit from its
-        station, nothing in transit from elsewhere; ``(m_k,)`` or ``(m_k, len(cand))``."""
-        block = self.blocks[k]
-        there = block[:, cand]
-        on_time = self.on_time[drone, k, cand]
+        station, nothing in transit from elsewhere; ``(K, M)`` or ``(K, len(cand), M)``."""
+        there = self.block[:, cand]
+        on_time = self.on_time[drone, :, cand]  # (K,) or (K, n)
         if self.on_station[drone]:
-            held = block[:, self.current[drone]]
-            transit = np.minimum(there, held if there.ndim == 1 else held[:, None])
+            held = self.block[:, self.current[drone]]
+            transit = np.minimum(there, held if there.ndim == 2 else held[:, None, :])
         else:
             transit = np.zeros_like(there)
-        return np.asarray(np.where(on_time, there, transit), dtype=np.float64)
+        return np.asarray(np.where(on_time[..., None], there, transit), dtype=np.float64)
 
-    def totals(self, guards: Sequence[tuple[int, int]]) -> list[FloatArray]:
-        out = [np.zeros(len(r)) for r in self.rows]
+    def totals(self, guards: Sequence[tuple[int, int]]) -> FloatArray:
+        """``(K, M)`` the coverage of each instance's points (padding ``+inf``)."""
+        out = np.where(self.pad, np.inf, 0.0)
         for v, j in guards:
-            for k in range(len(self.blocks)):
-                out[k] += self.contribution(v, k, j)
+            out += self.contribution(v, j)
         return out
 
     def moved(self, guards: Sequence[tuple[int, int]]) -> int:
         return sum(int(self.current[v] != j) for v, j in guards)
 
+    def _values(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """For coverages ``x`` ``(K, M)`` or ``(K, n, M)``: the score without prices (scalar
+        or ``(n,)``) and the instances' minima (``(K,)`` or ``(K, n)``)."""
+        o = self.options
+        mu = x.min(axis=-1)
+        c = self.low_count
+        part = np.partition(x, c - 1, axis=-1)[..., :c] if c < x.shape[-1] else x
+        low = part.mean(axis=-1)
+        value = (mu + o.low_weight * low).mean(axis=0) + o.worst_weight * mu.min(axis=0)
+        return np.asarray(value, dtype=np.float64), np.asarray(mu, dtype=np.float64)
+
     def value(self, guards: Sequence[tuple[int, int]]) -> tuple[float, FloatArray]:
         """The score without prices, and the instances' least coverages ``(K,)``."""
-        totals = self.totals(guards)
-        mu = np.array([t.min() for t in totals])
-        low = np.array([_low_mean(t, c) for t, c in zip(totals, self.low_counts, strict=True)])
-        return horizon_value(mu, low, self.options, self.weights), mu
+        value, mu = self._values(self.totals(guards))
+        return float(value), mu
 
     def score(self, guards: Sequence[tuple[int, int]]) -> tuple[float, FloatArray]:
         value, mu = self.value(guards)
         return value - self.price * self.moved(guards), mu
 
-    def scores(self, base: Sequence[FloatArray], drone: int) -> tuple[FloatArray, FloatArray]:
-        """``(n,)`` the coverage part of the score with ``drone`` added at each candidate
-        to the coverages ``base`` (per instance), and ``(K, n)`` the instances' minima."""
-        o = self.options
-        mus, value = [], np.zeros(self.on_time.shape[2])
-        for k, b in enumerate(base):
-            x = b[:, None] + self.contribution(drone, k, slice(None))
-            mu = x.min(axis=0)
-            mus.append(mu)
-            value += self.weights[k] * (mu + o.low_weight * _low_mean(x, self.low_counts[k]))
-        mu_all = np.stack(mus)
-        return value + o.worst_weight * mu_all.min(axis=0), mu_all
+    def scores(self, base: FloatArray, drone: int) -> FloatArray:
+        """``(n,)`` the score without prices with ``drone`` added at each candidate to the
+        coverages ``base`` ``(K, M)``."""
+        return self._values(base[:, None, :] + self.contribution(drone, slice(None)))[0]
 
     def free(self, guards: Sequence[tuple[int, int]], skip: int) -> BoolArray:
         """Candidates a guard other than ``guards[skip]`` leaves open (allowed, unused,
@@ -326,9 +313,9 @@ class _Search:
             ok = self.free(guards, s)
             if not ok.any():
                 continue
-            base = [t - self.contribution(v, k, j) for k, t in enumerate(totals)]
+            base = totals - self.contribution(v, j)
             for u in (v, *idle):
-                value, _ = self.scores(base, u)
+                value = self.scores(base, u)
                 # the moves count of the changed choice: this slot's drone u at each candidate
                 stays = self.current[u] == np.arange(len(ok))
                 was = int(self.current[v] != j)
@@ -481,7 +468,7 @@ def _best_addition(search: _Search, guards: list[tuple[int, int]]) -> tuple[int,
     for u in range(len(search.arrival)):
         if u in used:
             continue
-        cand, _ = search.scores(totals, u)
+        cand = search.scores(totals, u)
         # among equals, the nearest (a spare reaches it first)
         cand = np.where(
             ok & np.isfinite(search.arrival[u]), cand - 1e-9 * search.arrival[u], -np.inf

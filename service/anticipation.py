@@ -48,6 +48,12 @@ FloatArray = npt.NDArray[np.float64]
 
 #: Seconds assumed for the vehicles' flight to their guards before any plan measured it.
 DEFAULT_LEAD_S = 10.0
+#: Unless the mission fixes ``lead_s``, the horizon looks at least this far ahead before its
+#: ``hold_s`` (parade seconds): a horizon that ends before a move's arrival cannot value the
+#: move, and the flight times measured are those of the drones that moved.
+MIN_LOOKAHEAD_S = 30.0
+#: Parade seconds between the instances of a horizon (at most: the horizon is cut evenly).
+INSTANCE_STEP_S = 5.0
 #: Cruise speed assumed for a vehicle whose speeds the fleet does not know, m/s.
 FALLBACK_SPEED_M_S = 5.0
 #: Arrival pairs kept for the clock's rate.
@@ -70,11 +76,22 @@ class Target:
     mode: str  # "ahead" or "reactive"
     lead_s: float | None
     speed_m_s: float | None
+    #: the instances inside ``route`` (ahead only): parade seconds after ``from_t``, and
+    #: the stretch (metres along ``route`` from its start) the parade occupies then
+    offsets_s: tuple[float, ...] = ()
+    spans_m: tuple[tuple[float, float], ...] = ()
 
     @classmethod
     def reactive(cls, posted: FloatArray, at: float | None = None) -> Target:
         """The route as posted (observed at parade time ``at``, when known)."""
         return cls(posted, at, None, "reactive", None, None)
+
+    def on_station_at(self, arrival_s: FloatArray | None) -> list[str | None] | None:
+        """Per guard, when its vehicle is on station (ISO, parade clock) for a plan that
+        counted arrivals ``arrival_s`` (parade seconds from ``from_t``), else None."""
+        if arrival_s is None or self.from_t is None:
+            return None
+        return [_iso(self.from_t + float(a)) for a in arrival_s]
 
     def public(self) -> dict[str, Any]:
         return {
@@ -157,16 +174,25 @@ class Anticipation:
         now = self.parade_now(wall_s)
         if not self.predictive or now is None:
             return Target.reactive(posted, self.track.latest_time if self.arrivals else None)
-        until = now + self.lead_s + self.options.hold_s
+        lead = self.lead_s if self.options.lead_s is not None else max(self.lead_s, MIN_LOOKAHEAD_S)
+        until = now + lead + self.options.hold_s
         union = np.asarray(self.track.union(now, until), dtype=np.float64)
-        return Target(union, now, until, "ahead", self.lead_s, self.track.speed_m_s)
+        steps = max(1, math.ceil((until - now) / INSTANCE_STEP_S))
+        offsets = tuple(float(o) for o in np.linspace(0.0, until - now, steps + 1))
+        origin = self.track.ends_m(now)[0]
+        spans = tuple(
+            (tail - origin, head - origin)
+            for tail, head in (self.track.ends_m(now + o) for o in offsets)
+        )
+        return Target(union, now, until, "ahead", lead, self.track.speed_m_s, offsets, spans)
 
     def planned(self, wall_s: float, flight_times_s: Sequence[float]) -> Anticipation:
         """The view after a plan was made at ``wall_s`` whose vehicles fly ``flight_times_s``
         (wall seconds) to their guards: the next lead, when ``lead_s`` is not fixed."""
         lead = self.lead_s
-        if self.options.lead_s is None and len(flight_times_s):
-            lead = float(statistics.median(flight_times_s)) * self.rate
+        moving = [t for t in flight_times_s if t > 0]
+        if self.options.lead_s is None and moving:
+            lead = float(statistics.median(moving)) * self.rate
         return replace(self, lead_s=lead, last_plan_wall_s=wall_s)
 
     def replan_due(self, wall_s: float) -> bool:

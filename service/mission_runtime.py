@@ -25,6 +25,7 @@ from service.plan_geojson import (
     route_points_enu,
 )
 from service.planning import PlanningState, PlanResult
+from service.planning_ahead import plan_ahead
 from service.schemas import MissionPublic, PlanPublic, RouteUpdateIn
 from service.store import RouteUpdateRecord
 
@@ -68,6 +69,8 @@ class MissionRuntime:
     plan_view: CoverageView | None = None
     #: the parade's progress as the route updates tell it (None until first needed)
     anticipation: Anticipation | None = None
+    #: the candidate each vehicle's latest guard is (what it holds or flies to)
+    targets: dict[str, int] = field(default_factory=dict)
 
     def ahead(self) -> Anticipation:
         """The mission's anticipation, started from its spec on first use."""
@@ -108,9 +111,15 @@ class MissionRuntime:
         """Take in a stored plan: where its guards are, its selection, what it promises."""
         frame = self.state.frame
         self.positions.update(guard_positions_enu(plan, frame))
-        indices = [g.properties.candidate for g in guards_of(plan)]
+        guards = guards_of(plan)
+        indices = [g.properties.candidate for g in guards]
         if indices and all(i is not None for i in indices):
             self.selection = np.array(indices, dtype=np.int64)
+        self.targets = {
+            g.properties.vehicle: int(g.properties.candidate)
+            for g in guards
+            if g.properties.candidate is not None and g.properties.vehicle is not None
+        }
         props = plan.properties
         self.plan_view = CoverageView(
             mission=props.mission,
@@ -180,11 +189,13 @@ class MissionRuntime:
         wall = time.time()
         posted = body.to_enu(self.state.frame)
         target = ahead.target(posted, wall)
-        stay = ahead.options.stay_margin if target.mode == "ahead" else 0.0
         try:
-            result, state = self._planned(
-                target.route, vehicles, starts, speeds, time_limit_s, stay
-            )
+            if target.mode == "ahead":
+                result, state = self._planned_ahead(
+                    target, vehicles, starts, speeds, time_limit_s, ahead.rate
+                )
+            else:
+                result, state = self._planned(target.route, vehicles, starts, speeds, time_limit_s)
         except FieldError as exc:
             if target.mode == "reactive":
                 raise
@@ -204,6 +215,7 @@ class MissionRuntime:
             altitude_m=self.spec.camera.altitude_m,
             trigger=trigger,
             planned_for=target.public(),
+            on_station_at=target.on_station_at(result.arrival_s),
         )
         known = (
             {}
@@ -222,7 +234,6 @@ class MissionRuntime:
         starts: FloatArray,
         speeds: FloatArray | None,
         time_limit_s: float,
-        stay_margin: float = 0.0,
     ) -> tuple[PlanResult, PlanningState]:
         route, points = self.state.route_points(route_enu)
         state = self.state.extended(route, points) or self.state
@@ -236,7 +247,35 @@ class MissionRuntime:
             method=DEFAULT_METHOD,
             time_limit_s=time_limit_s,
             speeds=speeds,
-            stay_margin=stay_margin,
+        )
+        return result, state
+
+    def _planned_ahead(
+        self,
+        target: Target,
+        vehicles: list[str],
+        starts: FloatArray,
+        speeds: FloatArray | None,
+        time_limit_s: float,
+        rate: float,
+    ) -> tuple[PlanResult, PlanningState]:
+        route, points = self.state.route_points(target.route)
+        state = self.state.extended(route, points) or self.state
+        robots = min(self.spec.robots, len(vehicles))
+        result = plan_ahead(
+            state,
+            route,
+            target.offsets_s,
+            target.spans_m,
+            vehicles,
+            starts,
+            robots,
+            current=self.targets,
+            speeds=speeds,
+            rate=rate,
+            warm_start=self.selection,
+            method=DEFAULT_METHOD,
+            time_limit_s=time_limit_s,
         )
         return result, state
 

@@ -22,7 +22,7 @@ once; :func:`plan_public` validates it into the pydantic model.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -57,6 +57,7 @@ def plan_geojson(
     trigger: str = "route",
     revision: int = 0,
     planned_for: dict[str, Any] | None = None,
+    on_station_at: Sequence[str | None] | None = None,
 ) -> dict[str, Any]:
     """The plan of ``result`` as a GeoJSON FeatureCollection (plain Python, JSON-ready).
 
@@ -71,6 +72,8 @@ def plan_geojson(
     planned_for
         The stretch and time the plan is for (:meth:`service.anticipation.Target.public`):
         on the collection and on every guard.
+    on_station_at
+        Per guard, when its vehicle is expected on station (ISO, the parade's clock).
     altitude_m
         The camera altitude above the mission's ground; guards and paths are at
         ``frame.alt_amsl(altitude_m)``.
@@ -101,6 +104,7 @@ def plan_geojson(
                         "covers": np.flatnonzero(seen[:, j]).tolist(),
                         "candidate": int(result.candidate_indices[j]),
                         "planned_for": planned_for,
+                        "on_station_at": None if on_station_at is None else on_station_at[j],
                     },
                 }
             )

@@ -209,6 +209,8 @@ class PlanResult:
         Candidates outside the standoff (the columns the solver could choose).
     compute_ms
         Wall-clock milliseconds of the planner step (discretize, coverage, solve, assign).
+    arrival_s
+        See the attribute.
     """
 
     points: FloatArray
@@ -224,6 +226,9 @@ class PlanResult:
     flight_m: FloatArray
     allowed: int
     compute_ms: float
+    #: ``(S,)`` seconds (parade clock) until each guard's vehicle is on station, when the
+    #: plan counted arrivals (:func:`service.planning_ahead.plan_ahead`)
+    arrival_s: FloatArray | None = None
 
     @property
     def robots(self) -> int:

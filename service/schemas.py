@@ -358,6 +358,11 @@ class GuardProperties(BaseModel):
     planned_for: PlannedFor | None = Field(
         default=None, description="the stretch and time this position is for"
     )
+    on_station_at: AwareDatetime | None = Field(
+        default=None,
+        description="when its vehicle is expected on station, on the parade's clock (plans "
+        "made ahead count each guard from then)",
+    )
 
 
 class GuardFeature(Feature[Point, GuardProperties]):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from planner.errors import PlannerInputError
-from planner.relocation import RelocationOptions, horizon_value, instance_weights, relocate
+from planner.relocation import RelocationOptions, horizon_value, relocate
 from planner.separation import ConflictGraph, conflict_graph
 
 INF = np.inf
@@ -27,6 +27,8 @@ def _score_of(
     """The module docstring's score with ``price`` per move, written out plainly (the
     oracle)."""
     mus, values = [], []
+    smallest = int(instances.sum(axis=1).min())
+    count = min(smallest, max(2, int(np.ceil(options.low_share * smallest))))
     for k, rows in enumerate(instances):
         total = np.zeros(len(coverage))
         for v, j in guards:
@@ -35,7 +37,7 @@ def _score_of(
             elif current[v] >= 0 and arrival[v, current[v]] == 0:
                 total += np.minimum(coverage[:, j], coverage[:, current[v]])
         seen = np.sort(total[rows])
-        low = seen[: min(len(seen), max(2, int(np.ceil(options.low_share * len(seen)))))].mean()
+        low = seen[:count].mean()
         mus.append(seen[0])
         values.append(seen[0] + options.low_weight * low)
     moved = sum(current[v] != j for v, j in guards)
@@ -245,44 +247,6 @@ def test_score_weights() -> None:
     opts = RelocationOptions(worst_weight=2.0, low_weight=0.5)
     got = horizon_value(np.array([1.0, 0.5]), np.array([2.0, 1.0]), opts)
     assert got == pytest.approx((1.0 + 1.0 + 0.5 + 0.5) / 2 + 1.0)
-    weighted = horizon_value(np.array([1.0, 0.5]), np.array([2.0, 1.0]), opts, np.array([0.8, 0.2]))
-    assert weighted == pytest.approx(0.8 * 2.0 + 0.2 * 1.0 + 1.0)
-
-
-def test_instance_weights_decay_from_now() -> None:
-    """instance_weights: uniform without decay; e^(-tau / T), summing to 1, with one."""
-    assert instance_weights(np.array([0.0, 5.0, 10.0]), np.inf).tolist() == pytest.approx(
-        [1 / 3] * 3
-    )
-    w = instance_weights(np.array([0.0, 20.0]), 20.0)
-    assert w.sum() == pytest.approx(1.0)
-    assert w[1] / w[0] == pytest.approx(np.exp(-1.0))
-
-
-def test_decay_makes_the_near_instance_win() -> None:
-    """A drone can serve now or later, not both: uniform weights take the later (two later
-    instances outweigh one now), a short decay the one now."""
-    instances = np.array([[1, 0], [0, 1], [0, 1]], dtype=bool)
-    offsets = np.array([0.0, 10.0, 20.0])
-    coverage = np.array([[1.0, 0.0], [0.0, 1.0]])
-    arrival = np.zeros((1, 2))
-    current = np.array([-1])
-    opts = RelocationOptions(worst_weight=0.0)
-    later = relocate(
-        coverage, instances, offsets, arrival, 1, ConflictGraph.empty(2), current, options=opts
-    )
-    assert later.candidates.tolist() == [1]
-    soon = relocate(
-        coverage,
-        instances,
-        offsets,
-        arrival,
-        1,
-        ConflictGraph.empty(2),
-        current,
-        options=RelocationOptions(worst_weight=0.0, decay_s=5.0),
-    )
-    assert soon.candidates.tolist() == [0]
 
 
 @pytest.mark.parametrize(
@@ -313,9 +277,7 @@ def test_bad_input_names_the_argument(change: dict[str, object], field: str) -> 
     assert info.value.field == field
 
 
-@pytest.mark.parametrize(
-    "name", ["worst_weight", "low_weight", "low_share", "move_cost", "decay_s", "tol"]
-)
+@pytest.mark.parametrize("name", ["worst_weight", "low_weight", "low_share", "move_cost", "tol"])
 def test_options_refuse_negative_weights(name: str) -> None:
     """Options: a negative weight or tolerance is refused, naming it."""
     with pytest.raises(PlannerInputError) as info:

@@ -20,7 +20,7 @@ from pydantic import SecretStr
 
 from fleet.types import GeoPosition, GotoTarget
 from planner.scenarios import polyline_length, report_city, route_stretch
-from service.anticipation import Anticipation
+from service.anticipation import INSTANCE_STEP_S, MIN_LOOKAHEAD_S, Anticipation
 from service.anticipation_options import AnticipationOptions
 from service.api.plans import mission_routers
 from service.app import create_app
@@ -82,11 +82,42 @@ def test_ahead_plans_the_union_from_the_tail_now_to_the_head_after_lead_and_hold
     assert np.allclose(target.route[-1], _stretch(228 + SPEED * 42)[-1], atol=3.0), (
         "the head of the union is where the head will be"
     )
+    # its instances, every 5 s at most: the parade's stretch at each, along the union
+    assert target.offsets_s[0] == 0.0 and target.offsets_s[-1] == pytest.approx(32.0)
+    assert max(np.diff(target.offsets_s)) <= INSTANCE_STEP_S + 1e-9
+    assert target.spans_m[0][0] == pytest.approx(0.0, abs=1e-6)
+    assert target.spans_m[-1][1] == pytest.approx(polyline_length(target.route), abs=1e-6)
+    for (t0, h0), (t1, h1), dt in zip(
+        target.spans_m, target.spans_m[1:], np.diff(target.offsets_s), strict=False
+    ):
+        assert t1 - t0 == pytest.approx(SPEED * dt, rel=0.05)
+        assert h1 - h0 == pytest.approx(SPEED * dt, rel=0.05)
     public = target.public()
     assert public["mode"] == "ahead" and public["lead_s"] == 12.0
     assert datetime.fromisoformat(public["until"]) - datetime.fromisoformat(public["from"]) == (
         timedelta(seconds=32)
     )
+
+
+def test_a_measured_lead_counts_the_drones_that_moved_and_looks_far_enough_ahead() -> None:
+    """Without a fixed ``lead_s`` the lead is the median flight of the drones that moved
+    (those that stayed fly 0 s), and the horizon looks at least ``MIN_LOOKAHEAD_S`` ahead."""
+    ahead = Anticipation.start(AnticipationOptions(hold_s=20.0), SCENARIO.route)
+    for k in range(3):
+        ahead = ahead.observe(
+            EPOCH + timedelta(seconds=30 * k), _stretch(150 + 39 * k), 1000 + 30 * k
+        )
+    ahead = ahead.planned(1060.0, [0.0, 0.0, 0.0, 50.0, 70.0])
+    assert ahead.lead_s == pytest.approx(60.0)
+    target = ahead.target(_stretch(228), 1060.0)
+    assert target.until_t is not None and target.from_t is not None
+    assert target.until_t - target.from_t == pytest.approx(60.0 + 20.0)
+    short = ahead.planned(1060.0, [0.0, 4.0])
+    target = short.target(_stretch(228), 1060.0)
+    assert target.until_t is not None and target.from_t is not None
+    assert short.lead_s == pytest.approx(4.0)
+    assert target.until_t - target.from_t == pytest.approx(MIN_LOOKAHEAD_S + 20.0)
+    assert target.lead_s == MIN_LOOKAHEAD_S
 
 
 @pytest.mark.parametrize("case", ["reactive_mode", "no_timestamp", "first_update", "stopped"])
@@ -184,6 +215,15 @@ async def test_the_service_plans_ahead_and_replans_between_updates(tmp_path: Pat
         assert beyond > 25.0
         guards = [f for f in plan["features"] if f["properties"]["kind"] == "guard"]
         assert all(g["properties"]["planned_for"] == props["planned_for"] for g in guards)
+        # each guard counted from its vehicle's arrival, never before the plan's moment
+        start = datetime.fromisoformat(props["planned_for"]["from"])
+        for g in guards:
+            assert datetime.fromisoformat(g["properties"]["on_station_at"]) >= start
+        assert all(
+            f["properties"]["on_station_at"] is None
+            for f in first.json()["features"]
+            if f["properties"]["kind"] == "guard"
+        ), "a reactive plan makes no arrival promise"
         # the re-plan loop polls at a quarter of replan_s on the parade's clock (rate 1 here)
         assert app.state.mission_service._poll_s(1.0) == pytest.approx(0.5)
         # a predicted re-plan follows within replan_s (plus the poll)
@@ -195,6 +235,13 @@ async def test_the_service_plans_ahead_and_replans_between_updates(tmp_path: Pat
         assert latest["properties"]["trigger"] == "predicted"
         assert latest["properties"]["seq"] == 2 and latest["properties"]["revision"] >= 1
         assert latest["properties"]["planned_for"]["from"] > props["planned_for"]["from"]
+        # a vehicle whose guard the re-plan keeps is there already: on station from now
+        before = {g["properties"]["vehicle"]: g["properties"]["candidate"] for g in guards}
+        at = datetime.fromisoformat(latest["properties"]["planned_for"]["from"])
+        for g in latest["features"]:
+            p = g["properties"]
+            if p["kind"] == "guard" and before.get(p["vehicle"]) == p["candidate"]:
+                assert datetime.fromisoformat(p["on_station_at"]) == at
 
 
 @settings(

@@ -1,0 +1,173 @@
+"""An anticipatory plan: the horizon's instances, each guard counted from its drone's arrival.
+
+:meth:`service.planning.PlanningState.plan` chooses the max-min selection of one route and
+assigns the drones to it by flight time. For a horizon (:class:`service.anticipation.Target`
+with its instances) that selection is one seed of :func:`planner.relocation.relocate`, which
+chooses which drones move, and where, so the parade is covered while they fly: the drones'
+flight times to every candidate (the flight graph's paths at each drone's speed and
+acceleration, on the parade's clock, plus :data:`MOVE_OVERHEAD_S` per move), the instances as
+row subsets of the horizon's coverage matrix.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+from scipy.optimize import linear_sum_assignment
+
+from planner.coverage import compute_coverage
+from planner.kinematics import travel_time_s
+from planner.relocation import RelocationOptions, relocate
+from service.anticipation import FALLBACK_SPEED_M_S
+from service.planning import PlanningState, PlanResult
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+#: Parade seconds a move costs beyond its flight at cruise: the yaw turn and the commands'
+#: round trips, and, for a move the dispatcher cannot fly level, the climb to a transit layer
+#: and the descent (10 m each way: ~10 s at ArduCopter's 2.5 / 1.5 m/s); most of a parade's
+#: moves are level hops.
+MOVE_OVERHEAD_S = 3.0
+#: The price of a move, a share of the current guards' value
+#: (:class:`planner.relocation.RelocationOptions`): on the simulated fleet 0.03 did better
+#: than 0.01 in the report's city (realized / best 0.77 against 0.71), 0.01 better in Munich
+#: (0.65 against 0.57) -- single 5-minute runs, and two runs of one setting in Munich differed
+#: by 0.11: between the two.
+MOVE_COST = 0.02
+#: A drone this close to a candidate is on it (a hover's wander).
+ON_STATION_M = 1.5
+#: Per route point, the candidates that see it best enter the relocation's search (the
+#: search's cost grows with its columns; a point's 8 best keep every point's options).
+POOL_PER_POINT = 8
+
+
+def instance_masks(
+    route: FloatArray, points: FloatArray, spans_m: Sequence[tuple[float, float]], spacing_m: float
+) -> npt.NDArray[np.bool_]:
+    """``(K, m)``: which of ``points`` (on the horizon's polyline ``route``) lie in each
+    instance, an instance being the stretch ``spans_m[k]`` (metres along ``route`` from its
+    start); half a spacing of slack, so an instance's end point is in it."""
+    line = shapely.LineString(route)
+    along = np.asarray(shapely.line_locate_point(line, shapely.points(points)), dtype=np.float64)
+    slack = 0.5 * spacing_m
+    masks = np.array(
+        [(along >= a - slack) & (along <= b + slack) for a, b in spans_m], dtype=bool
+    ).reshape(len(spans_m), len(points))
+    return masks
+
+
+def search_pool(
+    coverage: FloatArray, allowed: npt.NDArray[np.bool_], current: IntArray, fresh: IntArray
+) -> IntArray:
+    """The candidates the relocation may choose among, sorted: for every point the
+    :data:`POOL_PER_POINT` allowed candidates that see it best, the fresh selection, and the
+    drones' current candidates (a column for their transit, even when no longer allowed)."""
+    seen = np.where(allowed[None, :], coverage, 0.0)
+    per = min(POOL_PER_POINT, coverage.shape[1])
+    top = np.argpartition(-seen, per - 1, axis=1)[:, :per]
+    top = top[np.take_along_axis(seen, top, axis=1) > 0]
+    return np.unique(np.concatenate([top.ravel(), fresh, current[current >= 0]])).astype(np.int64)
+
+
+def plan_ahead(
+    state: PlanningState,
+    route_enu: FloatArray,
+    offsets_s: Sequence[float],
+    spans_m: Sequence[tuple[float, float]],
+    vehicles: Sequence[str],
+    starts: FloatArray,
+    robots: int,
+    *,
+    current: dict[str, int],
+    speeds: FloatArray | None,
+    rate: float,
+    warm_start: npt.ArrayLike | None,
+    method: str,
+    time_limit_s: float,
+    options: RelocationOptions | None = None,
+) -> PlanResult:
+    """Plan the horizon ``route_enu`` whose instances are ``spans_m`` at ``offsets_s`` parade
+    seconds from now (module docstring). ``current``: the candidate each vehicle holds or
+    flies to; ``rate``: parade seconds per wall second (the drones' speeds are wall speeds).
+    Raises as :meth:`PlanningState.plan`."""
+    fresh = state.plan(
+        route_enu,
+        vehicles,
+        starts,
+        robots,
+        warm_start=warm_start,
+        method=method,
+        time_limit_s=time_limit_s,
+        speeds=speeds,
+    )
+    if robots == 0:
+        return fresh
+    t = time.perf_counter()
+    route, points = state.route_points(route_enu)
+    cov = compute_coverage(state.scene, points, state.candidates, state.camera, cache=state.cache)
+    masks = instance_masks(route, points, spans_m, state.spacing_m)
+    keep = masks.any(axis=1)
+    masks = masks[keep]
+    offsets = np.asarray(offsets_s, dtype=np.float64)[keep]
+    allowed = state.outside_standoff(route)
+    index = {v: i for i, v in enumerate(vehicles)}
+    cur = np.full(len(vehicles), -1, dtype=np.int64)
+    for v, j in current.items():
+        if v in index and 0 <= j < state.n:
+            cur[index[v]] = j
+    pool = search_pool(cov.matrix, allowed, cur, fresh.candidate_indices)
+    table = state.flight_graph.table(starts, state.candidates[pool])
+    sv = (
+        np.full((len(vehicles), 2), [FALLBACK_SPEED_M_S, np.inf])
+        if speeds is None
+        else np.asarray(speeds, dtype=np.float64).reshape(-1, 2)
+    )
+    flight = travel_time_s(table.lengths, sv[:, :1], sv[:, 1:]) * rate
+    arrival = np.where(table.lengths > ON_STATION_M, flight + MOVE_OVERHEAD_S, 0.0)  # (V, P)
+    at = {int(j): i for i, j in enumerate(pool)}
+    local_cur = np.array([at[int(j)] if j >= 0 else -1 for j in cur], dtype=np.int64)
+    fresh_cols = np.array([at[int(j)] for j in fresh.candidate_indices], dtype=np.int64)
+    seed = [(int(index[v]), int(c)) for v, c in zip(fresh.vehicles, fresh_cols, strict=True)]
+    # the same selection flown with the least total flight time (the fresh plan minimises
+    # the longest flight, which swaps drones across the formation)
+    times = arrival[:, fresh_cols]
+    rows, cols = linear_sum_assignment(np.where(np.isfinite(times), times, 1e9))
+    nearest = [(int(r), int(fresh_cols[c])) for r, c in zip(rows, cols, strict=True)]
+    chosen = relocate(
+        cov.matrix[:, pool],
+        masks,
+        offsets,
+        arrival,
+        robots,
+        state.conflicts.subgraph(pool),
+        local_cur,
+        allowed=allowed[pool],
+        seeds=[seed, nearest],
+        options=options or RelocationOptions(move_cost=MOVE_COST),
+    )
+    picked = pool[chosen.candidates]
+    paths = tuple(
+        table.path(int(v), int(c)) for v, c in zip(chosen.vehicles, chosen.candidates, strict=True)
+    )
+    guard_coverage = cov.matrix[:, picked]
+    point_coverage = guard_coverage.sum(axis=1)
+    return replace(
+        fresh,
+        vehicles=tuple(vehicles[int(v)] for v in chosen.vehicles),
+        candidate_indices=picked,
+        positions=state.candidates[picked],
+        headings_rad=cov.headings_rad[picked],
+        guard_coverage=guard_coverage,
+        point_coverage=point_coverage,
+        min_coverage=float(point_coverage.min()),
+        paths=paths,
+        flight_m=table.lengths[chosen.vehicles, chosen.candidates],
+        arrival_s=chosen.arrival_s,
+        compute_ms=fresh.compute_ms + (time.perf_counter() - t) * 1e3,
+    )
