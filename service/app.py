@@ -35,7 +35,7 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from service.api import commands, coverage, missions
+from service.api import commands, coverage, missions, reliefs
 from service.auth import load_token_table
 from service.auth_limits import AuthFailureLimiter
 from service.deps import MetricsDep, StoreDep
@@ -176,6 +176,7 @@ def create_app(
     app.include_router(missions.router)
     app.include_router(commands.router)
     app.include_router(coverage.router)
+    app.include_router(reliefs.router)
     for router in routers:
         app.include_router(router)
     return app

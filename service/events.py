@@ -38,6 +38,10 @@ Event kinds (:class:`EventKind`) and their ``data``:
 ``coverage``           once a second per mission: the realized least coverage of its latest
                        route beside the plan's, and the time below the plan / unseen
                        (:mod:`service.coverage_monitor`)
+``relief``             a mission's relief schedule when it changes materially: each vehicle's
+                       remaining time and state, who relieves whom when, guards kept, and
+                       ``message`` when the fleet cannot keep the plan's guards
+                       (:mod:`service.relief_monitor`; shown, not flown yet)
 =====================  ======================================================================
 """
 
@@ -74,6 +78,7 @@ class EventKind(StrEnum):
     TAKEOVER = "takeover"
     STATUSTEXT = "statustext"
     COVERAGE = "coverage"
+    RELIEF = "relief"
 
 
 class SlowSubscriberError(ServiceError):

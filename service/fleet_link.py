@@ -20,7 +20,9 @@ watchdog, and puts a :class:`FleetLink` on ``app.state.fleet_link``: the fleet, 
   what came of it. When the planner fails, the mission's vehicles hold where they are and a
   ``planner_error`` event says why; nothing here ever raises into the watchdog.
 * telemetry snapshots of every vehicle are published about twice a second while someone
-  listens, and every watchdog transition as a ``health`` event.
+  listens, and every watchdog transition as a ``health`` event;
+* the realized coverage (:mod:`service.coverage_monitor`) and the relief schedule
+  (:mod:`service.relief_monitor`, shown and not flown yet) are kept live in the background.
 """
 
 from __future__ import annotations
@@ -48,6 +50,9 @@ from service.dispatch.dispatcher import Dispatcher
 from service.dispatch.takeover import Takeover
 from service.events import EventBus, EventKind
 from service.missions import STATE_ATTR, MissionService
+from service.relief_monitor import MONITOR_ATTR as RELIEF_ATTR
+from service.relief_monitor import ReliefMonitor
+from service.relief_source import ReliefSource
 from service.schemas import (
     DispatchPublic,
     MissionPublic,
@@ -391,6 +396,26 @@ def fleet_extension(
     return run
 
 
+def relief_monitor(app: FastAPI, link: FleetLink, service: MissionService) -> ReliefMonitor:
+    """The relief view's monitor (:mod:`service.relief_monitor`) over the mission service and
+    the fleet."""
+    settings: Settings = app.state.settings
+    source = ReliefSource(service, link.fleet, link.dispatcher, settings)
+
+    def publish(mission: int, data: dict[str, Any]) -> None:
+        link.bus.publish(EventKind.RELIEF, data, mission=mission)
+
+    return ReliefMonitor(
+        source.missions,
+        source.vehicles,
+        app.state.metrics,
+        publish,
+        horizon_s=settings.relief_horizon_min * 60.0,
+        swap_s=settings.relief_swap_min * 60.0,
+        period_s=settings.relief_period_s,
+    )
+
+
 @asynccontextmanager
 async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
     """Joins the mission service (entered before) and the fleet link (module docstring)."""
@@ -408,12 +433,18 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
         service.coverage_views, link.fleet.telemetry, app.state.store, app.state.metrics, publish
     )
     setattr(app.state, MONITOR_ATTR, monitor)
+    reliefs = relief_monitor(app, link, service)
+    setattr(app.state, RELIEF_ATTR, reliefs)
     try:
-        async with background(monitor.run(), "realized-coverage"):
+        async with (
+            background(monitor.run(), "realized-coverage"),
+            background(reliefs.run(), "relief-view"),
+        ):
             yield
     finally:
         monitor.flush()
         setattr(app.state, MONITOR_ATTR, None)
+        setattr(app.state, RELIEF_ATTR, None)
         with contextlib.suppress(ValueError):
             service.remove_plan_listener(link.on_plan)
         link.missions = None

@@ -67,6 +67,21 @@ METRICS: tuple[MetricSpec, ...] = (
         "seconds some route point was seen by no vehicle, by mission",
     ),
     MetricSpec(
+        "paradeguard_guards_kept",
+        "gauge",
+        "guards the mission's fleet can hold to the relief horizon, by mission",
+    ),
+    MetricSpec(
+        "paradeguard_relief_short",
+        "gauge",
+        "1 when the mission's fleet cannot keep its plan's guards to the horizon, by mission",
+    ),
+    MetricSpec(
+        "paradeguard_vehicle_remaining_seconds",
+        "gauge",
+        "usable battery seconds to the landing reserve, by vehicle",
+    ),
+    MetricSpec(
         "paradeguard_store_errors_total",
         "counter",
         "database operations refused (read-only, disk full, I/O, locked), answered 503",

@@ -45,6 +45,32 @@ class Settings(BaseSettings):
     default_candidates: int = Field(default=1024, ge=1, le=100_000)
     planner_timeout_s: float = Field(default=10.0, gt=0.0, le=600.0)
 
+    # the relief view (issue #14): what a vehicle's battery is worth when its fleet-file entry
+    # does not say, and how far ahead the schedule looks (README "Endurance and relief")
+    relief_reserve_percent: float = Field(
+        default=20.0,
+        ge=0.0,
+        lt=100.0,
+        description="battery percent a vehicle must still have on landing, where the fleet file"
+        " gives no reserve_percent (20: above PX4's 15 % low-battery warning)",
+    )
+    relief_endurance_min: float = Field(
+        default=25.0,
+        gt=0.0,
+        le=600.0,
+        description="minutes of hover on a full battery, where the fleet file gives no"
+        " endurance_min (the simulator's default)",
+    )
+    relief_swap_min: float = Field(
+        default=10.0, ge=0.0, le=240.0, description="minutes from landed to ready again"
+    )
+    relief_horizon_min: float = Field(
+        default=180.0, gt=0.0, le=1440.0, description="minutes ahead the relief schedule looks"
+    )
+    relief_period_s: float = Field(
+        default=2.0, gt=0.0, le=60.0, description="seconds between relief schedule updates"
+    )
+
     # limits of the API edge
     max_missions: int = Field(default=10_000, ge=1)
     plans_page_size: int = Field(default=100, ge=1, le=10_000)

@@ -143,6 +143,14 @@ class Dispatcher:
         pilot = self._pilots.get(vehicle_id)
         return "idle" if pilot is None else pilot.state
 
+    def state_for(self, vehicle_id: str, mission_id: int) -> str:
+        """Its pilot's state for an order of ``mission_id`` (``idle`` when its order, if any,
+        is another mission's); no pilot is started by asking."""
+        pilot = self._pilots.get(vehicle_id)
+        if pilot is None or pilot.order is None or pilot.order.mission_id != mission_id:
+            return "idle"
+        return pilot.state
+
     def live_positions(self, exclude: str | None = None) -> dict[str, XYZ]:
         """Positions of the airborne vehicles (not ``exclude``) in the airspace frame.
 

@@ -1,0 +1,405 @@
+"""A mission's relief schedule from its vehicles now (pure: no asyncio, no fleet calls).
+
+:func:`relief_schedule` maps each of the mission's vehicles to a
+:class:`planner.relief.VehicleStatus`, computes the flight times, runs
+:func:`planner.relief.plan_reliefs` and returns what the API and the dashboard show
+(:class:`service.relief_schemas.ReliefPublic`). The guards are the latest plan's; a vehicle is
+
+* ``on_station`` at its guard of the latest plan when its pilot has **arrived** there,
+  ``flying_out`` while its pilot **flies** there (on station one flight from now);
+* ``unavailable`` when the watchdog holds it lost, an operator or someone else took it, or
+  its battery or position is unknown on the ground (nothing to plan a sortie on);
+* else, airborne: ``returning`` in a return or land mode, ``standby`` otherwise (an airborne
+  spare); on the ground: ``swapping`` while its usable time is under
+  :data:`SWAP_BELOW_FRACTION` of a fresh battery's (the crew is taken to swap it now, ready
+  one swap later; the estimate slides until the telemetry shows the fresh battery), ``ready``
+  otherwise, with the battery it has.
+
+An airborne vehicle whose battery is unknown is counted with **no** usable time left: the
+schedule relieves it at once rather than trust a battery nobody can read.
+
+Flight times are straight legs at each vehicle's cruise speed and acceleration
+(:func:`planner.relief.flight_times_s`) between its position, its home and the guards, in the
+mission's local frame. Take-off is the climb to the guard height at the vehicle's take-off
+speed plus :data:`ARM_S`; landing the descent from it plus :data:`TOUCHDOWN_S` (the slowest of
+the mission's vehicles: the times are fleet-wide).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+
+import numpy as np
+import numpy.typing as npt
+
+from fleet.types import GeoPosition, Telemetry
+from planner.errors import PlannerError
+from planner.relief import (
+    FleetState,
+    ReliefPlan,
+    ReliefTimes,
+    VehicleState,
+    VehicleStatus,
+    flight_times_s,
+    plan_reliefs,
+)
+from service.endurance_view import BatteryModel, Remaining, usable_remaining
+from service.errors import FieldError
+from service.frames import LocalFrame
+from service.relief_schemas import (
+    ReliefGapPublic,
+    ReliefOrderPublic,
+    ReliefPublic,
+    ReliefTimesPublic,
+    ReliefVehiclePublic,
+)
+
+__all__ = [
+    "ARM_S",
+    "SWAP_BELOW_FRACTION",
+    "TOUCHDOWN_S",
+    "ReliefMission",
+    "VehicleNow",
+    "relief_schedule",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+#: A landed vehicle under this share of a fresh battery's usable time is being swapped.
+SWAP_BELOW_FRACTION = 0.5
+#: Seconds from the take-off command to climbing (arming, checks) and from over the ground
+#: to disarmed (touch-down, the land detector), added to the vertical legs.
+ARM_S = 5.0
+TOUCHDOWN_S = 5.0
+#: Flight modes of a vehicle on its way down or home (fleet.autopilots' names).
+_HOMEWARD_MODES = frozenset({"rtl", "land", "return_to_launch", "smart_rtl"})
+
+
+@dataclass(frozen=True)
+class ReliefMission:
+    """A mission's latest plan as the relief schedule needs it.
+
+    ``guards`` are ``(vehicle, east, north)`` of the plan's guards in its order (a guard's index
+    is its place here), in ``frame``.
+    """
+
+    mission: int
+    seq: int
+    revision: int
+    frame: LocalFrame
+    vehicles: tuple[str, ...]
+    robots: int
+    altitude_m: float
+    guards: tuple[tuple[str, float, float], ...]
+
+
+@dataclass(frozen=True)
+class VehicleNow:
+    """One vehicle now, read from the fleet on the event loop.
+
+    ``dispatch`` is its pilot's state for this mission's order (``arrived``, ``flying``,
+    ``failed``; ``idle`` when it has none for this mission); ``held`` why the service may not
+    use it (``lost``, ``manual``, ``taken over``), ``None`` when it may.
+    """
+
+    vehicle: str
+    telemetry: Telemetry
+    model: BatteryModel
+    cruise_m_s: float
+    accel_m_s2: float
+    takeoff_m_s: float
+    descent_m_s: float
+    home: GeoPosition | None
+    dispatch: str = "idle"
+    held: str | None = None
+
+
+@dataclass(frozen=True)
+class _Row:
+    """A vehicle the schedule uses: its status, and where it is and its home (ENU)."""
+
+    now: VehicleNow
+    status: VehicleStatus
+    remaining: Remaining
+    here: FloatArray
+    home: FloatArray
+    note: str | None
+
+
+def _iso(t: float) -> datetime:
+    return datetime.fromtimestamp(t, UTC)
+
+
+def _enu(frame: LocalFrame, p: GeoPosition | None) -> FloatArray | None:
+    if p is None:
+        return None
+    try:
+        return frame.to_enu(np.array([p.lon, p.lat]), field="position").reshape(2)
+    except FieldError:
+        return None  # beyond the mission's frame: no leg to plan from there
+
+
+def relief_times(mission: ReliefMission, vehicles: list[VehicleNow], swap_s: float) -> ReliefTimes:
+    """The fleet-wide durations (module docstring): the slowest vehicle's climb and descent."""
+    up = max((mission.altitude_m / v.takeoff_m_s for v in vehicles), default=0.0)
+    down = max((mission.altitude_m / v.descent_m_s for v in vehicles), default=0.0)
+    return ReliefTimes(takeoff_s=ARM_S + up, landing_s=TOUCHDOWN_S + down, swap_s=swap_s)
+
+
+def _status(
+    mission: ReliefMission,
+    v: VehicleNow,
+    guard: int | None,
+    times: ReliefTimes,
+    now_s: float,
+    guard_en: FloatArray,
+) -> _Row | ReliefVehiclePublic:
+    """``v``'s row for the planner, or, for a vehicle it does not plan with, its public line."""
+    t = v.telemetry
+    remaining = usable_remaining(t, v.model)
+    here = _enu(mission.frame, t.position)
+    home = _enu(mission.frame, v.home)
+    airborne = t.in_air
+    home = home if home is not None else (here if not airborne else None)
+    here = here if here is not None else (home if not airborne else None)
+    fresh = v.model.fresh_s
+
+    def left_out(note: str) -> ReliefVehiclePublic:
+        return _public_line(v, "unavailable", guard, remaining, now_s, note)
+
+    if v.held is not None:
+        return left_out(v.held)
+    if here is None or home is None:
+        return left_out("position unknown")
+    seconds = remaining.seconds
+    note: str | None = None
+    state: VehicleState
+    until: float | None = None
+    mine = guard is not None
+    if mine and v.dispatch == "arrived" and airborne:
+        state = "on_station"
+    elif mine and v.dispatch == "flying":
+        state = "flying_out"
+        leg = flight_times_s(here, guard_en, speed_m_s=v.cruise_m_s, accel_m_s2=v.accel_m_s2)
+        until = now_s + float(leg[0, 0]) + (0.0 if airborne else times.takeoff_s)
+    elif airborne:
+        state = "returning" if t.flight_mode in _HOMEWARD_MODES else "standby"
+    elif seconds is None:
+        return left_out("battery unknown")
+    elif seconds < SWAP_BELOW_FRACTION * fresh:
+        state, until, note = "swapping", now_s + times.swap_s, "battery low: to be swapped"
+    else:
+        state = "ready"
+    if seconds is None:  # only airborne (or taking off) states get here
+        seconds, note = 0.0, "battery unknown: counted as empty"
+    status = VehicleStatus(
+        vehicle=v.vehicle,
+        state=state,
+        endurance_s=fresh,
+        remaining_s=seconds,
+        guard=guard if state in ("on_station", "flying_out") else None,
+        until_s=until,
+    )
+    return _Row(v, status, remaining, here, home, note)
+
+
+def _public_line(
+    v: VehicleNow,
+    state: VehicleState,
+    guard: int | None,
+    remaining: Remaining,
+    now_s: float,
+    note: str | None,
+    leave_by_s: float | None = None,
+) -> ReliefVehiclePublic:
+    airborne = v.telemetry.in_air and state != "unavailable"
+    return ReliefVehiclePublic(
+        vehicle=v.vehicle,
+        state=state,
+        guard=guard,
+        battery_percent=v.telemetry.battery_percent,
+        remaining_s=None if remaining.seconds is None else round(remaining.seconds, 1),
+        remaining_source=remaining.source,
+        reserve_percent=v.model.reserve_percent,
+        endurance_s=round(v.model.fresh_s, 1),
+        reserve_at=(
+            _iso(now_s + remaining.seconds) if airborne and remaining.seconds is not None else None
+        ),
+        leave_by=None if leave_by_s is None else _iso(leave_by_s),
+        note=note,
+    )
+
+
+def _short_message(plan: ReliefPlan) -> str | None:
+    if plan.short_from_s is None:
+        return None
+    when = _iso(plan.short_from_s).strftime("%H:%M:%SZ")
+    until = _iso(plan.until_s).strftime("%H:%M:%SZ")
+    return (
+        f"the fleet cannot keep {plan.guards} guards up from {when}: "
+        f"{plan.guards_kept} can be kept to {until}"
+    )
+
+
+def relief_schedule(
+    mission: ReliefMission,
+    vehicles: Mapping[str, VehicleNow],
+    *,
+    now_s: float,
+    horizon_s: float,
+    swap_s: float,
+    max_orders: int = 50,
+) -> tuple[ReliefPublic, ReliefPlan | None]:
+    """The mission's relief schedule now (module docstring), and the planner's plan (None
+    when it could not be made: the answer's ``error`` says why). Times are epoch seconds."""
+    if not (math.isfinite(horizon_s) and horizon_s > 0):
+        raise ValueError(f"horizon_s must be finite and > 0, got {horizon_s}")
+    if max_orders < 0:
+        raise ValueError(f"max_orders must be >= 0, got {max_orders}")
+    present = [vehicles[v] for v in mission.vehicles if v in vehicles]
+    times = relief_times(mission, present, swap_s)
+    guard_of = {vid: i for i, (vid, _, _) in enumerate(mission.guards)}
+    guards_en = np.array([(e, n) for _, e, n in mission.guards], dtype=np.float64).reshape(-1, 2)
+    rows: list[_Row] = []
+    lines: dict[str, ReliefVehiclePublic] = {}
+    for v in present:
+        g = guard_of.get(v.vehicle)
+        guard_en = guards_en[g] if g is not None else np.zeros(2)
+        got = _status(mission, v, g, times, now_s, guard_en)
+        if isinstance(got, _Row):
+            rows.append(got)
+        else:
+            lines[v.vehicle] = got
+    base: dict[str, object] = {
+        "mission": mission.mission,
+        "seq": mission.seq,
+        "revision": mission.revision,
+        "at": _iso(now_s),
+        "until": _iso(now_s + horizon_s),
+        "guards": len(mission.guards),
+        "robots": mission.robots,
+        "times": ReliefTimesPublic(
+            takeoff_s=round(times.takeoff_s, 1),
+            landing_s=round(times.landing_s, 1),
+            swap_s=times.swap_s,
+            overlap_s=times.overlap_s,
+            margin_s=times.margin_s,
+        ),
+    }
+
+    def ordered_lines(extra: dict[str, ReliefVehiclePublic]) -> list[ReliefVehiclePublic]:
+        every = {**lines, **extra}
+        return [every[v.vehicle] for v in present if v.vehicle in every]
+
+    plain = {
+        r.now.vehicle: _public_line(
+            r.now, r.status.state, r.status.guard, r.remaining, now_s, r.note
+        )
+        for r in rows
+    }
+    if not mission.guards or not rows:
+        why = "the latest plan has no guards" if not mission.guards else "no vehicle to plan with"
+        return _empty(base, ordered_lines(plain), why), None
+    try:
+        plan = plan_reliefs(_fleet_state(rows, guards_en, times, now_s, horizon_s))
+    except PlannerError as exc:
+        return _empty(base, ordered_lines(plain), str(exc)), None
+    departure = {s.vehicle: s.leave_by_s for s in plan.sorties if s.launch_s is None}
+    placed = {
+        r.now.vehicle: _public_line(
+            r.now,
+            r.status.state,
+            r.status.guard,
+            r.remaining,
+            now_s,
+            r.note,
+            departure.get(r.now.vehicle) if r.status.state == "on_station" else None,
+        )
+        for r in rows
+    }
+    late = {id(o) for o in plan.late}
+    orders = [
+        ReliefOrderPublic(
+            guard=o.guard,
+            vehicle=o.vehicle,
+            relieves=o.relieves,
+            launch_at=_iso(o.launch_s),
+            arrival_at=_iso(o.arrival_s),
+            leave_by=_iso(o.leave_by_s),
+            reserve_at=None if math.isnan(o.reserve_at_s) else _iso(o.reserve_at_s),
+            margin_s=round(o.margin_s, 1),
+            from_standby=o.from_standby,
+            late=id(o) in late,
+        )
+        for o in plan.orders[:max_orders]
+    ]
+    public = ReliefPublic.model_validate(
+        {
+            **base,
+            "guards_kept": plan.guards_kept,
+            "kept": list(plan.kept),
+            "short": plan.short_from_s is not None,
+            "short_from": None if plan.short_from_s is None else _iso(plan.short_from_s),
+            "message": _short_message(plan),
+            "vehicles": ordered_lines(placed),
+            "orders": orders,
+            "orders_total": len(plan.orders),
+            "gaps": [
+                ReliefGapPublic(
+                    guard=g.guard,
+                    start=_iso(g.start_s),
+                    end=_iso(g.end_s),
+                    duration_s=round(g.duration_s, 1),
+                )
+                for g in plan.gaps
+            ],
+        }
+    )
+    return public, plan
+
+
+def _empty(base: dict[str, object], lines: list[ReliefVehiclePublic], why: str) -> ReliefPublic:
+    guards = base["guards"]
+    assert isinstance(guards, int)
+    return ReliefPublic.model_validate(
+        {
+            **base,
+            "guards_kept": 0,
+            "kept": [],
+            "short": bool(guards),  # guards to hold and no schedule: nobody says they are held
+            "vehicles": lines,
+            "orders": [],
+            "orders_total": 0,
+            "gaps": [],
+            "error": why,
+            "message": f"no relief schedule: {why}" if guards else None,
+        }
+    )
+
+
+def _fleet_state(
+    rows: list[_Row], guards_en: FloatArray, times: ReliefTimes, now_s: float, horizon_s: float
+) -> FleetState:
+    n_v, n_g = len(rows), len(guards_en)
+    to_guard = np.zeros((n_v, n_g))
+    home_to_guard = np.zeros((n_v, n_g))
+    to_home = np.zeros(n_v)
+    for i, r in enumerate(rows):
+        kw = {"speed_m_s": r.now.cruise_m_s, "accel_m_s2": r.now.accel_m_s2}
+        airborne = r.status.state in ("on_station", "flying_out", "standby", "returning")
+        start = r.here if airborne else r.home
+        to_guard[i] = flight_times_s(start, guards_en, **kw)[0]
+        home_to_guard[i] = flight_times_s(r.home, guards_en, **kw)[0]
+        to_home[i] = float(flight_times_s(r.here, r.home, **kw)[0, 0]) if airborne else 0.0
+    return FleetState(
+        now_s=now_s,
+        until_s=now_s + horizon_s,
+        vehicles=tuple(r.status for r in rows),
+        to_guard_s=to_guard,
+        home_to_guard_s=home_to_guard,
+        to_home_s=to_home,
+        times=times,
+    )
