@@ -6,7 +6,9 @@
 (:class:`service.relief_schemas.ReliefPublic`). The guards are the latest plan's; a vehicle is
 
 * ``on_station`` at its guard of the latest plan when its pilot has **arrived** there,
-  ``flying_out`` while its pilot **flies** there (on station one flight from now);
+  ``flying_out`` while its pilot **flies** there (shown so; planned as holding its guard
+  from now, its flight home counted from the guard: the fly-out of a dispatch is not an
+  endurance shortfall);
 * ``unavailable`` when the watchdog holds it lost, an operator or someone else took it, or
   its battery or position is unknown on the ground (nothing to plan a sortie on);
 * else, airborne: ``returning`` in a return or land mode, ``standby`` otherwise (an airborne
@@ -123,6 +125,7 @@ class _Row:
 
     now: VehicleNow
     status: VehicleStatus
+    shown: VehicleState
     remaining: Remaining
     here: FloatArray
     home: FloatArray
@@ -177,14 +180,29 @@ def _status(
     seconds = remaining.seconds
     note: str | None = None
     state: VehicleState
+    shown: VehicleState | None = None  # what the operator sees, when not the planner's state
+    home_shift = 0.0
     until: float | None = None
     mine = guard is not None
     if mine and v.dispatch == "arrived" and airborne:
         state = "on_station"
     elif mine and v.dispatch == "flying":
-        state = "flying_out"
-        leg = flight_times_s(here, guard_en, speed_m_s=v.cruise_m_s, accel_m_s2=v.accel_m_s2)
-        until = now_s + float(leg[0, 0]) + (0.0 if airborne else times.takeoff_s)
+        # Counted on station from now: the minute of a dispatch's fly-out is not a shortfall of
+        # the fleet's endurance (the planner would call the guard empty until it arrives, and
+        # every dispatch would read "cannot keep S guards up"). Its battery is what it has now,
+        # and its leave-by is counted from its guard home, so its relief is due on time.
+        # (As the planner's on_station, not flying_out with until now: a guard given up would
+        # make a flying_out vehicle an airborne spare that never swaps, an on_station one goes
+        # home and comes back charged.)
+        state, shown = "on_station", "flying_out"
+        kw = {"speed_m_s": v.cruise_m_s, "accel_m_s2": v.accel_m_s2}
+        arrival = float(flight_times_s(here, guard_en, **kw)[0, 0])
+        arrival += 0.0 if airborne else times.takeoff_s
+        note = f"on station in about {arrival:.0f} s"
+        # on station the planner counts its flight home from where it is: from its guard
+        home_shift = float(flight_times_s(guard_en, home, **kw)[0, 0]) - float(
+            flight_times_s(here, home, **kw)[0, 0]
+        )
     elif airborne:
         state = "returning" if t.flight_mode in _HOMEWARD_MODES else "standby"
     elif seconds is None:
@@ -199,11 +217,11 @@ def _status(
         vehicle=v.vehicle,
         state=state,
         endurance_s=fresh,
-        remaining_s=seconds,
+        remaining_s=seconds - home_shift,
         guard=guard if state in ("on_station", "flying_out") else None,
         until_s=until,
     )
-    return _Row(v, status, remaining, here, home, note)
+    return _Row(v, status, shown or state, remaining, here, home, note)
 
 
 def _public_line(
@@ -295,9 +313,7 @@ def relief_schedule(
         return [every[v.vehicle] for v in present if v.vehicle in every]
 
     plain = {
-        r.now.vehicle: _public_line(
-            r.now, r.status.state, r.status.guard, r.remaining, now_s, r.note
-        )
+        r.now.vehicle: _public_line(r.now, r.shown, r.status.guard, r.remaining, now_s, r.note)
         for r in rows
     }
     if not mission.guards or not rows:
@@ -311,7 +327,7 @@ def relief_schedule(
     placed = {
         r.now.vehicle: _public_line(
             r.now,
-            r.status.state,
+            r.shown,
             r.status.guard,
             r.remaining,
             now_s,

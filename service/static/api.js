@@ -70,6 +70,7 @@ export const api = {
   missions: (offset = 0) => request("GET", `/v1/missions?limit=1000&offset=${offset}`),
   scene: (id) => request("GET", `/v1/missions/${id}/scene`),
   latestPlan: (id) => request("GET", `/v1/missions/${id}/plans/latest`),
+  reliefs: (id) => request("GET", `/v1/missions/${id}/reliefs`),
   fleet: () => request("GET", "/v1/fleet"),
   commands: (id, params) => request("GET", `/v1/missions/${id}/commands?${new URLSearchParams(params)}`),
   dispatch: (id) => request("POST", `/v1/missions/${id}/dispatch`),

@@ -8,6 +8,7 @@ import { api, ApiError, EventStream, getToken, setToken, takeTokenFromFragment }
 import { CommandLog } from "./commands.js";
 import { heightLegend, MapView } from "./map.js";
 import { Panel } from "./panel.js";
+import { ReliefCard } from "./relief.js";
 import { Sparkline } from "./sparkline.js";
 
 const $ = (id) => document.getElementById(id);
@@ -31,6 +32,7 @@ map.reserveRight = $("map").parentElement.querySelector(".legend").offsetWidth +
 const panel = new Panel({ onVehicleCommand: (vehicle, command) => vehicleCommand(vehicle, command) });
 
 const realizedPlot = new Sparkline($("realized-plot"));
+const reliefCard = new ReliefCard();
 
 const commandLog = new CommandLog({
   body: $("command-rows"),
@@ -175,13 +177,16 @@ async function loadMission() {
     panel.showMission(null);
     panel.showPlan(null);
     commandLog.show(null);
+    reliefCard.show(null);
     return;
   }
   if (id !== commandLog.missionId) {
     commandLog.show(id);
     realizedPlot.clear();
     panel.showCoverage(null);
+    reliefCard.show(null);
   } else commandLog.poke();
+  loadReliefs();
   const [scene, plan] = await Promise.all([api.scene(id), latestPlanOrNull(id)]);
   if (id !== state.missionId) return;
   state.scene = scene;
@@ -192,6 +197,27 @@ async function loadMission() {
   map.setPlan(plan);
   panel.showMission(scene);
   panel.showPlan(plan);
+}
+
+/** The selected mission's relief schedule (null until its first plan). */
+async function loadReliefs() {
+  const id = state.missionId;
+  if (id == null) return;
+  try {
+    const answer = await api.reliefs(id);
+    if (id === state.missionId) reliefCard.show(answer.relief);
+  } catch (err) {
+    if (!(err instanceof ApiError && [401, 403].includes(err.status))) reportError("reliefs", err);
+  }
+}
+
+/** "d3 relieves d1 at g0, launch 12:03:04 UTC", or the warning when the fleet is short. */
+function reliefText(d) {
+  const first = (d.orders || [])[0];
+  const next = first
+    ? `next: ${first.vehicle} ${first.relieves ? `relieves ${first.relieves}` : "fills"} at g${first.guard}, launch ${new Date(first.launch_at).toISOString().slice(11, 19)} UTC`
+    : "no relief needed before the horizon";
+  return d.message ? `${d.message} · ${next}` : `${d.guards_kept} of ${d.guards} guards kept · ${next}`;
 }
 
 async function latestPlanOrNull(id) {
@@ -293,6 +319,11 @@ function onEvent(event) {
       if (forOtherMission(event) || event.mission == null) return;
       panel.showCoverage(d);
       if (d.current) realizedPlot.add(d.current.at, d.current.realized_min, d.current.planned_min);
+      return;
+    case "relief":
+      if (forOtherMission(event) || event.mission == null) return;
+      reliefCard.show(d);
+      panel.log(d.short || d.error ? "warn" : "info", "relief", reliefText(d), event.at);
       return;
     case "plan":
       if (!state.missions.some((m) => m.id === event.mission)) {
@@ -513,11 +544,16 @@ for (const name of ["buildings", "candidates", "wedges", "paths", "trails", "bas
 let planSeenAt = null;
 
 function tick() {
+  reliefCard.tick();
   $("clock").textContent = `${new Date().toISOString().slice(11, 19)} UTC`;
   const age = $("plan-age");
   if (age) age.textContent = planSeenAt ? ` · ${Math.round((Date.now() - planSeenAt) / 1000)} s ago` : "";
 }
 setInterval(tick, 1000);
+// the schedule's events come when it changes materially; its times drift in between
+setInterval(() => {
+  if (state.role && state.missionId != null) loadReliefs();
+}, 10_000);
 
 // -- start --------------------------------------------------------------------------------
 

@@ -448,6 +448,40 @@ def test_realized_coverage_is_shown_beside_the_plan(env: Env) -> None:
     page.context.close()
 
 
+def test_the_relief_card_shows_each_vehicles_time_and_the_schedule(env: Env) -> None:
+    """The Relief card lists the six drones with their time to the landing reserve (counting
+    down while they fly), the schedule's next reliefs, and -- six guards and no spare -- the
+    warning that the fleet cannot keep six guards up; the same as the API says."""
+    env.ensure_plan()
+    page, errors = env.page(OBSERVER)
+    rows = page.locator("#relief-vehicle-rows tr")
+    expect(rows).to_have_count(6, timeout=15_000)
+    expect(page.locator("#relief-warning")).to_be_visible()
+    expect(page.locator("#relief-warning")).to_contain_text("cannot keep 6 guards up")
+    expect(page.locator("#relief-card")).to_have_attribute("data-short", "true")
+    expect(page.locator("#relief-summary")).to_contain_text("of 6 guards kept")
+    api = env.client.get(f"/v1/missions/{env.mission}/reliefs", headers=HEADERS).json()["relief"]
+    assert api["short"] and api["orders"], api
+    shown = page.locator("#relief-order-rows tr")
+    expect(shown).to_have_count(min(6, len(api["orders"])), timeout=15_000)
+    first = shown.first
+    guard = api["orders"][0]["guard"]
+    expect(first.locator("td.guard")).to_have_text(re.compile(r"^g\d+$"))
+    assert first.locator("td.when").first.inner_text() != "—", guard
+    left = {r.get_attribute("data-vehicle"): r.locator("td.left").inner_text() for r in rows.all()}
+    assert set(left) == set(VEHICLES), left
+    times = [t for t in left.values() if re.fullmatch(r"\d+:\d\d(:\d\d)?", t)]
+    assert times, left
+    # an airborne drone's time counts down between the service's answers
+    flying = page.locator("#relief-vehicle-rows tr[data-state=on_station] td.left").first
+    if flying.count():
+        before = flying.inner_text()
+        wait_for(lambda: flying.inner_text() != before, 5.0, "the time left to count down")
+    shot(page, "dashboard_relief")
+    assert errors == []
+    page.context.close()
+
+
 def test_page_recovers_after_a_service_restart(env: Env) -> None:
     """Stop uvicorn: the banner shows; start it again on the same port and database: the
     banner goes, the page re-fetches its state (missions, plan, fleet) and stays live."""

@@ -7,11 +7,12 @@ import math
 from dataclasses import replace
 from datetime import timedelta
 
+import numpy as np
 import pytest
 
 from fleet.altitude import offset_position
 from fleet.types import GeoPosition, Telemetry, VehicleSpec
-from planner.relief import ReliefPlan
+from planner.relief import ReliefPlan, flight_times_s
 from service.endurance_view import BatteryModel, battery_model, usable_remaining
 from service.frames import LocalFrame, Origin
 from service.relief_monitor import MOVE_S, material_change
@@ -141,6 +142,26 @@ def test_a_low_guard_is_relieved_by_a_spare_launched_before_its_reserve() -> Non
     assert first.launch_at < first.arrival_at <= first.leave_by < d1.reserve_at
     assert d1.leave_by == first.leave_by
     assert public.guards_kept == 2 and not public.short
+
+
+def test_a_vehicle_flying_out_is_no_shortfall_and_leaves_by_from_its_guard() -> None:
+    """d1 half-way to its guard (dispatch flying): shown flying out, the schedule not short
+    for it, and its leave-by counted with the flight home from its guard, not from here."""
+    d1 = _vehicle("d1", 90.0, guard=0)
+    halfway = offset_position(HOME, north_m=0.0, east_m=100.0, up_m=30.0)
+    d1 = replace(d1, dispatch="flying", telemetry=replace(d1.telemetry, position=halfway))
+    fleet = (d1, _vehicle("d2", 90.0, guard=1), _vehicle("d3", 100.0), _vehicle("d4", 100.0))
+    public, plan = _schedule(*fleet)
+    assert plan is not None and not public.short and public.guards_kept == 2
+    line = next(v for v in public.vehicles if v.vehicle == "d1")
+    assert line.state == "flying_out" and (line.note or "").startswith("on station in about")
+    assert line.leave_by is not None and line.remaining_s is not None
+    # 200 m east of the origin to d1's home 10 m east, 10 m south, at 10 m/s and 3 m/s^2
+    back = float(flight_times_s(np.array(GUARDS[0]), np.array([10.0, -10.0]),
+                                speed_m_s=10.0, accel_m_s2=3.0)[0, 0])  # fmt: skip
+    landing = public.times.landing_s
+    want = NOW + line.remaining_s - back - landing
+    assert line.leave_by.timestamp() == pytest.approx(want, abs=1.0)
 
 
 def test_a_lost_spare_gives_its_order_to_the_next() -> None:
