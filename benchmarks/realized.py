@@ -13,8 +13,9 @@ The parade
 The fleet and the clock
     The production app on simulated vehicles (:func:`benchmarks.sim_service.service_on_sims`),
     half PX4 (5 m/s), half ArduCopter (10 m/s), each with its autopilot's accelerations, all
-    ``SPEEDUP`` times faster than life (:func:`benchmarks.sim_service.scale_to_speedup`: speeds
-    x X, accelerations x X^2), so a parade second is 1/X wall second. The parade's clock is
+    X times faster than life (:data:`SPEEDUPS`: 8 in the report's city, 4 in Munich;
+    :func:`benchmarks.sim_service.scale_to_speedup`: speeds x X, accelerations x X^2), so a
+    parade second is 1/X wall second. The parade's clock is
     the timestamps' (default ``--stamps parade``): a synthetic epoch + parade seconds, the
     updates posted at wall = parade / X, the mission's ``anticipation`` durations in parade
     seconds (``hold_s`` 20, ``replan_s`` 10, ``lead_s`` from the flight times); the service
@@ -67,8 +68,8 @@ Targets (issue #13), printed PASS/MISS beside the figures, never asserted: ahead
 ``realized / best >= 0.90`` on average, a point unseen <= 0.5 % of the time where best > 0,
 and clearly above reactive in the same run (by :data:`CLEAR_MARGIN` or more).
 
-``python -m benchmarks --only realized`` plays every city, fleet size and mode (~22 min on two
-cores at 8x); ``python -m benchmarks.realized --quick`` 3 minutes of the report's city, 6
+``python -m benchmarks --only realized`` plays every city, fleet size and mode (~40 min on two
+cores); ``python -m benchmarks.realized --quick`` 3 minutes of the report's city, 6
 vehicles, both modes (~75 s: too long for ``tests/test_bench_smoke.py``).
 """
 
@@ -83,7 +84,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -125,6 +126,10 @@ WINDOW_S = 60.0
 #: reactive: realized / best 0.590, 0.580, 0.593, 0.576 at 4x, 6x, 8x, 12x -- the service and
 #: the simulator keep up; the event loop's worst stall stays under 0.2 parade s).
 SPEEDUP = 8.0
+#: Per city: Munich's plans take ~0.5-1.5 s of CPU for 12 vehicles over 4,096 candidates,
+#: which at 8x are 4-12 parade seconds (a re-plan is due every 10): at 4x the planner's own
+#: time distorts the parade's clock half as much (in life it is 8 times less again).
+SPEEDUPS: dict[str, float] = {"report": SPEEDUP, "munich": 4.0}
 CITIES: tuple[str, ...] = ("report", "munich")
 VEHICLES: tuple[int, ...] = (6, 12)
 MODES: tuple[str, ...] = ("reactive", "ahead")
@@ -188,11 +193,16 @@ class Parade:
 
 @dataclass(frozen=True)
 class Options:
-    """How a run is played: the speed-up, the timestamps' clock, parade minutes per city."""
+    """How a run is played: the speed-up (``speedups`` per city, :meth:`for_city` sets
+    ``speedup``), the timestamps' clock, parade minutes per city."""
 
     speedup: float = SPEEDUP
     stamps: str = "parade"
     minutes: dict[str, float | None] = field(default_factory=lambda: dict(MINUTES))
+    speedups: dict[str, float] = field(default_factory=lambda: dict(SPEEDUPS))
+
+    def for_city(self, city: str) -> Options:
+        return replace(self, speedup=self.speedups.get(city, self.speedup))
 
 
 @dataclass
@@ -673,6 +683,7 @@ def measure(
     for city in cities:
         scenario = _SCENARIOS[city]()
         parade = Parade.of(scenario, opts.minutes.get(city))
+        city_opts = opts.for_city(city)
         for n in vehicle_counts:
             setup = Setup(city, scenario, parade, n, home_points_enu(scenario, n))
             t = time.perf_counter()
@@ -687,11 +698,12 @@ def measure(
                     flush=True,
                 )
             for mode in modes:
-                flight = asyncio.run(fly(setup, mode, opts))
+                flight = asyncio.run(fly(setup, mode, city_opts))
                 seen = truth(setup, flight)
                 realized = realized_mins(setup, state, flight, seen)
                 row = evaluate(setup, mode, flight, best, realized, seen)
                 row["best_s"] = best_s
+                row["speedup"] = city_opts.speedup
                 rows.append(row)
                 if progress:
                     print(
@@ -703,7 +715,7 @@ def measure(
     checks = [v.get(k) for v in verdicts for k in ("ratio", "unseen", "above_reactive")]
     return {
         "quick": quick,
-        "speedup": opts.speedup,
+        "speedups": {c: opts.for_city(c).speedup for c in cities},
         "stamps": opts.stamps,
         "parade_speed_m_s": PARADE_SPEED_M_S,
         "update_s": UPDATE_S,
@@ -728,8 +740,9 @@ def _num(v: float | None, digits: int = 3) -> str:
 def print_result(result: dict[str, Any]) -> None:
     print(
         f"  parade {PARADE_SPEED_M_S} m/s, an update every {UPDATE_S:g} s, sampled every"
-        f" {SAMPLE_S:g} s; PX4 5 m/s + ArduCopter 10 m/s (defaults) {result['speedup']:g}x"
-        f" faster than life, timestamps {result['stamps']}; figures over the time best > 0"
+        f" {SAMPLE_S:g} s; PX4 5 m/s + ArduCopter 10 m/s (defaults) faster than life by"
+        f" {', '.join(f'{c} {x:g}x' for c, x in result['speedups'].items())},"
+        f" timestamps {result['stamps']}; figures over the time best > 0"
     )
     verdicts = {(v["city"], v["vehicles"]): v for v in result["verdicts"]}
     rows = []
@@ -840,7 +853,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--vehicles", default=None, help="6,12 (default both; quick: 6)")
     parser.add_argument("--modes", default=",".join(MODES), help="reactive,ahead")
     parser.add_argument(
-        "--speedup", type=float, default=SPEEDUP, help=f"times faster than life ({SPEEDUP:g})"
+        "--speedup",
+        type=float,
+        default=None,
+        help="times faster than life, every city (default per city: "
+        + ", ".join(f"{c} {x:g}" for c, x in SPEEDUPS.items())
+        + ")",
     )
     parser.add_argument(
         "--minutes",
@@ -865,14 +883,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         counts = [6] if args.quick else list(VEHICLES)
     modes = _csv(args.modes)
-    if set(cities) - set(_SCENARIOS) or not set(modes) <= set(MODES) or not args.speedup > 0:
+    bad_speed = args.speedup is not None and not args.speedup > 0
+    if set(cities) - set(_SCENARIOS) or not set(modes) <= set(MODES) or bad_speed:
         parser.error("cities: report, munich; modes: reactive, ahead; speedup > 0")
     minutes = dict(MINUTES)
     if args.quick:
         minutes = {c: QUICK_MINUTES for c in minutes}
     if args.minutes is not None:
         minutes = {c: args.minutes for c in minutes}
-    opts = Options(speedup=args.speedup, stamps=args.stamps, minutes=minutes)
+    speedups = dict(SPEEDUPS) if args.speedup is None else dict.fromkeys(SPEEDUPS, args.speedup)
+    opts = Options(stamps=args.stamps, minutes=minutes, speedups=speedups)
     print(f"== {NAME}: {DESCRIPTION}")
     result = measure(cities, counts, modes, opts, quick=args.quick)
     print_result(result)

@@ -16,17 +16,21 @@
     over that time is what it maximises the least coverage of).
 ``replan_s``
     Seconds between predicted re-plans while no update arrives; 0 = only on updates.
-``stay_margin``
-    A plan ahead keeps the current guards when their least coverage of the new stretch is
-    within this fraction of the best new arrangement's (a drone in transit sees little: a
-    move must pay for itself). 0 = always take the best.
+``move_cost``
+    What a plan ahead charges for each drone it moves, as a share of the current guards'
+    value over the horizon (:mod:`planner.relocation`): a move must pay for what its flight
+    does not model (turns, command round trips, a climb to a transit layer). 0 = move for any
+    gain. On the simulated fleet 0.03 did better than 0.01 in the report's city (realized /
+    best 0.77 against 0.71), 0.01 better in Munich (0.65 against 0.57) -- single 5-minute
+    runs, two runs of one setting in Munich differed by 0.11 -- so the default is between.
+    ``stay_margin``, this field's name before the relocation search, is read as it.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class AnticipationOptions(BaseModel):
@@ -38,7 +42,18 @@ class AnticipationOptions(BaseModel):
     lead_s: float | None = Field(default=None, ge=0.0, le=600.0)
     hold_s: float = Field(default=20.0, ge=0.0, le=600.0)
     replan_s: float = Field(default=10.0, ge=0.0, le=600.0)
-    stay_margin: float = Field(default=0.05, ge=0.0, lt=1.0)
+    move_cost: float = Field(default=0.02, ge=0.0, le=1.0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data: Any) -> Any:
+        """Missions stored with ``stay_margin`` load with it as ``move_cost``."""
+        if isinstance(data, dict) and "stay_margin" in data:
+            if "move_cost" in data:
+                raise ValueError("stay_margin is move_cost's old name: give move_cost only")
+            data = {**data, "move_cost": data["stay_margin"]}
+            del data["stay_margin"]
+        return data
 
 
 class PlannedFor(BaseModel):

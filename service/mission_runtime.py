@@ -13,6 +13,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from planner.relocation import RelocationOptions
 from service.anticipation import Anticipation, Target, flight_times_s
 from service.coverage_monitor import CoverageView
 from service.errors import FieldError
@@ -276,6 +277,7 @@ class MissionRuntime:
             warm_start=self.selection,
             method=DEFAULT_METHOD,
             time_limit_s=time_limit_s,
+            options=RelocationOptions(move_cost=self.spec.anticipation.move_cost),
         )
         return result, state
 

@@ -538,7 +538,6 @@ class PlanningState:
         method: str = "l1+swap",
         time_limit_s: float = 10.0,
         speeds: npt.ArrayLike | None = None,
-        stay_margin: float = 0.0,
     ) -> PlanResult:
         """Plan one route update.
 
@@ -560,10 +559,6 @@ class PlanningState:
             ``(len(vehicles), 2)`` each vehicle's cruise speed (m/s) and acceleration (m/s²):
             the assignment then minimises the longest flight *time*, then the total time
             (:func:`planner.kinematics.travel_time_s`); ``None``: the longest path length.
-        stay_margin
-            Keep the ``warm_start`` guards (all of them still allowed) when their least
-            coverage of this route is within this fraction of the new selection's: a drone in
-            transit sees little, so a new arrangement must be clearly better to be flown.
 
         Raises
         ------
@@ -626,11 +621,6 @@ class PlanningState:
         chosen = allowed[sel.selected].astype(np.int64)
         point_coverage = np.asarray(sel.coverage, dtype=np.float64)
         min_coverage = float(sel.min_coverage)
-        if stay_margin > 0 and warm is not None and len(warm) == robots:
-            kept = cov.matrix[:, allowed[warm]].sum(axis=1)
-            if float(kept.min()) >= (1.0 - stay_margin) * min_coverage:
-                chosen = allowed[warm].astype(np.int64)
-                point_coverage, min_coverage = kept, float(kept.min())
         goals = self.candidates[chosen]
         # Guards choose vehicles (rows = guards), so extra vehicles simply stay out.
         table = self.flight_graph.table(start, goals)

@@ -34,12 +34,6 @@ IntArray = npt.NDArray[np.int64]
 #: and the descent (10 m each way: ~10 s at ArduCopter's 2.5 / 1.5 m/s); most of a parade's
 #: moves are level hops.
 MOVE_OVERHEAD_S = 3.0
-#: The price of a move, a share of the current guards' value
-#: (:class:`planner.relocation.RelocationOptions`): on the simulated fleet 0.03 did better
-#: than 0.01 in the report's city (realized / best 0.77 against 0.71), 0.01 better in Munich
-#: (0.65 against 0.57) -- single 5-minute runs, and two runs of one setting in Munich differed
-#: by 0.11: between the two.
-MOVE_COST = 0.02
 #: A drone this close to a candidate is on it (a hover's wander).
 ON_STATION_M = 1.5
 #: Per route point, the candidates that see it best enter the relocation's search (the
@@ -149,7 +143,7 @@ def plan_ahead(
         local_cur,
         allowed=allowed[pool],
         seeds=[seed, nearest],
-        options=options or RelocationOptions(move_cost=MOVE_COST),
+        options=options,
     )
     picked = pool[chosen.candidates]
     paths = tuple(

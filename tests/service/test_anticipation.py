@@ -16,7 +16,7 @@ import pytest
 from fastapi import FastAPI
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from pydantic import SecretStr
+from pydantic import SecretStr, ValidationError
 
 from fleet.types import GeoPosition, GotoTarget
 from planner.scenarios import polyline_length, report_city, route_stretch
@@ -118,6 +118,17 @@ def test_a_measured_lead_counts_the_drones_that_moved_and_looks_far_enough_ahead
     assert short.lead_s == pytest.approx(4.0)
     assert target.until_t - target.from_t == pytest.approx(MIN_LOOKAHEAD_S + 20.0)
     assert target.lead_s == MIN_LOOKAHEAD_S
+
+
+def test_move_cost_and_its_old_name() -> None:
+    """``move_cost`` defaults to 0.02; a mission stored with ``stay_margin`` (its old name)
+    loads with it as the move cost; both at once, or one out of range, are refused."""
+    assert AnticipationOptions().move_cost == 0.02
+    assert AnticipationOptions.model_validate({"stay_margin": 0.05}).move_cost == 0.05
+    with pytest.raises(ValidationError, match="move_cost"):
+        AnticipationOptions.model_validate({"stay_margin": 0.05, "move_cost": 0.01})
+    with pytest.raises(ValidationError, match="move_cost"):
+        AnticipationOptions.model_validate({"move_cost": 1.5})
 
 
 @pytest.mark.parametrize("case", ["reactive_mode", "no_timestamp", "first_update", "stopped"])

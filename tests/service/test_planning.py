@@ -10,7 +10,7 @@ import pytest
 import shapely
 
 from planner.camera import heading_to_yaw_deg
-from planner.scenarios import report_city, route_stretch
+from planner.scenarios import report_city
 from service.errors import FieldError
 from service.plan_geojson import guard_positions_enu, guards_of, plan_geojson, plan_public
 from service.planning import ROUTE_FIELD, PlanningState, anchored_points
@@ -266,26 +266,3 @@ def test_candidates_extend_with_the_route_and_keep_their_ids() -> None:
     _, uniform = _report_state(n=128, planned=False, candidate_sampling="uniform")
     assert uniform.n == 128
     assert uniform.extended(*uniform.route_points(_instance(30))) is None
-
-
-def test_stay_margin_keeps_good_enough_guards_and_moves_for_a_clear_gain() -> None:
-    """Guards planned for the stretch of steps 5 to 7 (as a plan ahead is), then step 6 alone:
-    within the margin of the new optimum they stay (no flight, their coverage of step 6
-    reported as it is); with no margin the best new arrangement is taken."""
-    scenario = report_city()
-    _, state = _report_state(n=512)
-    vehicles = [f"d{i}" for i in range(6)]
-    union = route_stretch(scenario.route, scenario.tail_m[5], scenario.head_m[7])
-    first = state.plan(union, vehicles, np.zeros((6, 2)), 6)
-    starts = np.zeros((6, 2))
-    starts[[vehicles.index(v) for v in first.vehicles]] = first.positions
-    fresh = state.plan(_instance(6), vehicles, starts, 6, warm_start=first.candidate_indices)
-    kept = state.plan(
-        _instance(6), vehicles, starts, 6, warm_start=first.candidate_indices, stay_margin=0.5
-    )
-    assert set(kept.candidate_indices) == set(first.candidate_indices)
-    assert kept.flight_m.max() < 1e-6
-    assert kept.min_coverage == pytest.approx(kept.point_coverage.min())
-    assert 0.5 * fresh.min_coverage <= kept.min_coverage <= fresh.min_coverage + 1e-9
-    if kept.min_coverage < fresh.min_coverage - 1e-6:  # a better arrangement exists: no margin
-        assert set(fresh.candidate_indices) != set(first.candidate_indices)
