@@ -1,7 +1,7 @@
 r"""Which drones to move, and where, so the parade is covered *while* they fly.
 
 A plan made for the parade a little later (:mod:`service.anticipation`) still has to be flown
-to: a drone in transit sees little, and one that leaves its spot stops covering what it saw.
+to: a drone that leaves its spot stops covering what it saw there, and sees less on its way.
 Choosing the max-min selection of the whole horizon and then assigning drones to it moves
 every guard at every re-plan (the selection is not unique, and a fresh one lies anywhere).
 This module chooses the drones' new targets instead, counting each guard's coverage from the
@@ -14,35 +14,40 @@ The horizon is ``K`` instances of the parade at offsets :math:`\tau_k \ge 0` sec
 :math:`A` (``(m, n)``, route points x candidates: the union of the instances, discretized once)
 and instance :math:`k` is the row subset :math:`I_k`. Drone :math:`v` takes :math:`t_{vj}`
 seconds to reach candidate :math:`j` from where it is (0 when it is there; the caller's flight
-times, at its speed). A choice gives ``S`` guards, each a (drone, candidate) pair, and counts a
-guard in instance :math:`k` only once its drone has arrived:
+times, at its speed). A choice gives ``S`` guards, each a (drone, candidate) pair; a guard
+counts in instance :math:`k` fully once its drone has arrived, and before that, for a drone
+leaving its station (its current candidate :math:`h_v`, arrival 0), for what both ends of its
+move see:
 
 .. math::
 
-    c_k(p) = \sum_{(v, j)} A_{pj}\, \mathbb{1}[t_{vj} \le \tau_k], \qquad
-    \mu_k = \min_{p \in I_k} c_k(p),
+    c_k(p) = \sum_{(v, j)} \begin{cases} A_{pj} & t_{vj} \le \tau_k \\
+    \min(A_{p h_v}, A_{pj}) & \text{else, } v \text{ on station} \\
+    0 & \text{else} \end{cases}, \qquad
+    \mu_k = \min_{p \in I_k} c_k(p).
 
-and scores it :math:`\frac1K \sum_k (\mu_k + \beta \lambda_k) + w\,\min_k \mu_k - \epsilon \cdot
-\text{moves}`: the horizon's time-averaged least coverage (what the parade gets; weighing the near
-instances more, :math:`e^{-\tau/20\,\mathrm{s}}`, did no better on the simulated fleet: 0.72
-against 0.77 of best in the report's city, 0.54 against 0.65 in Munich, single runs), with
-:math:`\lambda_k` the mean of instance :math:`k`'s lowest coverages -- as many as ``q`` of the
-smallest instance's points, two at least (a least
-coverage alone is flat wherever two points are at it, so a search that changes one guard at
-a time would stall there: :math:`\lambda_k` rewards the change that lifts one of them), the
-worst instance (an uncovered moment is what an operator sees), and a price per drone whose
-target changes: ``move_cost`` times the value (the score without prices) of the drones'
-current targets, so it scales with the city's coverage levels -- the transit's climb, turn and
-command round trips that the flight time does not hold, and the model's own error; it keeps a
-drone where it is for a marginal gain, and costs nothing when the current targets see nothing.
-A drone that keeps its target keeps its arrival time, so the parade is never "paid" twice for
-the same flight.
-
-In transit, a drone leaving its station (on its current candidate, arrival 0) is counted for
-what both ends of its move see, :math:`\min(A_{p,\text{held}}, A_{pj})`, and a drone
-already in flight for nothing: measured on the simulated fleet, a moving drone adds half a
-stationary one's coverage in the report's city and 88 % in Munich (a transit layer sees over
-the roofs), so a blind transit would keep stale formations too long.
+(Measured on the simulated fleet, a moving drone adds half a stationary one's coverage in the
+report's city and 88 % in Munich -- a transit layer sees over the roofs -- so counting a
+transit as blind kept stale formations too long.) The choice's score is
+:math:`(1 - \sigma) \frac1K \sum_k v_k + \sigma v_\infty + w\,\min_k \mu_k - \epsilon \cdot
+\text{moves}`, :math:`v_k = \mu_k + \beta \lambda_k`, with :math:`v_\infty` the **settled**
+formation's value (the last instance with every guard there: the horizon ends, the formation
+stays -- without it a move whose flight takes most of the horizon never pays, and the
+formations decayed over a whole parade to half of what the planner could reach, realized /
+best 0.35 in Munich against the union's 0.40): the horizon's time-averaged least coverage
+(what the parade gets; weighing the near instances
+more, :math:`e^{-\tau/20\,\mathrm{s}}`, did no better: 0.72 against 0.77 of best in the
+report's city, 0.54 against 0.65 in Munich, single runs), with :math:`\lambda_k` the mean of
+instance :math:`k`'s lowest coverages -- as many as ``q`` of the smallest instance's points,
+two at least (a least coverage alone is flat wherever two points are at it, so a search that
+changes one guard at a time would stall there: :math:`\lambda_k` rewards the change that
+lifts one of them), the worst instance (an uncovered moment is what an operator sees), and a
+price per drone whose target changes: ``move_cost`` times the value (the score without
+prices) of the drones' current targets, so it scales with the city's coverage levels -- what
+a move costs beyond its flight time (turns, command round trips, a climb to a transit layer)
+and the model's own error; it keeps a drone where it is for a marginal gain, and costs
+nothing when the current targets see nothing. A drone that keeps its target keeps its arrival
+time, so the parade is never "paid" twice for the same flight.
 
 The search
 ----------
@@ -55,10 +60,10 @@ The candidate of a change must be allowed, unused, and ``conflicts``-free with e
 guard, so the result keeps the separation of the solver's selections. The best seed's result
 wins (ties: the first seed). Deterministic.
 
-Each change is scored for every candidate at once: per instance, the ``(|I_k|, n)`` matrix of
-the other guards' coverage plus each candidate's column where the drone arrives in time, and
-its column minimum; ``O(S V K m n)`` per change, a few milliseconds for 6 drones over 1,024
-candidates.
+Each change is scored for every candidate at once, every instance in one ``(K, n, M)`` array
+(the other guards' coverage plus each candidate's contribution; its minimum and a partition
+for the lowest share); ``O(S V K m n)`` per change: ~0.2-0.4 s of CPU a plan for 12 drones
+over Munich's pool of ~170 candidates and 11 instances.
 """
 
 from __future__ import annotations
@@ -94,6 +99,8 @@ class RelocationOptions:
     move_cost
         ``epsilon``: the price of a drone whose target changes, as a share of the current
         targets' value.
+    settled_weight
+        ``sigma``: the settled formation's share of the time average.
     max_changes
         Single-guard changes tried per seed, at most.
     tol
@@ -103,13 +110,18 @@ class RelocationOptions:
     worst_weight: float = 1.0
     low_weight: float = 0.5
     low_share: float = 0.2
-    move_cost: float = 0.03
+    move_cost: float = 0.02
+    settled_weight: float = 0.5
     max_changes: int = 24
     tol: float = 1e-9
 
     def __post_init__(self) -> None:
         if not 0 < self.low_share <= 1:
             raise PlannerInputError("low_share", f"must be in (0, 1], got {self.low_share}")
+        if not 0 <= self.settled_weight <= 1:
+            raise PlannerInputError(
+                "settled_weight", f"must be in [0, 1], got {self.settled_weight}"
+            )
         for name in ("worst_weight", "low_weight", "move_cost", "tol"):
             value = float(getattr(self, name))
             if not (np.isfinite(value) and value >= 0):
@@ -191,11 +203,14 @@ def horizon_value(
     options: RelocationOptions,
 ) -> float:
     """The score without prices of a choice whose instances' least coverages are
-    ``instance_min`` ``(K,)`` and their lowest shares' means ``instance_low`` ``(K,)``."""
+    ``instance_min`` ``(K + 1,)`` and their lowest shares' means ``instance_low``
+    ``(K + 1,)``, the last of each the settled formation's (module docstring)."""
     mu = np.asarray(instance_min, dtype=np.float64)
     low = np.asarray(instance_low, dtype=np.float64)
     o = options
-    return float((mu + o.low_weight * low).mean() + o.worst_weight * mu.min())
+    each = mu + o.low_weight * low
+    settled = o.settled_weight * each[-1] + (1.0 - o.settled_weight) * each[:-1].mean()
+    return float(settled + o.worst_weight * mu.min())
 
 
 class _Search:
@@ -218,6 +233,10 @@ class _Search:
         conflicts: ConflictGraph,
         options: RelocationOptions,
     ) -> None:
+        # the settled formation: the last instance with every guard there
+        instances = np.vstack([instances, instances[-1:]])
+        offsets_s = np.append(offsets_s, np.inf)
+        self.horizon = len(instances) - 1
         sizes = instances.sum(axis=1)
         k_count, m_max = len(instances), int(sizes.max())
         self.block = np.zeros((k_count, coverage.shape[1], m_max))
@@ -233,7 +252,9 @@ class _Search:
         self.low_count = min(smallest, max(2, math.ceil(options.low_share * smallest)))
         self.arrival = arrival_s
         # (V, K, n): drone v at candidate j is counted in instance k
-        self.on_time = arrival_s[:, None, :] <= offsets_s[None, :, None] + 1e-9
+        self.on_time = (arrival_s[:, None, :] <= offsets_s[None, :, None] + 1e-9) & np.isfinite(
+            arrival_s
+        )[:, None, :]
         self.current = current
         self.on_station = (current >= 0) & (
             arrival_s[np.arange(len(current)), np.maximum(current, 0)] <= 1e-9
@@ -274,7 +295,9 @@ class _Search:
         c = self.low_count
         part = np.partition(x, c - 1, axis=-1)[..., :c] if c < x.shape[-1] else x
         low = part.mean(axis=-1)
-        value = (mu + o.low_weight * low).mean(axis=0) + o.worst_weight * mu.min(axis=0)
+        each = mu + o.low_weight * low
+        w = o.settled_weight
+        value = w * each[-1] + (1.0 - w) * each[:-1].mean(axis=0) + o.worst_weight * mu.min(axis=0)
         return np.asarray(value, dtype=np.float64), np.asarray(mu, dtype=np.float64)
 
     def value(self, guards: Sequence[tuple[int, int]]) -> tuple[float, FloatArray]:
@@ -403,7 +426,7 @@ def relocate(
         vehicles=vehicles,
         candidates=cands,
         arrival_s=arr[vehicles, cands] if len(guards) else np.zeros(0),
-        instance_min=mu if len(guards) else np.zeros(len(inst)),
+        instance_min=mu[: search.horizon] if len(guards) else np.zeros(len(inst)),
         score=score,
         moved=search.moved(guards),
         price=search.price,

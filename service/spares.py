@@ -19,6 +19,10 @@ from typing import Any
 from planner.endurance import SparesProblem, SparesResult, leg_s, spares_required
 from planner.errors import PlannerInputError
 from planner.relief import ReliefPlan
+from service.settings import Settings
+
+#: The landing reserve the service's relief view assumes where the fleet file gives none.
+DEFAULT_RESERVE_PCT: float = Settings.model_fields["relief_reserve_percent"].default
 
 #: SparesProblem's fields -> the options they come from, to name the option at fault.
 _OPTION = {
@@ -44,7 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--endurance-min", type=float, default=25.0, help="hover minutes on a full battery (25)"
     )
     parser.add_argument(
-        "--reserve-pct", type=float, default=10.0, help="battery left on landing, %% (10)"
+        "--reserve-pct",
+        type=float,
+        default=DEFAULT_RESERVE_PCT,
+        help=f"battery left on landing, %% ({DEFAULT_RESERVE_PCT:g}: the service's default)",
     )
     parser.add_argument("--swap-min", type=float, default=10.0, help="landed to ready (10)")
     leg = parser.add_mutually_exclusive_group()

@@ -29,10 +29,13 @@ def _score_of(
     mus, values = [], []
     smallest = int(instances.sum(axis=1).min())
     count = min(smallest, max(2, int(np.ceil(options.low_share * smallest))))
-    for k, rows in enumerate(instances):
+    # the horizon's instances, then the settled formation: the last one, everybody there
+    settled = np.vstack([instances, instances[-1:]])
+    at = np.append(offsets, np.inf)
+    for k, rows in enumerate(settled):
         total = np.zeros(len(coverage))
         for v, j in guards:
-            if arrival[v, j] <= offsets[k]:
+            if arrival[v, j] <= at[k]:
                 total += coverage[:, j]
             elif current[v] >= 0 and arrival[v, current[v]] == 0:
                 total += np.minimum(coverage[:, j], coverage[:, current[v]])
@@ -41,7 +44,9 @@ def _score_of(
         mus.append(seen[0])
         values.append(seen[0] + options.low_weight * low)
     moved = sum(current[v] != j for v, j in guards)
-    return float(np.mean(values) + options.worst_weight * min(mus) - price * moved)
+    w = options.settled_weight
+    value = (1 - w) * np.mean(values[:-1]) + w * values[-1]
+    return float(value + options.worst_weight * min(mus) - price * moved)
 
 
 def test_the_middle_guard_slides_to_see_the_head_and_is_counted_on_its_way() -> None:
@@ -62,15 +67,17 @@ def test_the_middle_guard_slides_to_see_the_head_and_is_counted_on_its_way() -> 
     current = np.array([0, 1])
     opts = RelocationOptions()
     got = relocate(coverage, instances, offsets, arrival, 2, ConflictGraph.empty(4), current)
-    # each instance's value: its least plus half the mean of its two points
-    # staying: inst 0 (1, 1) -> 1 + 0.5, inst 1 (1, 0) -> 0 + 0.25; value 0.875 + 0, so a
-    # move costs 0.03 x 0.875; drone 0 to c2 (blind: its ends see nothing in common):
-    # (0 + 0.25 + 1 + 0.5) / 2 + 0 - price; drone 1 to c3, p1 keeping min(1, 0.5) in
-    # transit: inst 0 (1, 0.5) -> 0.5 + 0.375, inst 1 (0.5, 0.5) -> 0.75; 0.8125 + 0.5 - price
-    assert got.price == pytest.approx(0.03 * 0.875)
+    # each instance's value: its least plus half the mean of its two points; the settled
+    # formation (instance 1, everybody there) weighs as much as the horizon's two
+    # staying: inst 0 (1, 1) -> 1.5, inst 1 (1, 0) -> 0.25, settled 0.25; value
+    # 0.5 x (1.5 + 0.25) / 2 + 0.5 x 0.25 + min mu 0 = 0.5625, so a move costs 0.02 x 0.5625;
+    # drone 0 to c2 (its ends see nothing in common): (0.25, 1.5, 1.5) -> 1.1875 - price;
+    # drone 1 to c3, p1 keeping min(1, 0.5) in transit: (0.875, 0.75, 0.75), min mu 0.5 ->
+    # 0.78125 + 0.5 - price
+    assert got.price == pytest.approx(0.02 * 0.5625)
     assert dict(zip(got.vehicles.tolist(), got.candidates.tolist(), strict=True)) == {0: 0, 1: 3}
     assert got.instance_min.tolist() == [0.5, 0.5]
-    assert got.score == pytest.approx(1.3125 - 0.03 * 0.875)
+    assert got.score == pytest.approx(1.28125 - 0.02 * 0.5625)
     assert got.moved == 1
     for other in ([(0, 0), (1, 1)], [(0, 2), (1, 1)]):
         assert got.score > _score_of(
@@ -243,10 +250,12 @@ def test_the_search_finds_the_optimum_of_small_cases_often() -> None:
 
 
 def test_score_weights() -> None:
-    """horizon_value: the mean of each instance's least plus its low share, the worst."""
-    opts = RelocationOptions(worst_weight=2.0, low_weight=0.5)
-    got = horizon_value(np.array([1.0, 0.5]), np.array([2.0, 1.0]), opts)
-    assert got == pytest.approx((1.0 + 1.0 + 0.5 + 0.5) / 2 + 1.0)
+    """horizon_value: each instance's least plus half its low share, the horizon's mean and
+    the settled formation (the last entry) weighed by settled_weight, plus the worst."""
+    opts = RelocationOptions(worst_weight=2.0, low_weight=0.5, settled_weight=0.25)
+    got = horizon_value(np.array([1.0, 0.5, 0.8]), np.array([2.0, 1.0, 1.0]), opts)
+    # values 2.0, 1.0 (horizon), 1.3 (settled): 0.75 x 1.5 + 0.25 x 1.3 + 2 x 0.5
+    assert got == pytest.approx(0.75 * 1.5 + 0.25 * 1.3 + 1.0)
 
 
 @pytest.mark.parametrize(
