@@ -107,6 +107,8 @@ def plan_ahead(
     cov = compute_coverage(state.scene, points, state.candidates, state.camera, cache=state.cache)
     masks = instance_masks(route, points, spans_m, state.spacing_m)
     keep = masks.any(axis=1)
+    if not keep.any():  # no point of the horizon in any instance: nothing to time
+        return fresh
     masks = masks[keep]
     offsets = np.asarray(offsets_s, dtype=np.float64)[keep]
     allowed = state.outside_standoff(route)

@@ -1,0 +1,121 @@
+"""service.planning_ahead: the horizon's instances, the search pool, and a plan ahead on the
+report's city that keeps every rule of a plan and moves fewer drones than a fresh one."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from planner.scenarios import polyline_length, report_city, route_stretch
+from service.planning import PlanningState
+from service.planning_ahead import POOL_PER_POINT, instance_masks, plan_ahead, search_pool
+from service.scenario_geojson import scenario_mission_body
+from service.schemas import MissionCreate
+
+SPEEDS = np.array([[5.0, 3.0], [10.0, 2.5]] * 3)
+
+
+def _state() -> PlanningState:
+    body: dict[str, Any] = scenario_mission_body(
+        report_city(), vehicles=[f"d{i}" for i in range(6)], robots=6, candidates=512
+    )
+    spec = MissionCreate.model_validate(body)
+    assert spec.candidates is not None
+    return PlanningState(spec, spec.candidates)
+
+
+def test_instance_masks_are_the_stretches_along_the_route() -> None:
+    """Points every 10 m along an L-shaped route: each instance holds exactly the points of its
+    stretch (half a spacing of slack at both ends)."""
+    route = np.array([[0.0, 0.0], [60.0, 0.0], [60.0, 40.0]])
+    along = np.arange(0.0, 101.0, 10.0)
+    points = np.array([[a, 0.0] if a <= 60 else [60.0, a - 60.0] for a in along], dtype=np.float64)
+    masks = instance_masks(route, points, [(0.0, 50.0), (24.0, 76.0), (60.0, 100.0)], 10.0)
+    assert masks.shape == (3, len(points))
+    assert along[masks[0]].tolist() == [0, 10, 20, 30, 40, 50]
+    assert along[masks[1]].tolist() == [20, 30, 40, 50, 60, 70, 80]  # 19 .. 81 with slack
+    assert along[masks[2]].tolist() == [60, 70, 80, 90, 100]
+
+
+def test_the_pool_holds_each_points_best_the_fresh_and_the_current() -> None:
+    """Each point's best allowed candidates are in; a disallowed candidate only as a current
+    target or a fresh pick; a candidate that sees nothing only as one of those."""
+    rng = np.random.default_rng(3)
+    coverage = rng.random((5, 40)) * (rng.random((5, 40)) < 0.5)
+    coverage[:, 39] = 0.0  # sees nothing
+    allowed = np.ones(40, dtype=bool)
+    allowed[:4] = False
+    pool = search_pool(coverage, allowed, np.array([2, -1, 39]), np.array([1, 7]))
+    assert np.all(np.diff(pool) > 0)
+    assert {1, 2, 7, 39} <= set(pool.tolist())
+    assert 0 not in pool and 3 not in pool
+    for row in coverage:
+        seen = np.where(allowed, row, 0.0)
+        best = np.argsort(-seen)[:POOL_PER_POINT]
+        assert set(best[seen[best] > 0].tolist()) <= set(pool.tolist())
+
+
+def test_a_plan_ahead_keeps_the_rules_and_moves_fewer_drones_than_a_fresh_one() -> None:
+    """On the report's city, the drones on the guards of the parade 30 s ago: the plan for the
+    next 60 s keeps the separation, the standoff and distinct drones, says each guard's
+    arrival (0 for a drone that stays), and moves fewer drones than the fresh max-min plan of
+    the same horizon."""
+    state = _state()
+    route = np.asarray(report_city().route)
+    total = polyline_length(route)
+    head0, length, speed = 400.0, 300.0, 1.3
+    before = route_stretch(route, head0 - length, head0)
+    vehicles = [f"d{i}" for i in range(6)]
+    homes = np.array([[0.0, 0.0]] * 6) + np.arange(6)[:, None] * 3.0
+    first = state.plan(before, vehicles, homes, 6, speeds=SPEEDS)
+    starts = np.zeros((6, 2))
+    current: dict[str, int] = {}
+    for v, pos, cand in zip(first.vehicles, first.positions, first.candidate_indices, strict=True):
+        starts[vehicles.index(v)] = pos
+        current[v] = int(cand)
+    head = min(head0 + 30 * speed, total)
+    offsets = np.arange(0.0, 61.0, 5.0)
+    horizon = route_stretch(route, head - length, min(head + 60 * speed, total))
+    spans = [(speed * o, length + speed * o) for o in offsets]
+    ahead = plan_ahead(
+        state,
+        horizon,
+        offsets,
+        spans,
+        vehicles,
+        starts,
+        6,
+        current=current,
+        speeds=SPEEDS,
+        rate=1.0,
+        warm_start=first.candidate_indices,
+        method="l1+swap",
+        time_limit_s=10.0,
+    )
+    fresh = state.plan(horizon, vehicles, starts, 6, speeds=SPEEDS)
+    assert len(set(ahead.vehicles)) == 6
+    assert state.conflicts.is_separated(ahead.candidate_indices)
+    r, _ = state.route_points(horizon)
+    assert state.outside_standoff(r)[ahead.candidate_indices].all()
+    assert np.allclose(ahead.positions, state.candidates[ahead.candidate_indices])
+    assert np.allclose(ahead.point_coverage, ahead.guard_coverage.sum(axis=1))
+    assert ahead.min_coverage == pytest.approx(ahead.point_coverage.min())
+    assert ahead.arrival_s is not None and len(ahead.arrival_s) == 6
+    moved_ahead = 0
+    for v, cand, arrival in zip(
+        ahead.vehicles, ahead.candidate_indices, ahead.arrival_s, strict=True
+    ):
+        if current[v] == int(cand):
+            assert arrival == 0.0
+        else:
+            moved_ahead += 1
+            assert arrival > 0.0
+    moved_fresh = sum(
+        current[v] != int(c) for v, c in zip(fresh.vehicles, fresh.candidate_indices, strict=True)
+    )
+    assert moved_ahead < moved_fresh
+    for path, v, goal in zip(ahead.paths, ahead.vehicles, ahead.positions, strict=True):
+        assert np.allclose(path[0], starts[vehicles.index(v)])
+        assert np.allclose(path[-1], goal)
