@@ -435,8 +435,16 @@ def test_realized_coverage_is_shown_beside_the_plan(env: Env) -> None:
     env.ensure_plan()
     page, errors = env.page(OBSERVER)
     value = page.locator("#stat-realized")
-    expect(value).not_to_have_text("—", timeout=10_000)
-    assert float(value.inner_text()) >= 0.0
+
+    def shown() -> float | None:
+        # the page may still switch to the newest mission (which shows "—" until its first
+        # coverage event): read one text, and retry until it is a number
+        text = value.inner_text()
+        return None if text == "—" else float(text)
+
+    wait_for(lambda: shown() is not None, 10.0, "a realized value on the mission card")
+    realized = shown()
+    assert realized is not None and realized >= 0.0
     expect(page.locator("#realized-meta")).to_contain_text("of the plan")
     wait_for(
         lambda: int(page.eval_on_selector("#realized-plot", "c => c.dataset.points || '0'")) >= 3,
