@@ -44,6 +44,7 @@ from fleet.types import Telemetry
 from planner.camera import Camera
 from planner.realized import realized_coverage
 from planner.scene import Scene
+from service.background import every
 from service.errors import UnavailableError
 from service.frames import LocalFrame
 from service.metrics import Metrics
@@ -258,16 +259,15 @@ class CoverageMonitor:
 
     async def run(self) -> None:
         """Sample forever, every ``period_s`` (the computing runs in a worker thread)."""
-        while True:
-            await asyncio.sleep(self.period_s)
-            try:
-                views = self.views()
-                telemetry = self.telemetry()
-                samples = await asyncio.to_thread(self._samples, views, telemetry)
-                for sample in samples:
-                    self.record(sample)
-            except Exception:  # the monitor must not die with one bad sample
-                logger.exception("realized coverage sample failed")
+        await every(self.period_s, self.sample, "realized coverage sample", logger)
+
+    async def sample(self) -> None:
+        """One round: every view sampled from the telemetry now, and recorded."""
+        views = self.views()
+        telemetry = self.telemetry()
+        samples = await asyncio.to_thread(self._samples, views, telemetry)
+        for sample in samples:
+            self.record(sample)
 
     def _samples(
         self, views: list[CoverageView], telemetry: Mapping[str, Telemetry]

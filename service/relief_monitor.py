@@ -27,6 +27,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from service.background import every
 from service.metrics import Metrics
 from service.relief_schemas import ReliefPublic
 from service.relief_view import ReliefMission, VehicleNow, relief_schedule
@@ -143,12 +144,7 @@ class ReliefMonitor:
 
     async def run(self) -> None:
         """Schedule forever, every ``period_s`` (the computing runs in a worker thread)."""
-        while True:
-            await asyncio.sleep(self.period_s)
-            try:
-                await self.update()
-            except Exception:  # the monitor must not die with one bad schedule
-                logger.exception("relief schedule failed")
+        await every(self.period_s, self.update, "relief schedule", logger)
 
     async def update(self) -> list[ReliefPublic]:
         """One round: read every mission's vehicles, compute, record; the schedules."""

@@ -19,6 +19,7 @@ from typing import Any
 from planner.endurance import SparesProblem, SparesResult, leg_s, spares_required
 from planner.errors import PlannerInputError
 from planner.relief import ReliefPlan
+from service.endurance_view import BatteryModel
 from service.settings import Settings
 
 #: The landing reserve the service's relief view assumes where the fleet file gives none.
@@ -102,7 +103,7 @@ def _problem(args: argparse.Namespace) -> SparesProblem:
     return SparesProblem(
         guards=args.guards,
         event_s=event_s,
-        endurance_s=endurance * 60.0 * (1.0 - args.reserve_pct / 100.0),
+        endurance_s=BatteryModel(endurance, args.reserve_pct).fresh_s,
         swap_s=args.swap_min * 60.0,
         out_s=out_s,
         takeoff_s=args.takeoff_s,
