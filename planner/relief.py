@@ -18,13 +18,14 @@ the landing itself. A vehicle on station at guard ``g`` must therefore leave by
     L = t + R - h_{g} - t_\mathrm{land},
 
 with :math:`h_g` its flight from ``g`` home. A relief for it must be *on station* by
-:math:`L - o - m`, with ``o`` the handover overlap (both vehicles hold the guard, one above
-the other, :func:`handover_point`) and ``m`` a margin for flight-time error; the tired vehicle
-leaves when the overlap is over, so it lands above its reserve even when the relief comes as
-late as allowed. A vehicle from the ground takes ``t_takeoff + f`` to reach a guard (``f``
-its flight), arrives with ``E - t_takeoff - f`` left (``E`` a fresh battery's usable time),
-and once home and landed is ready again ``t_swap`` later with a fresh battery. A standby
-vehicle flies ``f`` from where it hovers and burns its battery while it waits.
+:math:`L - o - m`, with ``o`` the handover overlap (both vehicles hold the guard, the
+relief beside it, :func:`planner.handover.handover_spot`) and ``m`` a margin for flight-time
+error; the tired vehicle leaves when the overlap is over, so it lands above its reserve even
+when the relief comes as late as allowed. A vehicle from the ground takes ``t_takeoff + f``
+to reach a guard (``f`` its flight), arrives with ``E - t_takeoff - f`` left (``E`` a fresh
+battery's usable time), and once home and landed is ready again ``t_swap`` later with a fresh
+battery. A standby vehicle flies ``f`` from where it hovers and burns its battery while it
+waits.
 
 Schedule
 --------
@@ -80,7 +81,6 @@ __all__ = [
     "VehicleState",
     "VehicleStatus",
     "flight_times_s",
-    "handover_point",
     "plan_reliefs",
 ]
 
@@ -431,43 +431,6 @@ def flight_times_s(
         raise PlannerInputError("detour", f"must be finite and >= 1, got {detour}")
     d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2) * detour
     return travel_time_s(d, speed_m_s, accel_m_s2)
-
-
-def handover_point(
-    guard_enu: npt.ArrayLike,
-    min_separation_m: float,
-    *,
-    max_altitude_m: float = math.inf,
-    min_altitude_m: float = 0.0,
-) -> FloatArray:
-    """Where a relief holds while the tired vehicle is still at ``guard_enu`` ``(3,)``.
-
-    Straight above it by ``min_separation_m`` (below, if that passes ``max_altitude_m``): the
-    other guards are at least the separation away horizontally, so the pair is one guard for
-    the planner and separation holds against every other guard and the tired vehicle. The
-    point is in the lowest transit layer (:mod:`planner.layers`): the dispatcher reserves it
-    as it does a hop. When the tired vehicle has left, the relief descends onto the guard.
-
-    Raises
-    ------
-    PlannerInputError
-        No room above or below within the altitude limits.
-    """
-    g = np.asarray(guard_enu, dtype=np.float64)
-    if g.shape != (3,) or not np.all(np.isfinite(g)):
-        raise PlannerInputError("guard_enu", f"must be a finite (3,) ENU point, got {g.shape}")
-    if not (math.isfinite(min_separation_m) and min_separation_m > 0):
-        raise PlannerInputError(
-            "min_separation_m", f"must be finite and > 0, got {min_separation_m}"
-        )
-    for z in (g[2] + min_separation_m, g[2] - min_separation_m):
-        if min_altitude_m <= z <= max_altitude_m:
-            return np.array([g[0], g[1], z], dtype=np.float64)
-    raise PlannerInputError(
-        "max_altitude_m",
-        f"no handover height {min_separation_m} m above or below {g[2]} m within "
-        f"[{min_altitude_m}, {max_altitude_m}] m",
-    )
 
 
 @dataclass

@@ -2,20 +2,19 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
+import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.errors import PlannerInputError
+from planner.handover import handover_spot
 from planner.relief import (
     FleetState,
     ReliefTimes,
     VehicleStatus,
     flight_times_s,
-    handover_point,
     plan_reliefs,
 )
 
@@ -207,25 +206,42 @@ def separated_guards(n: int, spacing: float, seed: int) -> np.ndarray:
 @settings(max_examples=50, deadline=None)
 @given(st.integers(2, 12), st.floats(5.0, 30.0), st.integers(0, 10_000), st.data())
 def test_a_handover_keeps_separation(n: int, sep: float, seed: int, data: st.DataObject) -> None:
-    """Relief and tired vehicle are the separation apart, and the relief holds at least the
-    separation from every other guard and every other handover going on at the same time."""
-    guards = separated_guards(n, sep, seed)
-    ceiling = data.draw(st.sampled_from([math.inf, 60.0]))
-    points = np.array([handover_point(g, sep, max_altitude_m=ceiling) for g in guards])
-    for i, p in enumerate(points):
-        assert np.linalg.norm(p - guards[i]) == pytest.approx(sep)
-        assert p[2] <= ceiling
-        others = np.delete(guards, i, axis=0)
-        assert np.all(np.linalg.norm(others - p, axis=1) >= sep - 1e-9)
-        other_points = np.delete(points, i, axis=0)
-        assert np.all(np.linalg.norm(other_points - p, axis=1) >= sep - 1e-9)
+    """Every relief waits in free space, at least the separation from its guard (the tired
+    vehicle), from every other guard and from every other relief waiting at the same time."""
+    guards = separated_guards(n, sep, seed)[:, :2]
+    hole = shapely.Point(guards[0]).buffer(sep * data.draw(st.floats(0.0, 1.5)))
+    free = shapely.box(-1e4, -1e4, 1e4, 1e4).difference(hole)
+    spots: list[np.ndarray] = []
+    for i, g in enumerate(guards):
+        others = np.vstack([np.delete(guards, i, axis=0), *spots])
+        try:
+            spot = handover_spot(g, g + np.array([100.0, 0.0]), others, sep, free)
+        except PlannerInputError:
+            continue  # crowded: the caller waits; a spot it gives must be right
+        assert np.linalg.norm(spot - g) >= sep
+        assert free.contains(shapely.Point(spot))
+        assert np.all(np.linalg.norm(others - spot, axis=1) >= sep - 1e-9)
+        spots.append(spot[None, :])
+
+
+def test_a_relief_waits_on_the_side_it_comes_from() -> None:
+    """Coming from the east it waits east of the guard, 1.25 separations away; with the east
+    blocked by a building, the nearest free direction."""
+    free = shapely.box(-500, -500, 500, 500)
+    spot = handover_spot([0.0, 0.0], [300.0, 0.0], np.zeros((0, 2)), 10.0, free)
+    assert spot == pytest.approx([12.5, 0.0])
+    blocked = free.difference(shapely.box(5.0, -20.0, 40.0, 20.0))
+    spot = handover_spot([0.0, 0.0], [300.0, 0.0], np.zeros((0, 2)), 10.0, blocked)
+    assert blocked.contains(shapely.Point(spot)) and np.linalg.norm(spot) >= 10.0
+    assert spot[0] > -1e-9  # still on the approach's half: it did not cross the guard
 
 
 def test_no_room_for_a_handover_is_refused() -> None:
-    """Neither above nor below fits within the altitude limits: the caller must choose."""
+    """Walled in: no spot, and the error names the guard."""
+    free = shapely.box(-5.0, -5.0, 5.0, 5.0)
     with pytest.raises(PlannerInputError) as err:
-        handover_point([0.0, 0.0, 30.0], 20.0, max_altitude_m=40.0, min_altitude_m=20.0)
-    assert err.value.field == "max_altitude_m"
+        handover_spot([0.0, 0.0], [1.0, 0.0], np.zeros((0, 2)), 10.0, free)
+    assert err.value.field == "guard_en"
 
 
 def test_flight_times_use_the_kinematics() -> None:
