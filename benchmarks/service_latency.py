@@ -129,7 +129,7 @@ async def _parade(
 
         def sent(seq: int = seq, robots: int = robots) -> bool:
             return any(
-                rec.seq == seq and len(rec.first_sent_s) >= robots
+                rec.seq == seq and len(rec.first_sent_s) + len(rec.on_station) >= robots
                 for rec in dispatcher.history
                 if rec.mission_id == mission
             )

@@ -395,17 +395,7 @@ class Dispatcher:
             positions.append(GeoPosition(lat, lon, mission.origin.ground_alt_amsl_m))
         for waypoints in props.paths.values():
             positions.extend(GeoPosition(p[1], p[0], p[2]) for p in waypoints)
-        for t in self.fleet.telemetry().values():
-            if t.position is not None:
-                positions.append(t.position)
-        gate = self._gates.get(mission.id)
-        if gate is None:
-            gate = mission_gate(mission, self.config, positions)
-            if mission.geofence is not None:  # without one the fence grows with the plan
-                self._gates[mission.id] = gate
-        footprints = self._footprints.get(mission.id)
-        if footprints is None:
-            footprints = self._footprints[mission.id] = Footprints(mission)
+        gate, footprints = self._mission_gate(mission, positions)
         layers = mission_layers(mission, self.config)
         loop = asyncio.get_running_loop()
         futures: dict[str, asyncio.Future[CommandResultPublic]] = {}
@@ -416,51 +406,23 @@ class Dispatcher:
             guard = GeoPosition(coords[1], coords[0], layers.guard_amsl_m)
             raw = props.paths.get(vid) or []
             path = [GeoPosition(p[1], p[0], layers.guard_amsl_m) for p in raw]
-            if not path or horizontal_m(path[-1], guard) > 0.01:
-                path.append(guard)
-            path[-1] = guard
             future: asyncio.Future[CommandResultPublic] = loop.create_future()
             futures[vid] = future
-            if vid not in self.fleet.specs:
-                future.set_result(
-                    CommandResultPublic(
-                        vehicle=vid,
-                        command="goto",
-                        ok=False,
-                        error=f"{vid}: not in the fleet",
-                        error_type="UnknownVehicle",
-                    )
-                )
+            refusal = self._refusal(vid)
+            if refusal is not None:
+                future.set_result(refusal)
                 continue
-            if vid in self.manual:
-                future.set_result(
-                    CommandResultPublic(
-                        vehicle=vid,
-                        command="goto",
-                        ok=False,
-                        error=f"{vid}: under manual control (send 'resume' to hand it back)",
-                        error_type="ManualControl",
-                    )
-                )
+            yaw = float(feature.properties.heading_deg)
+            if self._holds(mission.id, vid, guard, yaw):
+                # on station at this very guard already: a new order would only send a zero
+                # hop (and, with plans every few seconds, most of the command log)
+                future.set_result(CommandResultPublic(vehicle=vid, command="on_station", ok=True))
+                record.on_station.add(vid)
                 continue
             orders.append(
-                FlightOrder(
-                    mission_id=mission.id,
-                    seq=props.seq,
-                    revision=props.revision,
-                    vehicle_id=vid,
-                    path=path,
-                    yaw_deg=float(feature.properties.heading_deg),
-                    guard_amsl_m=layers.guard_amsl_m,
-                    layer_amsl_m=layers.guard_amsl_m,
-                    min_separation_m=mission.min_separation_m,
-                    gate=gate,
-                    footprints=footprints,
-                    first=future,
-                    record=record,
-                    actor=actor_name(),
-                )
-            )
+                self._order(mission, vid, [*path, guard], yaw, layers, gate, footprints,
+                            future, record, seq=props.seq, revision=props.revision)
+            )  # fmt: skip
         on_layer = self._plan_layers(orders, layers)
         # vehicles flying on a layer re-plan first: they are moving, the others can wait
         for order in sorted(orders, key=lambda o: o.vehicle_id not in on_layer):
@@ -515,6 +477,142 @@ class Dispatcher:
                 mission=mission.id,
             )
         return answer
+
+    def _refusal(self, vid: str) -> CommandResultPublic | None:
+        """Why ``vid`` cannot be given an order now (not in the fleet, manual), or None."""
+        if vid not in self.fleet.specs:
+            return CommandResultPublic(
+                vehicle=vid,
+                command="goto",
+                ok=False,
+                error=f"{vid}: not in the fleet",
+                error_type="UnknownVehicle",
+            )
+        if vid in self.manual:
+            return CommandResultPublic(
+                vehicle=vid,
+                command="goto",
+                ok=False,
+                error=f"{vid}: under manual control (send 'resume' to hand it back)",
+                error_type="ManualControl",
+            )
+        return None
+
+    def _holds(self, mission_id: int, vid: str, guard: GeoPosition, yaw_deg: float) -> bool:
+        """Whether ``vid``'s pilot has arrived at ``guard`` (within a decimetre, the same yaw
+        within a degree) for this mission and the vehicle is still there."""
+        pilot = self._pilots.get(vid)
+        if pilot is None or pilot.state != "arrived" or pilot.order is None:
+            return False
+        order = pilot.order
+        if order.mission_id != mission_id or horizontal_m(order.guard, guard) > 0.1:
+            return False
+        if abs(order.guard.alt_amsl_m - guard.alt_amsl_m) > 0.01:
+            return False
+        if abs((order.yaw_deg - yaw_deg + 180.0) % 360.0 - 180.0) > 1.0:
+            return False
+        here = self.fleet.telemetry(vid)[vid]
+        return (
+            here.in_air
+            and here.position is not None
+            and horizontal_m(here.position, guard) <= self.config.arrive_tolerance_m
+        )
+
+    def _order(
+        self,
+        mission: MissionPublic,
+        vid: str,
+        path: list[GeoPosition],
+        yaw_deg: float,
+        layers: Layers,
+        gate: SafetyGate,
+        footprints: Footprints,
+        future: asyncio.Future[CommandResultPublic],
+        record: DispatchRecord | None,
+        *,
+        seq: int,
+        revision: int,
+    ) -> FlightOrder:
+        """The order flying ``vid`` along ``path`` (at the guard altitude, its target last)."""
+        if len(path) > 1 and horizontal_m(path[-2], path[-1]) <= 0.01:
+            del path[-2]  # the planner's path ends at the target already
+        return FlightOrder(
+            mission_id=mission.id,
+            seq=seq,
+            revision=revision,
+            vehicle_id=vid,
+            path=path,
+            yaw_deg=yaw_deg,
+            guard_amsl_m=layers.guard_amsl_m,
+            layer_amsl_m=layers.guard_amsl_m,
+            min_separation_m=mission.min_separation_m,
+            gate=gate,
+            footprints=footprints,
+            first=future,
+            record=record,
+            actor=actor_name(),
+        )
+
+    def _mission_gate(
+        self, mission: MissionPublic, positions: list[GeoPosition]
+    ) -> tuple[SafetyGate, Footprints]:
+        """The mission's gate (its geofence's, or one grown around ``positions`` and every
+        vehicle) and its footprints, built once per mission."""
+        for t in self.fleet.telemetry().values():
+            if t.position is not None:
+                positions.append(t.position)
+        gate = self._gates.get(mission.id)
+        if gate is None:
+            gate = mission_gate(mission, self.config, positions)
+            if mission.geofence is not None:  # without one the fence grows with the plan
+                self._gates[mission.id] = gate
+        footprints = self._footprints.get(mission.id)
+        if footprints is None:
+            footprints = self._footprints[mission.id] = Footprints(mission)
+        return gate, footprints
+
+    async def fly(
+        self,
+        mission: MissionPublic,
+        vehicle_id: str,
+        path: Sequence[GeoPosition],
+        yaw_deg: float,
+        *,
+        seq: int,
+        revision: int,
+    ) -> asyncio.Future[CommandResultPublic]:
+        """Fly one vehicle outside a plan (a relief to its waiting spot, a tired guard home):
+        along ``path`` (``(lat, lon)`` waypoints, its target last) at the mission's guard
+        altitude, by the same pilot, airspace, layers and gate as a plan. The future holds
+        the outcome of the order's first command; its arrival shows as the pilot's state."""
+        future: asyncio.Future[CommandResultPublic] = asyncio.get_running_loop().create_future()
+        refusal = self._refusal(vehicle_id)
+        if refusal is not None:
+            future.set_result(refusal)
+            return future
+        layers = mission_layers(mission, self.config)
+        gate, footprints = self._mission_gate(mission, list(path))
+        waypoints = [GeoPosition(p.lat, p.lon, layers.guard_amsl_m) for p in path]
+        order = self._order(mission, vehicle_id, waypoints, yaw_deg, layers, gate, footprints,
+                            future, None, seq=seq, revision=revision)  # fmt: skip
+        self._plan_layers([order], layers)
+        self.pilot(vehicle_id).assign(order)
+        return future
+
+    async def land(self, vehicle_id: str, *, mission_id: int, reason: str) -> CommandOutcome:
+        """Land ``vehicle_id`` where it is (a relieved guard over its home): its pilot stops
+        and its airspace is kept until it is down."""
+        pilot = self._pilots.get(vehicle_id)
+        if pilot is not None:
+            pilot.stop()
+        return await self.command(
+            None,
+            "land",
+            {"reason": reason},
+            lambda f: f.land(vehicle_id),
+            vehicle_id=vehicle_id,
+            mission_id=mission_id,
+        )
 
     async def _set_limits(
         self,

@@ -72,6 +72,8 @@ class DispatchRecord:
     waited: set[str] = field(default_factory=set)
     #: vehicles whose first goto went to the clear part of their first motion only
     partial: set[str] = field(default_factory=set)
+    #: vehicles already on station at their guard: sent nothing (the plan reached them at once)
+    on_station: set[str] = field(default_factory=set)
 
     @property
     def last_first_command_s(self) -> float | None:
