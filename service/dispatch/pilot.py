@@ -119,6 +119,12 @@ class _NotClear(Exception):
     """A motion that had to be clear at once is not (airspace or the gate's separation)."""
 
 
+class _OffRoute(_NotClear):
+    """The vehicle is no longer where its first motion was routed from (it flew on with its
+    previous goto while the motion waited for airspace), and from where it is now that leg
+    would cut a footprint: route again from here."""
+
+
 class _OrderFailed(Exception):
     def __init__(self, result: CommandResultPublic) -> None:
         super().__init__(result.error)
@@ -136,6 +142,9 @@ class _Motion:
     margin_m: float = 0.0
     #: the corner it cuts (the previous motion's target), when ``margin_m`` > 0
     corner: GeoPosition | None = None
+    #: where the vehicle was when this (first) level motion was routed; a leg clear from there
+    #: is flown from where the vehicle is when its goto goes, so it is checked again then
+    routed_from: GeoPosition | None = None
 
 
 class Controller(Protocol):
@@ -292,7 +301,7 @@ class Pilot:
             telemetry = self._telemetry()
         assert telemetry.position is not None
         motions = self._motions(order, telemetry.position)
-        settle = self._settle(telemetry.position)
+        settle = self._settle(order, telemetry.position)
         if settle is not None and motions[0].what != "hop":
             motions = await self._start_or_settle(order, motions, settle)
         if motions and motions[0].what == "hop":
@@ -307,14 +316,28 @@ class Pilot:
             else:
                 # on its way at the guard altitude: the other legs of the hop wait if need be
                 motions = motions[1:]
-        for motion in motions:
-            await self._move(order, motion)
+        while motions:
+            try:
+                await self._move(order, motions[0])
+            except _OffRoute:
+                # it drifted on its previous goto while waiting: route from where it is now
+                telemetry = self._telemetry()
+                assert telemetry.position is not None
+                motions = self._motions(order, telemetry.position, hop=False)
+                continue
+            motions = motions[1:]
 
-    def _settle(self, here: GeoPosition) -> _Motion | None:
+    def _settle(self, order: FlightOrder, here: GeoPosition) -> _Motion | None:
         """The rest of the climb or descent the vehicle is in the middle of (its airspace is
         reserved already), or ``None``."""
         end = self.dispatcher.vertical_destination(self.vehicle_id, here)
-        return None if end is None else _vertical(here, end)
+        if end is None:
+            return None
+        settle = _vertical(here, end)
+        # over a footprint (a vertical move is never started there, but the vehicle may have
+        # drifted over one since) the rest of the move could end in its keep-out: the motions
+        # leave it level first instead
+        return None if self._in_keep_out(order, settle.target) else settle
 
     async def _start_or_settle(
         self, order: FlightOrder, motions: list[_Motion], settle: _Motion
@@ -356,21 +379,46 @@ class Pilot:
         if hop and order.hop and at_guard_alt:
             # whether it is clear is the hop's own first check (_move(clear="all"))
             hops = [_Motion(GeoPosition(w.lat, w.lon, order.guard_amsl_m), "hop") for w in rest]
+            hops[0].routed_from = here
             hops[-1].final = True
             self._round_corners(order, here, hops)
             return hops
         layer = order.layer_amsl_m
         motions: list[_Motion] = []
+        legs = [_Motion(GeoPosition(w.lat, w.lon, layer), "leg") for w in rest]
         if abs(here.alt_amsl_m - layer) > cfg.arrive_alt_tolerance_m:
-            motions.append(_vertical(here, layer))
-        motions.extend(_Motion(GeoPosition(w.lat, w.lon, layer), "leg") for w in rest)
+            vertical = _vertical(here, layer)
+            if self._in_keep_out(order, vertical.target):
+                # over a footprint, the new altitude is inside its keep-out (a lower layer
+                # under its roof's ceiling, or any altitude over a building of unknown
+                # height): leave it level at the altitude it holds, and change altitude at
+                # the first waypoint, which the planner keeps clear of every footprint
+                first = rest[0]
+                motions.append(_Motion(GeoPosition(first.lat, first.lon, here.alt_amsl_m), "leg"))
+                motions.append(_vertical(motions[0].target, layer))
+                legs = legs[1:]
+            else:
+                motions.append(vertical)
+        motions.extend(legs)
         if abs(layer - order.guard_amsl_m) > 1e-6:
             motions.append(
                 _Motion(GeoPosition(guard.lat, guard.lon, order.guard_amsl_m), "descent")
             )
+        first_level = next((m for m in motions if m.what == "leg"), None)
+        if first_level is not None and first_level is motions[0]:
+            first_level.routed_from = here
+        elif first_level is not None and motions[0].what != "leg":
+            # after a vertical move at ``here``: the leg starts there
+            first_level.routed_from = motions[0].target
         motions[-1].final = True
         self._round_corners(order, here, motions)
         return motions
+
+    def _in_keep_out(self, order: FlightOrder, target: GeoPosition) -> bool:
+        """Whether the gate would refuse ``target`` for a keep-out (a footprint below its
+        ceiling): such a goto is never built."""
+        refusal = order.gate.check(self.vehicle_id, target)
+        return refusal is not None and refusal.rule == SafetyRule.KEEP_OUT
 
     def _round_corners(self, order: FlightOrder, here: GeoPosition, motions: list[_Motion]) -> None:
         """Give each corner between two level motions a lookahead (``DispatchConfig.
@@ -529,6 +577,8 @@ class Pilot:
         end = time.monotonic() + patience
         while True:
             here = self._here(motion)
+            if commanded is None and self._drifted_off(order, motion, here):
+                raise _OffRoute
             goal, why = self._clear_goal(order, here, motion.target, motion.margin_m)
             if motion.corner is not None and commanded is None and goal is not motion.target:
                 # the cut corner is not clear with its margin: finish the corner instead (the
@@ -612,6 +662,18 @@ class Pilot:
         else:
             d.airspace.reserve(self.vehicle_id, point, point, "position")
 
+    def _drifted_off(self, order: FlightOrder, motion: _Motion, here: GeoPosition) -> bool:
+        """Whether the first level motion, clear of the footprints from where it was routed,
+        would cut one from ``here`` (the vehicle flew on with its previous goto meanwhile).
+        A motion routed where no clear way was known is flown as routed (no re-route loop)."""
+        start = motion.routed_from
+        if start is None or horizontal_m(start, here) <= self.dispatcher.config.arrive_tolerance_m:
+            return False
+        footprints = order.footprints
+        return footprints.leg_is_clear(start, motion.target) and not footprints.leg_is_clear(
+            here, motion.target
+        )
+
     async def _reach_corner(self, order: FlightOrder, corner: GeoPosition) -> None:
         """Wait for the vehicle to arrive at the corner its last goto sent it to."""
         cfg = self.dispatcher.config
@@ -666,8 +728,12 @@ class Pilot:
             refusal = order.gate.check_batch(
                 {self.vehicle_id: GotoTarget(goal, order.yaw_deg)}, current_targets=claims
             ).get(self.vehicle_id)
-            if refusal is None or refusal.rule != SafetyRule.SEPARATION:
-                return goal, why  # another refusal: the goto says so and the order fails
+            if refusal is None:
+                return goal, why
+            if refusal.rule != SafetyRule.SEPARATION and goal is target:
+                return goal, why  # the target itself: the goto says so and the order fails
+            # a part of the motion the gate refuses (another vehicle's target, or a keep-out
+            # the segment crosses): never sent, back off to a point it accepts
             why = str(refusal)
             f -= step
         return None, why
