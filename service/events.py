@@ -41,7 +41,10 @@ Event kinds (:class:`EventKind`) and their ``data``:
 ``relief``             a mission's relief schedule when it changes materially: each vehicle's
                        remaining time and state, who relieves whom when, guards kept, and
                        ``message`` when the fleet cannot keep the plan's guards
-                       (:mod:`service.relief_monitor`; shown, not flown yet)
+                       (:mod:`service.relief_monitor`)
+``relief_flight``      a step of a relief being flown (``action``: launched, waiting,
+                       handed_over, home, landing, landed, ready, failed, cancelled; the
+                       vehicle, whom it relieves, ``note``) (:mod:`service.relief_flights`)
 =====================  ======================================================================
 """
 
@@ -79,6 +82,7 @@ class EventKind(StrEnum):
     STATUSTEXT = "statustext"
     COVERAGE = "coverage"
     RELIEF = "relief"
+    RELIEF_FLIGHT = "relief_flight"
 
 
 class SlowSubscriberError(ServiceError):

@@ -22,7 +22,8 @@ watchdog, and puts a :class:`FleetLink` on ``app.state.fleet_link``: the fleet, 
 * telemetry snapshots of every vehicle are published about twice a second while someone
   listens, and every watchdog transition as a ``health`` event;
 * the realized coverage (:mod:`service.coverage_monitor`) and the relief schedule
-  (:mod:`service.relief_monitor`, shown and not flown yet) are kept live in the background.
+  (:mod:`service.relief_monitor`) are kept live in the background, and the reliefs flown
+  (:mod:`service.relief_flights`).
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ from service.dispatch.dispatcher import Dispatcher
 from service.dispatch.takeover import Takeover
 from service.events import EventBus, EventKind
 from service.missions import STATE_ATTR, MissionService
+from service.relief_flights import ATTR as FLIGHTS_ATTR
+from service.relief_flights import ReliefFlights
 from service.relief_monitor import MONITOR_ATTR as RELIEF_ATTR
 from service.relief_monitor import ReliefMonitor
 from service.relief_source import ReliefSource
@@ -99,17 +102,23 @@ class FleetDirectory:
     def __init__(self, fleet: Fleet, manual: set[str] | None = None) -> None:
         self.fleet = fleet
         self.manual = manual if manual is not None else set()
+        #: vehicles a relief flight holds (:meth:`service.relief_flights.ReliefFlights.busy`)
+        self.busy: Callable[[], set[str]] = set
 
     def known(self) -> set[str]:
         return set(self.fleet.vehicle_ids)
 
     def available(self) -> set[str]:
         """Vehicles the watchdog does not hold lost (connected or degraded), less those an
-        operator has taken under manual control."""
+        operator has taken under manual control and those in a relief flight (a tired guard
+        going home, a relief on its way to a guard)."""
+        busy = self.busy()
         return {
             v
             for v in self.fleet.vehicle_ids
-            if self.fleet.health(v) is not HealthState.LOST and v not in self.manual
+            if self.fleet.health(v) is not HealthState.LOST
+            and v not in self.manual
+            and v not in busy
         }
 
     def speeds(self, vehicle_id: str) -> tuple[float, float] | None:
@@ -396,24 +405,42 @@ def fleet_extension(
     return run
 
 
-def relief_monitor(app: FastAPI, link: FleetLink, service: MissionService) -> ReliefMonitor:
-    """The relief view's monitor (:mod:`service.relief_monitor`) over the mission service and
-    the fleet."""
+def relief_monitor(
+    app: FastAPI, link: FleetLink, service: MissionService
+) -> tuple[ReliefMonitor, ReliefFlights]:
+    """The relief schedule's monitor (:mod:`service.relief_monitor`) over the mission service
+    and the fleet, and what flies it (:mod:`service.relief_flights`)."""
     settings: Settings = app.state.settings
-    source = ReliefSource(service, link.fleet, link.dispatcher, settings)
+
+    def flight(mission: int, vehicle: str, data: dict[str, Any]) -> None:
+        link.bus.publish(EventKind.RELIEF_FLIGHT, data, mission=mission, vehicle=vehicle)
+
+    flights = ReliefFlights(
+        service,
+        link.dispatcher,
+        flight,
+        overlap_s=settings.relief_overlap_s,
+        enabled=settings.relief_fly,
+    )
+    link.directory.busy = flights.busy
+    source = ReliefSource(service, link.fleet, link.dispatcher, settings, flights)
 
     def publish(mission: int, data: dict[str, Any]) -> None:
         link.bus.publish(EventKind.RELIEF, data, mission=mission)
 
-    return ReliefMonitor(
+    monitor = ReliefMonitor(
         source.missions,
         source.vehicles,
         app.state.metrics,
         publish,
         horizon_s=settings.relief_horizon_min * 60.0,
         swap_s=settings.relief_swap_min * 60.0,
+        overlap_s=settings.relief_overlap_s,
+        margin_s=settings.relief_margin_s,
         period_s=settings.relief_period_s,
+        on_schedule=flights.step,
     )
+    return monitor, flights
 
 
 @asynccontextmanager
@@ -433,8 +460,9 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
         service.coverage_views, link.fleet.telemetry, app.state.store, app.state.metrics, publish
     )
     setattr(app.state, MONITOR_ATTR, monitor)
-    reliefs = relief_monitor(app, link, service)
+    reliefs, flights = relief_monitor(app, link, service)
     setattr(app.state, RELIEF_ATTR, reliefs)
+    setattr(app.state, FLIGHTS_ATTR, flights)
     try:
         async with (
             background(monitor.run(), "realized-coverage"),
@@ -443,8 +471,11 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
             yield
     finally:
         monitor.flush()
+        await flights.close()
+        link.directory.busy = set
         setattr(app.state, MONITOR_ATTR, None)
         setattr(app.state, RELIEF_ATTR, None)
+        setattr(app.state, FLIGHTS_ATTR, None)
         with contextlib.suppress(ValueError):
             service.remove_plan_listener(link.on_plan)
         link.missions = None

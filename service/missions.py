@@ -33,6 +33,7 @@ a pure memo (a rejected update leaves at most cached rays behind, which change n
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import time
 from collections import OrderedDict
@@ -51,9 +52,7 @@ from service.coverage_monitor import CoverageView
 from service.errors import ConflictError, FieldError, ServiceError, UnavailableError
 from service.metrics import Metrics
 from service.mission_runtime import DEFAULT_METHOD, MissionRuntime, VehicleDirectory
-from service.plan_geojson import (
-    plan_public,
-)
+from service.plan_geojson import handed_over, plan_public
 from service.planning import PlanningState
 from service.schemas import PLAN_TRIGGERS, MissionCreate, MissionPublic, PlanPublic, RouteUpdateIn
 from service.settings import Settings
@@ -488,6 +487,37 @@ class MissionService:
             plan.properties.robots,
             extra={"mission": key, "seq": update.seq},
         )
+        await self._notify(plan)
+        return plan
+
+    async def hand_over(
+        self, mission_id: int | str, tired: str, relief: str, start_lonlat: tuple[float, float]
+    ) -> PlanPublic | None:
+        """Store the latest plan again with ``tired``'s guard held by ``relief`` (waiting at
+        ``start_lonlat``), as a new revision with trigger ``relief``, and call the listeners
+        (:func:`service.plan_geojson.handed_over`); None when the latest plan no longer gives
+        ``tired`` a guard (a re-plan came first) or the store cannot be written (logged)."""
+        key = _mission_key(mission_id)
+        async with self._lock(key):
+            record = self.store.latest_plan(key)
+            if record is None:
+                return None
+            data = handed_over(json.loads(record.geojson), tired, relief, start_lonlat)
+            if data is None:
+                return None
+            try:
+                stored = self.store.add_plan(key, record.seq, data)
+            except UnavailableError as exc:
+                logger.error("handover %s -> %s not stored: %s", tired, relief, exc,
+                             extra={"mission": key})  # fmt: skip
+                return None
+            plan = plan_public(data)
+            plan.properties.revision = stored.revision
+            runtime = await self._runtime(key)
+            runtime.remember(plan)
+        self.metrics.inc("paradeguard_plans_total", trigger="relief")
+        logger.info("%s relieved by %s: revision %d", tired, relief, stored.revision,
+                    extra={"mission": key, "seq": record.seq})  # fmt: skip
         await self._notify(plan)
         return plan
 

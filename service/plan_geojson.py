@@ -22,6 +22,7 @@ once; :func:`plan_public` validates it into the pydantic model.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -179,3 +180,45 @@ def route_points_enu(plan: PlanPublic, frame: LocalFrame) -> FloatArray:
     if not lonlat:
         return np.zeros((0, 2))
     return frame.to_enu(np.array(lonlat, dtype=np.float64), field="plan")
+
+
+def handed_over(
+    data: Mapping[str, Any], tired: str, relief: str, start_lonlat: Sequence[float]
+) -> dict[str, Any] | None:
+    """The plan ``data`` (JSON-ready, as stored) with ``tired``'s guard held by ``relief``: the
+    guard, its route points' ``covered_by`` and its path (from ``start_lonlat``, where the
+    relief waits, straight to the guard), trigger ``relief``; None when ``tired`` holds no
+    guard in it. Everything else -- the other guards, coverage, the planned stretch -- is
+    the plan's: the same guard is held by another vehicle."""
+    out: dict[str, Any] = json.loads(json.dumps(data))
+    guard = next(
+        (
+            f
+            for f in out["features"]
+            if f["properties"].get("kind") == "guard" and f["properties"]["vehicle"] == tired
+        ),
+        None,
+    )
+    if guard is None or any(
+        f["properties"].get("kind") == "guard" and f["properties"]["vehicle"] == relief
+        for f in out["features"]
+    ):
+        return None
+    guard["properties"]["vehicle"] = relief
+    for f in out["features"]:
+        who = f["properties"].get("covered_by")
+        if who is not None:
+            f["properties"]["covered_by"] = [relief if v == tired else v for v in who]
+    props = out["properties"]
+    lon, lat, alt = guard["geometry"]["coordinates"][:3]
+    props["paths"].pop(tired, None)
+    props["paths"][relief] = [
+        [
+            round(float(start_lonlat[0]), _DEG_DIGITS),
+            round(float(start_lonlat[1]), _DEG_DIGITS),
+            alt,
+        ],
+        [lon, lat, alt],
+    ]
+    props["trigger"] = "relief"
+    return out

@@ -1,5 +1,4 @@
-"""The relief schedule of every mission, kept live from telemetry (issue #14, first step: shown,
-not flown).
+"""The relief schedule of every mission, kept live from telemetry (issue #14), and flown.
 
 Every ``period_s`` (2 s) the :class:`ReliefMonitor` takes each mission with a plan
 (:class:`service.relief_view.ReliefMission`) and its vehicles now
@@ -12,6 +11,8 @@ vehicles, but the loop carries the pilots) and keeps the latest per mission. It 
   (:func:`material_change`): another plan, vehicle state, order (who relieves whom, at which
   guard), number of guards kept, warning or error, or the next launch or the shortfall moving
   by :data:`MOVE_S` or more -- not each time a battery estimate ticks;
+* ``on_schedule`` (:meth:`service.relief_flights.ReliefFlights.step`), awaited on the loop
+  after each mission's schedule: the reliefs it says are due are flown;
 * gauges ``paradeguard_guards_kept{mission}``, ``paradeguard_relief_short{mission}`` (1: the
   fleet cannot keep the plan's guards to the horizon) and
   ``paradeguard_vehicle_remaining_seconds{vehicle}`` (usable seconds to the landing reserve).
@@ -23,10 +24,11 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from planner.relief import ReliefPlan
 from service.background import every
 from service.metrics import Metrics
 from service.relief_schemas import ReliefPublic
@@ -107,8 +109,12 @@ class ReliefMonitor:
         Where the gauges go.
     publish
         Called with ``(mission, data)`` for a ``relief`` event (optional).
-    horizon_s, swap_s
-        How far ahead the schedule looks; landed to ready again.
+    horizon_s, swap_s, overlap_s, margin_s
+        How far ahead the schedule looks; landed to ready again; the handover's overlap and
+        the margin a relief is planned on station before it is needed.
+    on_schedule
+        Awaited with ``(mission, plan, vehicles, now)`` after each mission's schedule (the
+        planner's plan, None when it could not be made): flies what is due.
     period_s
         Seconds between schedules.
     clock
@@ -124,8 +130,14 @@ class ReliefMonitor:
         *,
         horizon_s: float,
         swap_s: float,
+        overlap_s: float = 30.0,
+        margin_s: float = 30.0,
         period_s: float = PERIOD_S,
         clock: Callable[[], float] = time.time,
+        on_schedule: Callable[
+            [ReliefMission, ReliefPlan | None, Mapping[str, VehicleNow], float], Awaitable[None]
+        ]
+        | None = None,
     ) -> None:
         for name, value in (("horizon_s", horizon_s), ("period_s", period_s)):
             if not (math.isfinite(value) and value > 0):
@@ -138,6 +150,9 @@ class ReliefMonitor:
         self.publish = publish
         self.horizon_s = horizon_s
         self.swap_s = swap_s
+        self.overlap_s = overlap_s
+        self.margin_s = margin_s
+        self.on_schedule = on_schedule
         self.period_s = period_s
         self.clock = clock
         self.state: dict[int, _Mission] = {}
@@ -153,25 +168,31 @@ class ReliefMonitor:
             return []
         now = self.clock()
         results = await asyncio.to_thread(self._compute, inputs, now)
-        for public in results:
+        for (mission, vehicles), (public, plan) in zip(inputs, results, strict=True):
             self.record(public)
-        return results
+            if self.on_schedule is not None:
+                try:
+                    await self.on_schedule(mission, plan, vehicles, now)
+                except Exception:  # one mission's flights must not stop the others'
+                    logger.exception("relief flights failed", extra={"mission": mission.mission})
+        return [public for public, _ in results]
 
     def _compute(
         self, inputs: list[tuple[ReliefMission, dict[str, VehicleNow]]], now: float
-    ) -> list[ReliefPublic]:
-        out = []
-        for mission, vehicles in inputs:
-            public, _ = relief_schedule(
+    ) -> list[tuple[ReliefPublic, ReliefPlan | None]]:
+        return [
+            relief_schedule(
                 mission,
                 vehicles,
                 now_s=now,
                 horizon_s=self.horizon_s,
                 swap_s=self.swap_s,
                 max_orders=MAX_ORDERS,
+                overlap_s=self.overlap_s,
+                margin_s=self.margin_s,
             )
-            out.append(public)
-        return out
+            for mission, vehicles in inputs
+        ]
 
     def record(self, public: ReliefPublic) -> None:
         """Keep ``public``; the gauges; the event when it is news."""

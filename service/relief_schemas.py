@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -46,7 +45,7 @@ class ReliefVehiclePublic(_Frozen):
 
 
 class ReliefOrderPublic(_Frozen):
-    """Send ``vehicle`` to ``guard`` to relieve ``relieves`` (not flown yet: a view)."""
+    """Send ``vehicle`` to ``guard`` to relieve ``relieves``."""
 
     guard: int
     vehicle: str
@@ -101,8 +100,10 @@ class ReliefPublic(_Frozen):
     orders_total: int = Field(description="reliefs to the horizon (orders may show fewer)")
     gaps: list[ReliefGapPublic]
     times: ReliefTimesPublic
-    flown: Literal[False] = Field(
-        default=False, description="reliefs are shown, not flown yet (issue #14, first step)"
+    flown: bool = Field(
+        default=False,
+        description="the service flies these reliefs (the mission has auto_dispatch and the"
+        " service relief_fly); false: a schedule for the operator to fly",
     )
     error: str | None = Field(
         default=None, description="why no schedule could be computed (then no orders)"

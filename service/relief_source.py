@@ -15,6 +15,7 @@ from service.errors import FieldError
 from service.frames import LocalFrame
 from service.missions import MissionService
 from service.plan_geojson import guards_of
+from service.relief_flights import ReliefFlights
 from service.relief_view import ReliefMission, VehicleNow
 from service.settings import Settings
 
@@ -27,12 +28,18 @@ class ReliefSource:
     """:class:`service.relief_monitor.ReliefMonitor`'s ``missions`` and ``vehicles``."""
 
     def __init__(
-        self, missions: MissionService, fleet: Fleet, dispatcher: Dispatcher, settings: Settings
+        self,
+        missions: MissionService,
+        fleet: Fleet,
+        dispatcher: Dispatcher,
+        settings: Settings,
+        flights: ReliefFlights | None = None,
     ) -> None:
         self.service = missions
         self.fleet = fleet
         self.dispatcher = dispatcher
         self.settings = settings
+        self.flights = flights
         # by mission: the latest plan read, as (seq, revision) -> its guards (a plan is parsed
         # once, not every round)
         self._cache: dict[int, ReliefMission] = {}
@@ -78,6 +85,7 @@ class ReliefSource:
                 (g.properties.vehicle, float(enu[i, 0]), float(enu[i, 1]))
                 for i, g in enumerate(guards)
             ),
+            flown=spec.auto_dispatch and self.flights is not None and self.flights.enabled,
         )
 
     def vehicles(self, mission: ReliefMission) -> dict[str, VehicleNow]:
@@ -113,5 +121,12 @@ class ReliefSource:
                 home=t.home if t.home is not None else spec.home,
                 dispatch=self.dispatcher.state_for(vid, mission.mission),
                 held=held,
+                sortie=self._sortie(vid, mission.mission),
             )
         return out
+
+    def _sortie(self, vehicle: str, mission: int) -> tuple[str, str | None, float] | None:
+        s = None if self.flights is None else self.flights.sortie(vehicle)
+        if s is None or s.mission != mission:
+            return None
+        return (s.phase, s.relieves, s.since_s)

@@ -78,6 +78,8 @@ ARM_S = 5.0
 TOUCHDOWN_S = 5.0
 #: Flight modes of a vehicle on its way down or home (fleet.autopilots' names).
 _HOMEWARD_MODES = frozenset({"rtl", "land", "return_to_launch", "smart_rtl"})
+#: Phases of a relief flight (service.relief_flights) counted at the guard it takes over.
+_RELIEVING = frozenset({"out", "waiting", "handing"})
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,8 @@ class ReliefMission:
     robots: int
     altitude_m: float
     guards: tuple[tuple[str, float, float], ...]
+    #: the service flies its reliefs (:mod:`service.relief_flights`)
+    flown: bool = False
 
 
 @dataclass(frozen=True)
@@ -117,6 +121,9 @@ class VehicleNow:
     home: GeoPosition | None
     dispatch: str = "idle"
     held: str | None = None
+    #: its part in a relief being flown (:mod:`service.relief_flights`): the phase, the vehicle
+    #: it relieves (a relief's) and since when (epoch s)
+    sortie: tuple[str, str | None, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -145,11 +152,23 @@ def _enu(frame: LocalFrame, p: GeoPosition | None) -> FloatArray | None:
         return None  # beyond the mission's frame: no leg to plan from there
 
 
-def relief_times(mission: ReliefMission, vehicles: list[VehicleNow], swap_s: float) -> ReliefTimes:
+def relief_times(
+    mission: ReliefMission,
+    vehicles: list[VehicleNow],
+    swap_s: float,
+    overlap_s: float = 30.0,
+    margin_s: float = 30.0,
+) -> ReliefTimes:
     """The fleet-wide durations (module docstring): the slowest vehicle's climb and descent."""
     up = max((mission.altitude_m / v.takeoff_m_s for v in vehicles), default=0.0)
     down = max((mission.altitude_m / v.descent_m_s for v in vehicles), default=0.0)
-    return ReliefTimes(takeoff_s=ARM_S + up, landing_s=TOUCHDOWN_S + down, swap_s=swap_s)
+    return ReliefTimes(
+        takeoff_s=ARM_S + up,
+        landing_s=TOUCHDOWN_S + down,
+        swap_s=swap_s,
+        overlap_s=overlap_s,
+        margin_s=margin_s,
+    )
 
 
 def _status(
@@ -175,6 +194,9 @@ def _status(
 
     if v.held is not None:
         return left_out(v.held)
+    phase = None if v.sortie is None else v.sortie[0]
+    if phase == "failed":
+        return left_out("its relief order failed: send 'ready' once it can fly")
     if here is None or home is None:
         return left_out("position unknown")
     seconds = remaining.seconds
@@ -184,7 +206,23 @@ def _status(
     home_shift = 0.0
     until: float | None = None
     mine = guard is not None
-    if mine and v.dispatch == "arrived" and airborne:
+    kw = {"speed_m_s": v.cruise_m_s, "accel_m_s2": v.accel_m_s2}
+    if phase in ("out", "waiting", "handing") and guard is not None:
+        # a relief on its way to (or waiting beside) the guard of the vehicle it relieves
+        if phase != "out":
+            state, note = "on_station", "waiting beside the guard for the handover"
+        else:
+            state = "flying_out"
+            until = now_s + float(flight_times_s(here, guard_en, **kw)[0, 0])
+            until += 0.0 if airborne else times.takeoff_s
+            note = f"relief on its way: on station in about {until - now_s:.0f} s"
+    elif phase in ("home", "landing") and airborne:
+        state, note = "returning", "relieved: flying home to land"
+    elif phase in ("home", "landing", "resting") and not airborne:
+        since = v.sortie[2] if v.sortie is not None else now_s
+        state, note = "swapping", "landed after its sortie: waiting for a fresh battery"
+        until = max(since + times.swap_s, now_s)
+    elif mine and v.dispatch == "arrived" and airborne:
         state = "on_station"
     elif mine and v.dispatch == "flying":
         # Counted on station from now: the minute of a dispatch's fly-out is not a shortfall of
@@ -195,7 +233,6 @@ def _status(
         # make a flying_out vehicle an airborne spare that never swaps, an on_station one goes
         # home and comes back charged.)
         state, shown = "on_station", "flying_out"
-        kw = {"speed_m_s": v.cruise_m_s, "accel_m_s2": v.accel_m_s2}
         arrival = float(flight_times_s(here, guard_en, **kw)[0, 0])
         arrival += 0.0 if airborne else times.takeoff_s
         note = f"on station in about {arrival:.0f} s"
@@ -211,13 +248,13 @@ def _status(
         state, until, note = "swapping", now_s + times.swap_s, "battery low: to be swapped"
     else:
         state = "ready"
-    if seconds is None:  # only airborne (or taking off) states get here
+    if seconds is None and state != "swapping":  # only airborne (or taking off) states
         seconds, note = 0.0, "battery unknown: counted as empty"
     status = VehicleStatus(
         vehicle=v.vehicle,
         state=state,
         endurance_s=fresh,
-        remaining_s=seconds - home_shift,
+        remaining_s=None if seconds is None else seconds - home_shift,
         guard=guard if state in ("on_station", "flying_out") else None,
         until_s=until,
     )
@@ -270,6 +307,8 @@ def relief_schedule(
     horizon_s: float,
     swap_s: float,
     max_orders: int = 50,
+    overlap_s: float = 30.0,
+    margin_s: float = 30.0,
 ) -> tuple[ReliefPublic, ReliefPlan | None]:
     """The mission's relief schedule now (module docstring), and the planner's plan (None
     when it could not be made: the answer's ``error`` says why). Times are epoch seconds."""
@@ -278,13 +317,15 @@ def relief_schedule(
     if max_orders < 0:
         raise ValueError(f"max_orders must be >= 0, got {max_orders}")
     present = [vehicles[v] for v in mission.vehicles if v in vehicles]
-    times = relief_times(mission, present, swap_s)
+    times = relief_times(mission, present, swap_s, overlap_s, margin_s)
     guard_of = {vid: i for i, (vid, _, _) in enumerate(mission.guards)}
     guards_en = np.array([(e, n) for _, e, n in mission.guards], dtype=np.float64).reshape(-1, 2)
     rows: list[_Row] = []
     lines: dict[str, ReliefVehiclePublic] = {}
     for v in present:
         g = guard_of.get(v.vehicle)
+        if v.sortie is not None and v.sortie[1] is not None and v.sortie[0] in _RELIEVING:
+            g = guard_of.get(v.sortie[1])  # a relief counts at the guard it takes over
         guard_en = guards_en[g] if g is not None else np.zeros(2)
         got = _status(mission, v, g, times, now_s, guard_en)
         if isinstance(got, _Row):
@@ -299,6 +340,7 @@ def relief_schedule(
         "until": _iso(now_s + horizon_s),
         "guards": len(mission.guards),
         "robots": mission.robots,
+        "flown": mission.flown,
         "times": ReliefTimesPublic(
             takeoff_s=round(times.takeoff_s, 1),
             landing_s=round(times.landing_s, 1),

@@ -391,7 +391,9 @@ class RoutePointFeature(Feature[Point, RoutePointProperties]):
 PlanFeature = GuardFeature | RoutePointFeature
 
 #: Why a plan was made: a route update, a vehicle lost or back, an operator's request.
-PlanTrigger = Literal["route", "vehicle_lost", "vehicle_back", "manual", "taken_over", "predicted"]
+PlanTrigger = Literal[
+    "route", "vehicle_lost", "vehicle_back", "manual", "taken_over", "predicted", "relief"
+]
 PLAN_TRIGGERS: tuple[str, ...] = (
     "route",
     "vehicle_lost",
@@ -399,6 +401,7 @@ PLAN_TRIGGERS: tuple[str, ...] = (
     "manual",
     "taken_over",
     "predicted",
+    "relief",
 )
 
 
@@ -523,6 +526,7 @@ class VehicleCommand(StrEnum):
     LAND = "land"
     TAKEOFF = "takeoff"
     RESUME = "resume"
+    READY = "ready"
 
 
 class CommandIn(BaseModel):

@@ -70,6 +70,22 @@ class Settings(BaseSettings):
     relief_period_s: float = Field(
         default=2.0, gt=0.0, le=60.0, description="seconds between relief schedule updates"
     )
+    relief_fly: bool = Field(
+        default=True,
+        description="fly the relief schedule for missions with auto_dispatch (false: show it)",
+    )
+    relief_overlap_s: float = Field(
+        default=30.0,
+        ge=0.0,
+        le=600.0,
+        description="seconds a relief waits beside the guard before the tired vehicle leaves",
+    )
+    relief_margin_s: float = Field(
+        default=30.0,
+        ge=0.0,
+        le=600.0,
+        description="seconds a relief is planned on station before it is needed",
+    )
 
     # limits of the API edge
     max_missions: int = Field(default=10_000, ge=1)

@@ -2,13 +2,18 @@
 
 Commands (operator only) are ``hold``, ``return_to_launch``, ``land`` and ``takeoff``
 (``alt_rel_m`` above home, default :data:`DEFAULT_TAKEOFF_ALT_M`; the vehicle is armed first
-if needed), and ``resume``. Any command but ``resume`` puts the vehicle under manual control:
+if needed), ``resume`` and ``ready``. Any command but ``resume`` and ``ready`` puts the
+vehicle under manual control:
 its pilot stops, and plans, dispatches and a failed re-plan's hold leave it alone until an
 operator sends ``resume``, which hands it back to the planner. Both re-plan the missions that
 use the vehicle (trigger ``manual``), so the others cover the gap or make room for it. The
 answer is the command's result as a value (``ok`` false with the reason when the vehicle or
 the altitude band refused it); an unknown vehicle is a 404. Every command is written to the
 command log.
+
+``ready`` tells the service that a vehicle landed after a relief has a fresh battery (or a
+spare whose order failed can fly again): it is a spare again (:mod:`service.relief_flights`);
+``ok`` false when the vehicle is in no such state.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ from fleet.types import CommandOutcome
 from service.deps import AUTH_RESPONSES, ObserverDep, OperatorDep
 from service.errors import NotFoundError
 from service.fleet_link import FleetLink, link_of
+from service.relief_flights import ATTR as FLIGHTS_ATTR
+from service.relief_flights import ReliefFlights
 from service.schemas import (
     CommandIn,
     CommandResultPublic,
@@ -69,7 +76,7 @@ def read_vehicle(_: ObserverDep, vehicle: VehiclePath, request: Request) -> Vehi
 
 @router.post(
     "/{vehicle}/commands",
-    summary="command one vehicle: hold, return to launch, land, take off, resume",
+    summary="command one vehicle: hold, return to launch, land, take off, resume, ready",
     responses=_NOT_FOUND,
 )
 async def command_vehicle(
@@ -89,6 +96,23 @@ async def command_vehicle(
 
         outcome = await dispatcher.command(None, "resume", payload, resumed, vehicle_id=vehicle)
         link.spawn(link.vehicle_changed(vehicle, "manual"), f"replan-resume-{vehicle}")
+        return CommandResultPublic.from_outcome(outcome)
+    if command is VehicleCommand.READY:
+        flights = getattr(request.app.state, FLIGHTS_ATTR, None)
+        marked = isinstance(flights, ReliefFlights) and flights.mark_ready(vehicle)
+
+        async def ready(f: Fleet) -> CommandOutcome:
+            if marked:
+                return CommandOutcome(vehicle, "ready", ok=True)
+            return CommandOutcome(
+                vehicle,
+                "ready",
+                ok=False,
+                error=f"{vehicle}: not landed after a relief nor failed: nothing to mark ready",
+                error_type="NotResting",
+            )
+
+        outcome = await dispatcher.command(None, "ready", payload, ready, vehicle_id=vehicle)
         return CommandResultPublic.from_outcome(outcome)
     taken_over = vehicle not in dispatcher.manual
     dispatcher.release(vehicle)

@@ -605,7 +605,7 @@ class Dispatcher:
         pilot = self._pilots.get(vehicle_id)
         if pilot is not None:
             pilot.stop()
-        return await self.command(
+        outcome = await self.command(
             None,
             "land",
             {"reason": reason},
@@ -613,6 +613,10 @@ class Dispatcher:
             vehicle_id=vehicle_id,
             mission_id=mission_id,
         )
+        if outcome.ok:
+            # the service's own landing, not a takeover (PX4 and ArduCopter both call it land)
+            self._accepted_mode[vehicle_id] = "land"
+        return outcome
 
     async def _set_limits(
         self,

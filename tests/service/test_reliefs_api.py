@@ -62,6 +62,7 @@ async def test_a_low_guard_gets_a_relief_before_its_reserve_and_a_lost_spare_pas
         tokens=SecretStr(f"{OPERATOR}:operator,{OBSERVER}:observer"),
         fleet_file=fleet_file,
         relief_period_s=0.5,
+        relief_fly=False,  # the view alone (tests/service/test_relief_flights.py flies them)
     )
     try:
         async with running_app(settings) as (app, client):

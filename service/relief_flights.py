@@ -1,0 +1,495 @@
+"""Flying the relief schedule (issue #14): spares launched, handovers, tired guards home.
+
+Every round of the relief monitor (:mod:`service.relief_monitor`) hands each mission's
+schedule (:class:`planner.relief.ReliefPlan`) and its vehicles now to
+:meth:`ReliefFlights.step`, which moves every sortie on by one phase when it is due. Only
+missions with ``auto_dispatch`` are flown (without it the operator flies the plans, and the
+schedule is a view), and only when ``Settings.relief_fly`` is on.
+
+A relief's phases:
+
+``out``
+    The schedule's order is due (its launch time is :data:`LAUNCH_LEAD_S` away): the spare
+    flies (taking off if on the ground) to its waiting spot beside the tired vehicle's guard,
+    at the guard altitude (:func:`planner.handover.handover_spot`). If the guard moves (a
+    re-plan), the spot follows.
+``waiting``
+    At its spot. Both hold the guard (the schedule counts both on station). After the overlap
+    (``relief_overlap_s``), or at once when the tired vehicle's leave-by has come, the tired
+    vehicle is sent home and the relief, no longer reserved, is ``handing``.
+``handing``
+    Once the tired vehicle has climbed or flown the separation away from the guard, the
+    latest plan is stored again with the relief holding that guard (a revision with trigger
+    ``relief``, :meth:`service.missions.MissionService.hand_over`); its dispatch flies the
+    relief the last metres. Then the relief is an ordinary guard.
+
+A relieved (or expired) guard's phases: ``home`` (flying to over its home along the flight
+graph, by the same pilot, airspace and gate as every plan), ``landing``, then ``resting`` on
+the ground until its battery reads fresh again (:data:`READY_PERCENT`) or an operator sends
+``ready``; then it is a spare like the others. A spare whose order fails (a refused arming, a
+lost link) is ``failed``: the schedule's next round gives the order to another spare, and it
+stays out until an operator sends ``ready``.
+
+A guard whose leave-by comes with no relief waiting is sent home all the same (its reserve is
+not traded for coverage) and the mission re-plans with the vehicles left (trigger ``relief``):
+fewer guards, said in a ``relief_flight`` event and by the plan's ``robots``. When a spare is
+back and the latest plan has fewer guards than the mission's ``robots``, it re-plans again.
+
+Every vehicle in a sortie except a ``handing`` relief is left out of the mission's plans
+(:meth:`busy`): a route update must not send a tired vehicle back to work, nor pull a relief
+away from the guard it waits at.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from fleet.types import GeoPosition
+from planner.errors import PlannerError
+from planner.handover import handover_spot
+from planner.relief import ReliefPlan
+from service.dispatch.dispatcher import Dispatcher
+from service.dispatch.pilot import horizontal_m
+from service.missions import MissionService
+from service.plan_geojson import guards_of
+from service.relief_view import ReliefMission, VehicleNow
+from service.schemas import CommandResultPublic, MissionPublic
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["ATTR", "PHASES", "READY_PERCENT", "REPLAN_S", "Phase", "ReliefFlights", "Sortie"]
+
+#: The ``app.state`` attribute holding the app's relief flights (set by the fleet coupling).
+ATTR = "relief_flights"
+
+FloatArray = npt.NDArray[np.float64]
+Phase = Literal["out", "waiting", "handing", "home", "landing", "resting", "failed"]
+PHASES: tuple[Phase, ...] = ("out", "waiting", "handing", "home", "landing", "resting", "failed")
+#: A landed vehicle whose battery reads this much is fresh again: a spare.
+READY_PERCENT = 95.0
+#: Least seconds between two re-plans of one mission for its guard count.
+REPLAN_S = 10.0
+#: An order is launched once its launch time is this close: battery estimates wander by a few
+#: seconds from round to round, and a launch planned "as late as allowed" would otherwise slide
+#: ahead of the clock round after round (seen on the simulated PX4's time_remaining).
+LAUNCH_LEAD_S = 10.0
+#: A guard that moved more than this (a re-plan) moves its relief's waiting spot.
+SPOT_MOVE_M = 2.0
+
+
+@dataclass
+class Sortie:
+    """One vehicle's part in a relief (mutable: the phase moves on)."""
+
+    vehicle: str
+    mission: int
+    phase: Phase
+    since_s: float
+    #: a relief's: the vehicle it relieves, the guard (ENU) and its waiting spot (ENU)
+    relieves: str | None = None
+    guard_en: tuple[float, float] | None = None
+    spot_en: tuple[float, float] | None = None
+    first: asyncio.Future[CommandResultPublic] | None = None
+    note: str | None = None
+
+
+class ReliefFlights:
+    """Flies the reliefs of every mission (module docstring).
+
+    Parameters
+    ----------
+    missions
+        The mission service (specs, planning states, hand-overs, re-plans).
+    dispatcher
+        Flies the sorties.
+    publish
+        Called with ``(mission, vehicle, data)`` for a ``relief_flight`` event.
+    overlap_s
+        How long a relief waits beside the guard before the tired vehicle leaves.
+    enabled
+        ``Settings.relief_fly``.
+    """
+
+    def __init__(
+        self,
+        missions: MissionService,
+        dispatcher: Dispatcher,
+        publish: Callable[[int, str, dict[str, Any]], None] | None = None,
+        *,
+        overlap_s: float,
+        enabled: bool = True,
+    ) -> None:
+        if not (math.isfinite(overlap_s) and overlap_s >= 0):
+            raise ValueError(f"overlap_s must be finite and >= 0, got {overlap_s}")
+        self.missions = missions
+        self.dispatcher = dispatcher
+        self.publish = publish
+        self.overlap_s = overlap_s
+        self.enabled = enabled
+        self.sorties: dict[str, Sortie] = {}
+        self._replanned_s: dict[int, float] = {}
+        self._tasks: set[asyncio.Task[Any]] = set()
+
+    # -- what the rest of the service asks ---------------------------------------------------
+
+    def busy(self) -> set[str]:
+        """Vehicles the plans must leave out (module docstring)."""
+        return {v for v, s in self.sorties.items() if s.phase != "handing"}
+
+    def sortie(self, vehicle: str) -> Sortie | None:
+        return self.sorties.get(vehicle)
+
+    def mark_ready(self, vehicle: str) -> bool:
+        """An operator says ``vehicle`` has a fresh battery (or is fixed): a spare again.
+        False when it is not resting or failed (an airborne sortie is not cut short)."""
+        s = self.sorties.get(vehicle)
+        if s is None or s.phase not in ("resting", "failed", "landing"):
+            return False
+        del self.sorties[vehicle]
+        self._event(s.mission, vehicle, "ready", note="marked ready by an operator")
+        return True
+
+    # -- a round -----------------------------------------------------------------------------
+
+    async def step(
+        self,
+        mission: ReliefMission,
+        plan: ReliefPlan | None,
+        vehicles: Mapping[str, VehicleNow],
+        now_s: float,
+    ) -> None:
+        """Move the mission's sorties on and start the ones due (module docstring)."""
+        if not self.enabled:
+            return
+        try:
+            spec = self.missions.get(mission.mission)
+        except Exception:  # deleted meanwhile
+            return
+        if not spec.auto_dispatch:
+            return
+        guards = {vid: (e, n) for vid, e, n in mission.guards}
+        for s in [s for s in self.sorties.values() if s.mission == mission.mission]:
+            v = vehicles.get(s.vehicle)
+            if v is not None:
+                await self._advance(spec, mission, s, v, guards, vehicles, now_s)
+        if plan is not None:
+            await self._expire(spec, mission, plan, vehicles, guards, now_s)
+            await self._launch(spec, mission, plan, vehicles, guards, now_s)
+        self._restore(spec, mission, vehicles, now_s)
+
+    async def _advance(
+        self,
+        spec: MissionPublic,
+        mission: ReliefMission,
+        s: Sortie,
+        v: VehicleNow,
+        guards: Mapping[str, tuple[float, float]],
+        vehicles: Mapping[str, VehicleNow],
+        now_s: float,
+    ) -> None:
+        t = v.telemetry
+        if v.held is not None and s.phase in ("handing", "home", "landing"):
+            # an operator, a pilot or a failsafe has it now: theirs to bring down
+            del self.sorties[s.vehicle]
+            self._event(s.mission, s.vehicle, "cancelled", note=v.held)
+            return
+        if s.phase in ("out", "waiting"):
+            failed = s.first is not None and s.first.done() and not s.first.result().ok
+            if failed or v.dispatch == "failed" or v.held is not None:
+                why = v.held or (s.first.result().error if failed and s.first else None)
+                self._fail(s, now_s, why or "its order failed")
+                if t.in_air and v.held is None:  # not stranded in the air: home, and land
+                    await self._send_home(spec, mission, s.vehicle, vehicles, now_s, "failed")
+                return
+            assert s.relieves is not None
+            guard = guards.get(s.relieves)
+            if guard is None:
+                # a re-plan gave the tired vehicle no guard: nothing to relieve; the relief is
+                # an airborne spare (or still a ground one) for the next plans
+                del self.sorties[s.vehicle]
+                self._event(s.mission, s.vehicle, "cancelled", relieves=s.relieves,
+                            note=f"{s.relieves} holds no guard any more")  # fmt: skip
+                return
+            if s.guard_en is None or math.dist(guard, s.guard_en) > SPOT_MOVE_M:
+                await self._fly_out(spec, mission, s, guard, vehicles, now_s)
+                return
+            if s.phase == "out" and v.dispatch == "arrived":
+                s.phase, s.since_s = "waiting", now_s
+                self._event(s.mission, s.vehicle, "waiting", relieves=s.relieves)
+            if s.phase == "waiting":
+                tired = self.sorties.get(s.relieves)
+                due = now_s - s.since_s >= self.overlap_s
+                if due or (tired is not None and tired.phase == "home"):
+                    await self._send_home(spec, mission, s.relieves, vehicles, now_s, "relieved")
+                    s.phase, s.since_s = "handing", now_s
+        elif s.phase == "handing":
+            assert s.relieves is not None and s.spot_en is not None
+            leaving = vehicles.get(s.relieves)
+            guard = guards.get(s.relieves)
+            if guard is None:  # a re-plan came first: it planned the relief already
+                del self.sorties[s.vehicle]
+                return
+            if leaving is not None and not self._clear_of(spec, leaving, guard, mission):
+                return  # still climbing out of the relief's way
+            lonlat = mission.frame.to_lonlat(np.array(s.spot_en), field="position").reshape(2)
+            plan = await self.missions.hand_over(
+                s.mission, s.relieves, s.vehicle, (float(lonlat[0]), float(lonlat[1]))
+            )
+            del self.sorties[s.vehicle]
+            if plan is not None:
+                self._event(s.mission, s.vehicle, "handed_over", relieves=s.relieves,
+                            revision=plan.properties.revision)  # fmt: skip
+        elif s.phase == "home":
+            if v.dispatch == "arrived":
+                outcome = await self.dispatcher.land(
+                    s.vehicle, mission_id=s.mission, reason="relieved: landing at home"
+                )
+                if outcome.ok:
+                    s.phase, s.since_s = "landing", now_s
+                    self._event(s.mission, s.vehicle, "landing")
+            elif v.dispatch in ("failed", "idle") and t.in_air:
+                # its flight home was refused or cut (airspace, a lost link): try again
+                await self._send_home(spec, mission, s.vehicle, vehicles, now_s, s.note or "home")
+        elif s.phase == "landing":
+            if not t.in_air:
+                s.phase, s.since_s = "resting", now_s
+                self._event(s.mission, s.vehicle, "landed", battery_percent=t.battery_percent)
+        elif s.phase == "resting" and not t.in_air and (t.battery_percent or 0) >= READY_PERCENT:
+            del self.sorties[s.vehicle]
+            self._event(s.mission, s.vehicle, "ready", battery_percent=t.battery_percent)
+
+    def _clear_of(
+        self,
+        spec: MissionPublic,
+        tired: VehicleNow,
+        guard: tuple[float, float],
+        mission: ReliefMission,
+    ) -> bool:
+        """Whether the tired vehicle is the separation away from its guard (3-D)."""
+        p = tired.telemetry.position
+        if p is None or not tired.telemetry.in_air:
+            return True
+        lonlat = mission.frame.to_lonlat(np.array(guard), field="position").reshape(2)
+        alt = spec.origin.ground_alt_amsl_m + mission.altitude_m
+        at_guard = GeoPosition(float(lonlat[1]), float(lonlat[0]), alt)
+        dz = p.alt_amsl_m - alt
+        return math.hypot(horizontal_m(p, at_guard), dz) >= spec.min_separation_m
+
+    async def _expire(
+        self,
+        spec: MissionPublic,
+        mission: ReliefMission,
+        plan: ReliefPlan,
+        vehicles: Mapping[str, VehicleNow],
+        guards: Mapping[str, tuple[float, float]],
+        now_s: float,
+    ) -> None:
+        """Guards at their leave-by with no relief waiting go home; the mission re-plans."""
+        leave_by = {s.vehicle: s.leave_by_s for s in plan.sorties if s.launch_s is None}
+        waiting = {s.relieves for s in self.sorties.values() if s.phase in ("waiting", "handing")}
+        expired = [
+            vid
+            for vid in guards
+            if vid in leave_by
+            and now_s >= leave_by[vid]
+            and vid not in waiting
+            and vid not in self.sorties
+            and vid in vehicles
+            and vehicles[vid].telemetry.in_air
+        ]
+        for vid in expired:
+            await self._send_home(spec, mission, vid, vehicles, now_s, "reserve: no relief")
+        if expired:
+            self._replan(mission.mission, now_s, force=True)
+
+    async def _launch(
+        self,
+        spec: MissionPublic,
+        mission: ReliefMission,
+        plan: ReliefPlan,
+        vehicles: Mapping[str, VehicleNow],
+        guards: Mapping[str, tuple[float, float]],
+        now_s: float,
+    ) -> None:
+        """Start every order due by the next round."""
+        relieved = {
+            s.relieves
+            for s in self.sorties.values()
+            if s.relieves is not None and s.phase in ("out", "waiting", "handing")
+        }
+        for order in plan.orders:
+            if order.launch_s > now_s + LAUNCH_LEAD_S:
+                break  # by launch time
+            tired = order.relieves
+            if tired is None or tired not in guards or tired in relieved:
+                continue
+            if order.vehicle in self.sorties or order.vehicle in guards:
+                continue
+            v = vehicles.get(order.vehicle)
+            if v is None or v.held is not None:
+                continue
+            s = Sortie(order.vehicle, mission.mission, "out", now_s, relieves=tired)
+            self.sorties[order.vehicle] = s
+            relieved.add(tired)
+            await self._fly_out(spec, mission, s, guards[tired], vehicles, now_s)
+
+    def _restore(
+        self,
+        spec: MissionPublic,
+        mission: ReliefMission,
+        vehicles: Mapping[str, VehicleNow],
+        now_s: float,
+    ) -> None:
+        """Fewer guards than the mission's robots and a spare free: re-plan with it."""
+        if len(mission.guards) >= spec.robots:
+            return
+        held = {vid for vid, _, _ in mission.guards}
+        free = [
+            v
+            for vid, v in vehicles.items()
+            if vid not in held
+            and vid not in self.sorties
+            and v.held is None
+            and (v.telemetry.in_air or (v.telemetry.battery_percent or 0.0) >= READY_PERCENT)
+        ]
+        if free:
+            self._replan(mission.mission, now_s)
+
+    # -- actions -----------------------------------------------------------------------------
+
+    async def _fly_out(
+        self,
+        spec: MissionPublic,
+        mission: ReliefMission,
+        s: Sortie,
+        guard: tuple[float, float],
+        vehicles: Mapping[str, VehicleNow],
+        now_s: float,
+    ) -> None:
+        v = vehicles[s.vehicle]
+        state = await self.missions.planning_state(s.mission)
+        start = _start_en(mission, v)
+        if start is None:
+            self._fail(s, now_s, "position unknown")
+            return
+        assert s.relieves is not None
+        taken = [
+            o.spot_en
+            for o in self.sorties.values()
+            if o is not s and o.spot_en is not None and o.mission == s.mission
+        ]
+        others = np.array(
+            [(e, n) for vid, e, n in mission.guards if vid != s.relieves] + taken, dtype=float
+        ).reshape(-1, 2)
+        try:
+            spot = handover_spot(guard, start, others, spec.min_separation_m, state.reachable)
+        except PlannerError as exc:
+            self._fail(s, now_s, f"no waiting spot: {exc}")
+            return
+        paths, _ = state.flight_graph.paths(start[None, :], spot[None, :])
+        s.guard_en, s.spot_en = guard, (float(spot[0]), float(spot[1]))
+        s.phase, s.since_s = "out", now_s
+        yaw = _heading_of(self.missions, s.mission, s.relieves)
+        s.first = await self._fly(spec, mission, s.vehicle, paths[0], yaw)
+        self._event(s.mission, s.vehicle, "launched", relieves=s.relieves,
+                    airborne=v.telemetry.in_air)  # fmt: skip
+
+    async def _send_home(
+        self,
+        spec: MissionPublic,
+        mission: ReliefMission,
+        vehicle: str,
+        vehicles: Mapping[str, VehicleNow],
+        now_s: float,
+        why: str,
+    ) -> None:
+        v = vehicles.get(vehicle)
+        if v is None:
+            return
+        start = _start_en(mission, v)
+        home = _en(mission, v.home)
+        s = self.sorties.get(vehicle)
+        if s is None or s.phase != "home":
+            s = self.sorties[vehicle] = Sortie(vehicle, mission.mission, "home", now_s, note=why)
+        if start is None or home is None:
+            s.note = "position or home unknown: the vehicle's own failsafes decide"
+            return
+        state = await self.missions.planning_state(mission.mission)
+        paths, _ = state.flight_graph.paths(start[None, :], home[None, :])
+        yaw = v.telemetry.heading_deg if v.telemetry.heading_deg is not None else 0.0
+        s.first = await self._fly(spec, mission, vehicle, paths[0], yaw)
+        self._event(mission.mission, vehicle, "home", note=why,
+                    battery_percent=v.telemetry.battery_percent)  # fmt: skip
+
+    async def _fly(
+        self,
+        spec: MissionPublic,
+        mission: ReliefMission,
+        vehicle: str,
+        path_en: FloatArray,
+        yaw_deg: float,
+    ) -> asyncio.Future[CommandResultPublic]:
+        lonlat = mission.frame.to_lonlat(np.asarray(path_en, dtype=float), field="position")
+        alt = spec.origin.ground_alt_amsl_m + mission.altitude_m
+        path = [GeoPosition(float(p[1]), float(p[0]), alt) for p in lonlat.reshape(-1, 2)]
+        return await self.dispatcher.fly(
+            spec, vehicle, path, yaw_deg, seq=mission.seq, revision=mission.revision
+        )
+
+    def _fail(self, s: Sortie, now_s: float, why: str) -> None:
+        s.phase, s.since_s, s.note = "failed", now_s, why
+        logger.warning("relief %s failed: %s", s.vehicle, why,
+                       extra={"mission": s.mission, "vehicle_id": s.vehicle})  # fmt: skip
+        self._event(s.mission, s.vehicle, "failed", relieves=s.relieves, note=why)
+
+    def _replan(self, mission_id: int, now_s: float, *, force: bool = False) -> None:
+        last = self._replanned_s.get(mission_id, -math.inf)
+        if not force and now_s - last < REPLAN_S:
+            return
+        self._replanned_s[mission_id] = now_s
+        task = asyncio.get_running_loop().create_task(
+            self.missions.replan(mission_id, trigger="relief"), name=f"relief-replan-{mission_id}"
+        )
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    def _event(self, mission: int, vehicle: str, action: str, **data: Any) -> None:
+        if self.publish is not None:
+            self.publish(mission, vehicle, {"action": action, **data})
+
+    async def close(self) -> None:
+        for task in list(self._tasks):
+            task.cancel()
+
+
+def _en(mission: ReliefMission, p: GeoPosition | None) -> FloatArray | None:
+    if p is None:
+        return None
+    try:
+        out: FloatArray = mission.frame.to_enu(np.array([p.lon, p.lat]), field="position")
+    except ValueError:
+        return None
+    return out.reshape(2)
+
+
+def _start_en(mission: ReliefMission, v: VehicleNow) -> FloatArray | None:
+    """Where a sortie of ``v`` starts: where it is, or its home on the ground."""
+    t = v.telemetry
+    return _en(mission, t.position if t.position is not None else v.home)
+
+
+def _heading_of(missions: MissionService, mission_id: int, vehicle: str) -> float:
+    """The camera yaw of ``vehicle``'s guard in the latest plan (0 when it has none)."""
+    plan = missions.latest_plan(mission_id)
+    for g in [] if plan is None else guards_of(plan):
+        if g.properties.vehicle == vehicle:
+            return float(g.properties.heading_deg)
+    return 0.0

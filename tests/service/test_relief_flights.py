@@ -1,0 +1,235 @@
+"""Reliefs flown by the running service on simulated PX4s (MAVSDK over UDP loopback): a guard
+whose battery drops far faster than planned is relieved before its reserve, the handover keeps
+the separation on the vehicles' true positions, the tired vehicle lands at home above its
+reserve and, with a fresh battery, is a spare again; a spare that cannot take off passes its
+order to the next one."""
+
+from __future__ import annotations
+
+import asyncio
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import httpx
+from pydantic import SecretStr
+
+from fleet.sim import Faults
+from planner.scenarios import report_city
+from service.events import Event, EventKind, Subscription
+from service.fleet_link import FleetLink
+from service.scenario_geojson import scenario_mission_body, scenario_route_bodies
+from service.settings import Settings
+from tests.service.fleet_support import (
+    Sampler,
+    Sims,
+    at_guards,
+    link,
+    running_app,
+    scenario_home,
+    start_sims,
+    wait_fleet_ready,
+    wait_until,
+    write_fleet_file,
+)
+
+OPERATOR = "op-5b2e9c1d7a4f8e3b6c0d2a9f"
+OP = {"Authorization": f"Bearer {OPERATOR}"}
+#: MAV_CMD_COMPONENT_ARM_DISARM, and MAV_RESULT_DENIED
+ARM, DENIED = 400, 2
+SEPARATION_M = 10.0
+
+
+def _settings(tmp_path: Path, sims: Sims) -> Settings:
+    return Settings(
+        db_path=tmp_path / "r.db",
+        tokens=SecretStr(f"{OPERATOR}:operator"),
+        fleet_file=write_fleet_file(tmp_path / "fleet.toml", sims),
+        relief_period_s=0.5,
+        relief_overlap_s=2.0,
+        relief_margin_s=5.0,
+    )
+
+
+def _guards(plan: dict[str, Any]) -> dict[str, list[float]]:
+    return {
+        f["properties"]["vehicle"]: f["geometry"]["coordinates"]
+        for f in plan["features"]
+        if f["properties"]["kind"] == "guard"
+    }
+
+
+async def _mission(client: httpx.AsyncClient, fl: FleetLink) -> tuple[int, dict[str, list[float]]]:
+    """Two guards of four vehicles, on station."""
+    scenario = report_city()
+    body = scenario_mission_body(
+        scenario, vehicles=["d1", "d2", "d3", "d4"], robots=2, candidates=256, auto_dispatch=True
+    )
+    body["min_separation_m"] = SEPARATION_M
+    made = await client.post("/v1/missions", json=body, headers=OP)
+    assert made.status_code == 201, made.text
+    mission = int(made.json()["id"])
+    route = scenario_route_bodies(scenario, steps=[0])[0]
+    plan = (await client.post(f"/v1/missions/{mission}/route", json=route, headers=OP)).json()
+    guards = _guards(plan)
+    assert len(guards) == 2
+    assert await wait_until(lambda: at_guards(fl, guards), 60.0)
+    return mission, guards
+
+
+async def _reliefs(client: httpx.AsyncClient, mission: int) -> dict[str, Any]:
+    got = await client.get(f"/v1/missions/{mission}/reliefs", headers=OP)
+    assert got.status_code == 200, got.text
+    return dict(got.json()["relief"] or {})
+
+
+async def _next_event(
+    events: Subscription, action: str, vehicle: str | None = None, timeout_s: float = 60.0
+) -> Event:
+    """The next ``relief_flight`` event with ``action`` (for ``vehicle``), others skipped."""
+    end = asyncio.get_running_loop().time() + timeout_s
+    while (left := end - asyncio.get_running_loop().time()) > 0:
+        try:
+            event = await asyncio.wait_for(events.get(), left)
+        except TimeoutError:
+            break
+        if (
+            event.type is EventKind.RELIEF_FLIGHT
+            and event.data["action"] == action
+            and (vehicle is None or event.vehicle == vehicle)
+        ):
+            return event
+    raise AssertionError(f"no relief_flight {action!r} for {vehicle} in {timeout_s} s")
+
+
+def _at(text: str) -> float:
+    return datetime.fromisoformat(text).timestamp()
+
+
+async def test_a_guard_draining_fast_is_relieved_before_its_reserve_and_lands_above_it(
+    tmp_path: Path,
+) -> None:
+    """The schedule first plans the guard's relief some twenty minutes out; its battery then
+    drops to 24 % (a 20 % reserve): a spare takes off at once, waits beside the guard, the
+    tired vehicle leaves above its reserve only once the relief is there, the plan's next
+    revision (trigger ``relief``) gives the guard to the relief, which flies onto it; the
+    tired one lands at home above its reserve. No two airborne vehicles ever come closer
+    than the separation (true positions, 20 Hz). With a fresh battery it is a spare again."""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(4, home, autopilot="px4", spacing_m=15.0)
+    try:
+        async with running_app(_settings(tmp_path, sims)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            mission, guards = await _mission(client, fl)
+            victim = sorted(guards)[0]
+            before = await _wait_order(client, mission, victim)
+            assert _at(before["launch_at"]) - _at(before["at"]) > 600.0  # planned far ahead
+            sampler = Sampler(sims).start()
+            with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+                sims.handle(victim).set_battery(24.0)
+                # launched as late as it may (about half a minute on), not at once
+                launched = await _next_event(events, "launched", timeout_s=60.0)
+                relief = launched.vehicle
+                assert relief not in guards and launched.data["relieves"] == victim
+                waiting = await _next_event(events, "waiting", relief)
+                home_event = await _next_event(events, "home", victim)
+                assert home_event.at >= waiting.at  # the relief was there first
+                assert home_event.data["battery_percent"] > 20.0
+                handed = await _next_event(events, "handed_over", relief)
+                landed = await _next_event(events, "landed", victim, timeout_s=90.0)
+                assert landed.data["battery_percent"] > 20.0
+            plan = (await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)).json()
+            assert plan["properties"]["trigger"] == "relief"
+            assert plan["properties"]["revision"] == handed.data["revision"]
+            new_guards = _guards(plan)
+            assert set(new_guards) == (set(guards) - {victim}) | {relief}
+            assert new_guards[relief] == guards[victim]
+            assert await wait_until(lambda: at_guards(fl, new_guards), 30.0)
+            await sampler.stop()
+            ground = report_city().geodetic_origin[2]
+            closest, a, b, _ = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ground)
+            assert closest >= SEPARATION_M - 1.0, (closest, a, b)
+            assert not sims.handle(victim).battery_failsafes
+            # landed and resting: out of the plans until its battery reads fresh again
+            state = await _vehicle_state(client, mission, victim)
+            assert state == "swapping"
+            assert await wait_until(lambda: not fl.fleet.telemetry(victim)[victim].armed, 70.0)
+            assert sims.handle(victim).swap_battery(power_cycle_s=0.0)
+            with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+                await _next_event(events, "ready", victim, timeout_s=20.0)
+            assert await _until_state(client, mission, victim, "ready")
+            log = await client.get(
+                f"/v1/missions/{mission}/commands", params={"vehicle": victim, "limit": 1000},
+                headers=OP,
+            )  # fmt: skip
+            commands = [c["command"] for c in log.json()["data"]]
+            assert "land" in commands and commands.index("land") > commands.index("goto")
+    finally:
+        sims.stop()
+
+
+async def test_a_spare_that_cannot_take_off_passes_its_order_to_the_next(tmp_path: Path) -> None:
+    """The spare the schedule chose for the low guard refuses to arm: it is ``failed`` (out of
+    the schedule, said in an event), the other spare flies the relief instead; ``ready`` from
+    an operator makes the failed one a spare again."""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(4, home, autopilot="px4", spacing_m=15.0)
+    try:
+        async with running_app(_settings(tmp_path, sims)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            mission, guards = await _mission(client, fl)
+            victim = sorted(guards)[0]
+            chosen = (await _wait_order(client, mission, victim))["vehicle"]
+            faults: Faults = sims.handle(chosen).faults
+            faults.refuse[ARM] = DENIED
+            with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+                sims.handle(victim).set_battery(24.0)
+                failed = await _next_event(events, "failed", chosen, timeout_s=30.0)
+                assert failed.data["relieves"] == victim
+                launched = await _next_event(events, "launched", timeout_s=20.0)
+                assert launched.vehicle not in (chosen, *guards)
+                assert launched.data["relieves"] == victim
+                await _next_event(events, "handed_over", launched.vehicle, timeout_s=60.0)
+            assert await _until_state(client, mission, chosen, "unavailable")
+            del faults.refuse[ARM]
+            ready = await client.post(
+                f"/v1/fleet/{chosen}/commands", json={"command": "ready"}, headers=OP
+            )
+            assert ready.status_code == 200 and ready.json()["ok"] is True, ready.text
+            assert await _until_state(client, mission, chosen, "ready")
+            again = await client.post(
+                f"/v1/fleet/{chosen}/commands", json={"command": "ready"}, headers=OP
+            )
+            assert again.json()["ok"] is False and "nothing to mark ready" in again.json()["error"]
+    finally:
+        sims.stop()
+
+
+async def _wait_order(client: httpx.AsyncClient, mission: int, victim: str) -> dict[str, Any]:
+    """The schedule's first order relieving ``victim`` (with the schedule's ``at``)."""
+    end = asyncio.get_running_loop().time() + 20.0
+    while asyncio.get_running_loop().time() < end:
+        r = await _reliefs(client, mission)
+        for o in r.get("orders") or []:
+            if o["relieves"] == victim:
+                return {**o, "at": r["at"]}
+        await asyncio.sleep(0.25)
+    raise AssertionError(f"no order relieves {victim}")
+
+
+async def _vehicle_state(client: httpx.AsyncClient, mission: int, vehicle: str) -> str | None:
+    r = await _reliefs(client, mission)
+    return next((v["state"] for v in r.get("vehicles") or [] if v["vehicle"] == vehicle), None)
+
+
+async def _until_state(
+    client: httpx.AsyncClient, mission: int, vehicle: str, state: str, timeout_s: float = 10.0
+) -> bool:
+    end = asyncio.get_running_loop().time() + timeout_s
+    while asyncio.get_running_loop().time() < end:
+        if await _vehicle_state(client, mission, vehicle) == state:
+            return True
+        await asyncio.sleep(0.25)
+    return False
