@@ -420,6 +420,7 @@ def relief_monitor(
         link.dispatcher,
         flight,
         overlap_s=settings.relief_overlap_s,
+        margin_s=settings.relief_margin_s,
         enabled=settings.relief_fly,
     )
     link.directory.busy = flights.busy

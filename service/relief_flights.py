@@ -30,9 +30,10 @@ the ground until its battery reads fresh again (:data:`READY_PERCENT`) or an ope
 lost link) is ``failed``: the schedule's next round gives the order to another spare, and it
 stays out until an operator sends ``ready``.
 
-A guard whose leave-by comes with no relief waiting is sent home all the same (its reserve is
-not traded for coverage) and the mission re-plans with the vehicles left (trigger ``relief``):
-fewer guards, said in a ``relief_flight`` event and by the plan's ``robots``. When a spare is
+A guard whose leave-by (less the schedule's margin) comes with no relief waiting is sent home
+all the same (its reserve is not traded for coverage) and the mission re-plans with the
+vehicles left (trigger ``relief``): fewer guards, said in a ``relief_flight`` event, by the
+plan's ``robots`` and on the dashboard's Relief card. When a spare is
 back and the latest plan has fewer guards than the mission's ``robots``, it re-plans again.
 
 Every vehicle in a sortie except a ``handing`` relief is left out of the mission's plans
@@ -114,6 +115,9 @@ class ReliefFlights:
         Called with ``(mission, vehicle, data)`` for a ``relief_flight`` event.
     overlap_s
         How long a relief waits beside the guard before the tired vehicle leaves.
+    margin_s
+        A guard with no relief waiting leaves this long before its leave-by (the schedule's
+        margin for flight-time error: a relief on time would have relieved it then too).
     enabled
         ``Settings.relief_fly``.
     """
@@ -125,10 +129,13 @@ class ReliefFlights:
         publish: Callable[[int, str, dict[str, Any]], None] | None = None,
         *,
         overlap_s: float,
+        margin_s: float = 0.0,
         enabled: bool = True,
     ) -> None:
-        if not (math.isfinite(overlap_s) and overlap_s >= 0):
-            raise ValueError(f"overlap_s must be finite and >= 0, got {overlap_s}")
+        for name, value in (("overlap_s", overlap_s), ("margin_s", margin_s)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        self.margin_s = margin_s
         self.missions = missions
         self.dispatcher = dispatcher
         self.publish = publish
@@ -299,7 +306,7 @@ class ReliefFlights:
             vid
             for vid in guards
             if vid in leave_by
-            and now_s >= leave_by[vid]
+            and now_s >= leave_by[vid] - self.margin_s
             and vid not in waiting
             and vid not in self.sorties
             and vid in vehicles

@@ -707,42 +707,36 @@ class Dispatcher:
 
     def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
         """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)
-        from where its vehicle is now; the vehicles flying on a layer."""
+        from where its vehicle is now; the vehicles flying on a layer.
+
+        The mission's other vehicles still flying an earlier order (a relief, a guard flying
+        home, the rest of a dispatch that did not re-plan them) are placed too, pinned to the
+        layer their order flies: without them a vehicle sent alone would be put on the layer
+        one of them crosses, and the two could each wait for the other to clear."""
         if not orders:
             return set()
-        cfg = self.config
         telemetry = self.fleet.telemetry()
-        tracks: list[npt.NDArray[np.float64]] = []
-        level: list[bool] = []
-        pinned: list[int | None] = []
-        for order in orders:
-            t = telemetry.get(order.vehicle_id)
-            here = t.position if t is not None else None
-            in_air = t is not None and t.in_air
-            if here is None:
-                waypoints = order.path
-                level.append(False)
-                pinned.append(None)
-            else:
-                route = route_from(order, here, cfg.arrive_tolerance_m)
-                at_guard = (
-                    len(route) == 1 and horizontal_m(here, route[0]) <= cfg.arrive_tolerance_m
-                )
-                waypoints = [here] if at_guard else [here, *route]
-                # mid-climb or mid-descent, it is where that move ends (Pilot._start_or_settle)
-                end = self.vertical_destination(order.vehicle_id, here) if in_air else None
-                alt = here.alt_amsl_m if end is None else end
-                flat = abs(alt - layers.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
-                level.append(in_air and flat)
-                # in the air above the guard altitude: on (or a few metres from) a layer
-                pinned.append(layers.nearest(alt) if in_air and not flat else None)
-            tracks.append(np.array([self.airspace.xyz(w)[:2] for w in waypoints], dtype=float))
+        entries = [self._track(order, telemetry.get(order.vehicle_id), layers) for order in orders]
+        given = {o.vehicle_id for o in orders}
+        for vid, pilot in self._pilots.items():
+            other = pilot.order
+            if vid in given or other is None or pilot.state != "flying":
+                continue
+            if other.mission_id != orders[0].mission_id:
+                continue
+            track, flat, pin = self._track(other, telemetry.get(vid), layers)
+            layered = abs(other.layer_amsl_m - layers.guard_amsl_m) > 1e-6 and not other.hop
+            pin = layers.nearest(other.layer_amsl_m) if layered else pin
+            entries.append((track, flat and not layered, pin))
+        tracks = [e[0] for e in entries]
+        level = [e[1] for e in entries]
+        pinned = [e[2] for e in entries]
         separation = max(orders[0].min_separation_m, 1.0)
         plan = plan_layers(tracks, level, separation, max(layers.count, 1), pinned)
-        for order, hop, layer in zip(orders, plan.hop, plan.layer, strict=True):
+        for order, hop, layer in zip(orders, plan.hop, plan.layer, strict=False):
             order.hop = hop
             order.layer_amsl_m = layers.altitude(layer)
-        on_layer = {o.vehicle_id for o, pin in zip(orders, pinned, strict=True) if pin is not None}
+        on_layer = {o.vehicle_id for o, pin in zip(orders, pinned, strict=False) if pin is not None}
         if plan.broken:
             logger.info(
                 "mission %s seq %s: %d layer constraints broken (vehicles cross each other's"
@@ -752,6 +746,31 @@ class Dispatcher:
                 plan.broken,
             )
         return on_layer
+
+    def _track(
+        self, order: FlightOrder, t: Telemetry | None, layers: Layers
+    ) -> tuple[npt.NDArray[np.float64], bool, int | None]:
+        """An order's track in the airspace frame from where its vehicle is, whether the
+        vehicle holds at the guard altitude, and the layer it is on (None: none)."""
+        cfg = self.config
+        here = t.position if t is not None else None
+        in_air = t is not None and t.in_air
+        level, pin = False, None
+        if here is None:
+            waypoints = order.path
+        else:
+            route = route_from(order, here, cfg.arrive_tolerance_m)
+            at_guard = len(route) == 1 and horizontal_m(here, route[0]) <= cfg.arrive_tolerance_m
+            waypoints = [here] if at_guard else [here, *route]
+            # mid-climb or mid-descent, it is where that move ends (Pilot._start_or_settle)
+            end = self.vertical_destination(order.vehicle_id, here) if in_air else None
+            alt = here.alt_amsl_m if end is None else end
+            flat = abs(alt - layers.guard_amsl_m) <= cfg.arrive_alt_tolerance_m
+            level = in_air and flat
+            # in the air above the guard altitude: on (or a few metres from) a layer
+            pin = layers.nearest(alt) if in_air and not flat else None
+        track = np.array([self.airspace.xyz(w)[:2] for w in waypoints], dtype=float)
+        return track, level, pin
 
     async def hold_vehicles(
         self, vehicle_ids: Sequence[str], *, mission_id: int | None, reason: str

@@ -1,7 +1,8 @@
 // The Relief card: each vehicle's usable time to its landing reserve and the relief schedule
 // (who relieves whom, when), from GET /v1/missions/{id}/reliefs and the `relief` events.
 // The service recomputes the schedule every couple of seconds; between answers the card counts
-// the airborne vehicles' time down itself. The reliefs are shown, not flown yet.
+// the airborne vehicles' time down itself. For a mission with auto-dispatch the service flies
+// the reliefs (service/relief_flights.py); otherwise the schedule is the operator's to fly.
 
 const AIRBORNE = new Set(["on_station", "flying_out", "standby", "returning"]);
 const STATE_WORDS = {
@@ -65,8 +66,16 @@ export class ReliefCard {
       return;
     }
     card.dataset.short = String(relief.short);
-    warning.hidden = !relief.short && !relief.error;
-    warning.textContent = relief.message || relief.error || "";
+    card.dataset.flown = String(relief.flown);
+    // a plan with fewer guards than the mission's robots: the fleet was short when it planned
+    const fewer = relief.guards < relief.robots
+      ? `planning with ${relief.guards} of ${relief.robots} guards: not enough vehicles can fly`
+      : "";
+    warning.hidden = !relief.short && !relief.error && !fewer;
+    warning.textContent = [fewer, relief.message || relief.error || ""].filter(Boolean).join(" · ");
+    $("relief-mode").textContent = relief.flown
+      ? "reliefs flown by the service"
+      : "schedule shown: the reliefs are the operator's to fly (no auto-dispatch)";
     $("relief-summary").textContent =
       `${relief.guards_kept} of ${relief.guards} guards kept · ${relief.orders_total} reliefs to ${utc(relief.until)} UTC`;
     this.renderOrders();

@@ -470,6 +470,9 @@ def test_the_relief_card_shows_each_vehicles_time_and_the_schedule(env: Env) -> 
     expect(page.locator("#relief-summary")).to_contain_text("of 6 guards kept")
     api = env.client.get(f"/v1/missions/{env.mission}/reliefs", headers=HEADERS).json()["relief"]
     assert api["short"] and api["orders"], api
+    mode = "reliefs flown by the service" if api["flown"] else "the operator's to fly"
+    expect(page.locator("#relief-mode")).to_contain_text(mode)
+    expect(page.locator("#relief-card")).to_have_attribute("data-flown", str(api["flown"]).lower())
     shown = page.locator("#relief-order-rows tr")
     expect(shown).to_have_count(min(6, len(api["orders"])), timeout=15_000)
     first = shown.first

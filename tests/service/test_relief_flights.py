@@ -34,6 +34,8 @@ from tests.service.fleet_support import (
 )
 
 OPERATOR = "op-5b2e9c1d7a4f8e3b6c0d2a9f"
+#: The landing reserve (the service's default); PX4 reports whole percents (rounded).
+RESERVE = 20.0
 OP = {"Authorization": f"Bearer {OPERATOR}"}
 #: MAV_CMD_COMPONENT_ARM_DISARM, and MAV_RESULT_DENIED
 ARM, DENIED = 400, 2
@@ -59,11 +61,17 @@ def _guards(plan: dict[str, Any]) -> dict[str, list[float]]:
     }
 
 
-async def _mission(client: httpx.AsyncClient, fl: FleetLink) -> tuple[int, dict[str, list[float]]]:
-    """Two guards of four vehicles, on station."""
+async def _mission(
+    client: httpx.AsyncClient, fl: FleetLink, vehicles: list[str] | None = None
+) -> tuple[int, dict[str, list[float]]]:
+    """Two guards of ``vehicles`` (default four), on station."""
     scenario = report_city()
     body = scenario_mission_body(
-        scenario, vehicles=["d1", "d2", "d3", "d4"], robots=2, candidates=256, auto_dispatch=True
+        scenario,
+        vehicles=vehicles or ["d1", "d2", "d3", "d4"],
+        robots=2,
+        candidates=256,
+        auto_dispatch=True,
     )
     body["min_separation_m"] = SEPARATION_M
     made = await client.post("/v1/missions", json=body, headers=OP)
@@ -135,10 +143,10 @@ async def test_a_guard_draining_fast_is_relieved_before_its_reserve_and_lands_ab
                 waiting = await _next_event(events, "waiting", relief)
                 home_event = await _next_event(events, "home", victim)
                 assert home_event.at >= waiting.at  # the relief was there first
-                assert home_event.data["battery_percent"] > 20.0
+                assert home_event.data["battery_percent"] >= RESERVE
                 handed = await _next_event(events, "handed_over", relief)
                 landed = await _next_event(events, "landed", victim, timeout_s=90.0)
-                assert landed.data["battery_percent"] > 20.0
+                assert landed.data["battery_percent"] >= RESERVE
             plan = (await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)).json()
             assert plan["properties"]["trigger"] == "relief"
             assert plan["properties"]["revision"] == handed.data["revision"]
@@ -233,3 +241,55 @@ async def _until_state(
             return True
         await asyncio.sleep(0.25)
     return False
+
+
+async def test_with_no_spare_left_the_guard_goes_home_at_its_reserve_and_the_plan_has_fewer(
+    tmp_path: Path,
+) -> None:
+    """Three vehicles, two guards; the only spare cannot arm. The low guard does not trade its
+    reserve for coverage: at its leave-by it flies home, and the mission re-plans with one
+    guard (trigger ``relief``, ``robots`` 1; the schedule says it is short). Once it has
+    landed and has a fresh battery, the mission re-plans with two guards again."""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(3, home, autopilot="px4", spacing_m=15.0)
+    try:
+        async with running_app(_settings(tmp_path, sims)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            mission, guards = await _mission(client, fl, ["d1", "d2", "d3"])
+            spare = next(v for v in ("d1", "d2", "d3") if v not in guards)
+            victim = sorted(guards)[0]
+            sims.handle(spare).faults.refuse[ARM] = DENIED
+            with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT, EventKind.PLAN}) as events:
+                sims.handle(victim).set_battery(24.0)
+                await _next_event(events, "failed", spare, timeout_s=60.0)
+                gone = await _next_event(events, "home", victim, timeout_s=60.0)
+                assert gone.data["note"] == "reserve: no relief"
+                assert gone.data["battery_percent"] >= RESERVE
+                fewer = await _next_plan(events, lambda p: p["trigger"] == "relief")
+                assert fewer["robots"] == 1
+                landed = await _next_event(events, "landed", victim, timeout_s=90.0)
+                assert landed.data["battery_percent"] >= RESERVE
+            r = await _reliefs(client, mission)
+            assert r["guards"] == 1 and r["robots"] == 2
+            assert await wait_until(lambda: not fl.fleet.telemetry(victim)[victim].armed, 70.0)
+            with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT, EventKind.PLAN}) as events:
+                assert sims.handle(victim).swap_battery(power_cycle_s=0.0)
+                await _next_event(events, "ready", victim, timeout_s=20.0)
+                back = await _next_plan(events, lambda p: p["robots"] == 2, timeout_s=30.0)
+                assert back["trigger"] == "relief"
+    finally:
+        sims.stop()
+
+
+async def _next_plan(events: Subscription, match: Any, timeout_s: float = 30.0) -> dict[str, Any]:
+    """The next ``plan`` event's properties that ``match``."""
+    end = asyncio.get_running_loop().time() + timeout_s
+    while (left := end - asyncio.get_running_loop().time()) > 0:
+        try:
+            event = await asyncio.wait_for(events.get(), left)
+        except TimeoutError:
+            break
+        if event.type is EventKind.PLAN and match(event.data):
+            return dict(event.data)
+    raise AssertionError(f"no matching plan in {timeout_s} s")
