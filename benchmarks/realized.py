@@ -148,6 +148,10 @@ WARMUP_S = 900.0
 #: clock can take it for a future observation.
 SYNTHETIC_EPOCH = datetime(2025, 6, 1, 10, 0, tzinfo=UTC)
 TARGET_RATIO = 0.90
+#: The simulated batteries' endurance, minutes: the whole parade on one battery. Batteries and
+#: reliefs are issue #14's benchmark (benchmarks.endurance); here a guard sent home at its
+#: reserve (the service flies reliefs now) would measure endurance, not positioning.
+ENDURANCE_MIN = 240.0
 TARGET_UNSEEN_PCT = 0.5
 #: "Clearly above": ahead's mean ratio at least this much above reactive's.
 CLEAR_MARGIN = 0.05
@@ -355,7 +359,10 @@ async def fly(setup: Setup, mode: str, opts: Options) -> Flight:
     lonlat = frame.to_lonlat(setup.homes)
     homes = [GeoPosition(float(lat), float(lon), ground) for lon, lat in lonlat]
     started = time.perf_counter()
-    async with service_on_sims(real_speed_configs(homes, x)) as (client, link, sims, headers):
+    configs = real_speed_configs(homes, x)
+    for config in configs:
+        config.endurance_min = ENDURANCE_MIN
+    async with service_on_sims(configs) as (client, link, sims, headers):
         r = await client.post("/v1/missions", json=setup.body(mode, opts), headers=headers)
         r.raise_for_status()
         url = f"/v1/missions/{r.json()['id']}"

@@ -14,6 +14,7 @@ The service calls :func:`hover_drain_pct_s` (fleet-file ``endurance_min``, befor
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
 from dataclasses import dataclass
 
@@ -117,6 +118,9 @@ class ConsumptionEstimator:
     seconds of samples. A rise of more than ``jump_percent`` is a fresh battery (a swap): the
     samples before it are dropped. No estimate until the samples span ``min_span_s`` and the
     percent has fallen (a flat or rising window says nothing about consumption).
+
+    Thread-safe: the MAVSDK adapter adds samples on its callback thread while the service reads
+    the estimate on the event loop (seen on ArduCopter SITL: "deque mutated during iteration").
     """
 
     def __init__(
@@ -132,14 +136,20 @@ class ConsumptionEstimator:
         self.min_span_s = min_span_s
         self.jump_percent = jump_percent
         self._samples: deque[tuple[float, float]] = deque()
+        self._lock = threading.Lock()
 
     def reset(self) -> None:
-        self._samples.clear()
+        with self._lock:
+            self._samples.clear()
 
     def add(self, t_s: float, percent: float) -> None:
         """One observation; times must not go backwards (an older sample is ignored)."""
         if not (math.isfinite(t_s) and math.isfinite(percent)):
             return
+        with self._lock:
+            self._add(t_s, percent)
+
+    def _add(self, t_s: float, percent: float) -> None:
         if self._samples:
             last_t, last_p = self._samples[-1]
             if t_s < last_t:
@@ -152,16 +162,18 @@ class ConsumptionEstimator:
 
     def drain_pct_s(self) -> float | None:
         """The consumption in %/s (> 0), or ``None`` when the samples cannot tell."""
-        if len(self._samples) < 2:
+        with self._lock:
+            samples = list(self._samples)
+        if len(samples) < 2:
             return None
-        t0 = self._samples[0][0]
-        if self._samples[-1][0] - t0 < self.min_span_s:
+        t0 = samples[0][0]
+        if samples[-1][0] - t0 < self.min_span_s:
             return None
-        n = len(self._samples)
-        mean_t = sum(t - t0 for t, _ in self._samples) / n
-        mean_p = sum(p for _, p in self._samples) / n
-        sxx = sum((t - t0 - mean_t) ** 2 for t, _ in self._samples)
-        sxy = sum((t - t0 - mean_t) * (p - mean_p) for t, p in self._samples)
+        n = len(samples)
+        mean_t = sum(t - t0 for t, _ in samples) / n
+        mean_p = sum(p for _, p in samples) / n
+        sxx = sum((t - t0 - mean_t) ** 2 for t, _ in samples)
+        sxy = sum((t - t0 - mean_t) * (p - mean_p) for t, p in samples)
         if sxx <= 0.0:
             return None
         slope = sxy / sxx

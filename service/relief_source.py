@@ -10,6 +10,7 @@ import numpy as np
 from fleet.manager import Fleet
 from fleet.types import HealthState
 from service.dispatch.dispatcher import Dispatcher
+from service.dispatch.layers import transit_height_m
 from service.endurance_view import battery_model
 from service.errors import FieldError
 from service.frames import LocalFrame
@@ -81,6 +82,7 @@ class ReliefSource:
             vehicles=tuple(spec.vehicles),
             robots=spec.robots,
             altitude_m=spec.camera.altitude_m,
+            transit_m=transit_height_m(spec, self.dispatcher.config),
             guards=tuple(
                 (g.properties.vehicle, float(enu[i, 0]), float(enu[i, 1]))
                 for i, g in enumerate(guards)

@@ -22,9 +22,12 @@ schedule relieves it at once rather than trust a battery nobody can read.
 
 Flight times are straight legs at each vehicle's cruise speed and acceleration
 (:func:`planner.relief.flight_times_s`) between its position, its home and the guards, in the
-mission's local frame. Take-off is the climb to the guard height at the vehicle's take-off
-speed plus :data:`ARM_S`; landing the descent from it plus :data:`TOUCHDOWN_S` (the slowest of
-the mission's vehicles: the times are fleet-wide).
+mission's local frame. Take-off is the climb to the transit height (``transit_m``: vehicles
+take off to a transit layer above the guards) at the vehicle's take-off speed, the descent
+from it onto the guard, plus :data:`ARM_S`; landing the descent from the transit height plus
+:data:`TOUCHDOWN_S` (the slowest of the mission's vehicles: the times are fleet-wide). Seen on
+ArduCopter SITL: counted from the guard height, a relief taking off to a 50 m layer at 2.5 m/s
+came after its tired guard had to leave.
 """
 
 from __future__ import annotations
@@ -98,6 +101,8 @@ class ReliefMission:
     robots: int
     altitude_m: float
     guards: tuple[tuple[str, float, float], ...]
+    #: height above ground a vehicle transits at (the dispatcher's layers; None: the guard's)
+    transit_m: float | None = None
     #: the service flies its reliefs (:mod:`service.relief_flights`)
     flown: bool = False
 
@@ -160,8 +165,11 @@ def relief_times(
     margin_s: float = 30.0,
 ) -> ReliefTimes:
     """The fleet-wide durations (module docstring): the slowest vehicle's climb and descent."""
-    up = max((mission.altitude_m / v.takeoff_m_s for v in vehicles), default=0.0)
-    down = max((mission.altitude_m / v.descent_m_s for v in vehicles), default=0.0)
+    # up to the transit layer and down onto the guard; home on the layer, then down from it
+    top = max(mission.altitude_m, mission.transit_m or 0.0)
+    above = top - mission.altitude_m
+    up = max((top / v.takeoff_m_s + above / v.descent_m_s for v in vehicles), default=0.0)
+    down = max((top / v.descent_m_s for v in vehicles), default=0.0)
     return ReliefTimes(
         takeoff_s=ARM_S + up,
         landing_s=TOUCHDOWN_S + down,

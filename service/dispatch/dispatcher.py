@@ -605,6 +605,9 @@ class Dispatcher:
         pilot = self._pilots.get(vehicle_id)
         if pilot is not None:
             pilot.stop()
+        # the service's own landing, not a takeover (PX4 and ArduCopter both call it land):
+        # accepted before it is sent, as the HEARTBEAT showing it can come before the ACK
+        self._accepted_mode[vehicle_id] = "land"
         outcome = await self.command(
             None,
             "land",
@@ -613,9 +616,8 @@ class Dispatcher:
             vehicle_id=vehicle_id,
             mission_id=mission_id,
         )
-        if outcome.ok:
-            # the service's own landing, not a takeover (PX4 and ArduCopter both call it land)
-            self._accepted_mode[vehicle_id] = "land"
+        if not outcome.ok and self._accepted_mode.get(vehicle_id) == "land":
+            del self._accepted_mode[vehicle_id]
         return outcome
 
     async def _set_limits(

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from service.dispatch.config import DispatchConfig
 from service.schemas import MissionPublic
 
-__all__ = ["Layers", "mission_layers", "return_altitudes"]
+__all__ = ["TYPICAL_LAYERS", "Layers", "mission_layers", "return_altitudes", "transit_height_m"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,19 @@ def mission_layers(mission: MissionPublic, config: DispatchConfig) -> Layers:
     spacing = max(mission.min_separation_m, 1.0)
     room = ground + config.max_alt_m - guard
     return Layers(guard, spacing, max(math.floor(room / spacing + 1e-9), 0))
+
+
+#: Transit layers counted on for a sortie's climb: :func:`planner.layers.plan_layers` puts a
+#: vehicle on the lowest layer that keeps it clear of the others' tracks, mostly the first two.
+TYPICAL_LAYERS = 2
+
+
+def transit_height_m(mission: MissionPublic, config: DispatchConfig) -> float:
+    """Height above ground a vehicle typically transits at (:data:`TYPICAL_LAYERS` up, or the
+    highest layer there is): what a take-off climbs to before it flies to its guard."""
+    layers = mission_layers(mission, config)
+    k = min(TYPICAL_LAYERS, layers.count)
+    return layers.altitude(k) - mission.origin.ground_alt_amsl_m if k else mission.camera.altitude_m
 
 
 def return_altitudes(mission: MissionPublic, config: DispatchConfig) -> dict[str, float]:

@@ -95,3 +95,41 @@ def test_estimator_drops_the_old_battery_after_a_swap() -> None:
     for t in range(110, 140, 10):
         est.add(float(t), 100.0 - 0.05 * (t - 100))
     assert est.drain_pct_s() == pytest.approx(0.05)
+
+
+def test_the_estimate_can_be_read_while_samples_arrive_on_another_thread() -> None:
+    """The MAVSDK callback thread adds samples while the event loop reads the drain (ArduCopter
+    SITL: 'deque mutated during iteration' in a GET /v1/fleet). Reads during 0.3 s of writes
+    never raise and see a falling battery."""
+    import threading
+    import time
+
+    est = ConsumptionEstimator(window_s=5.0, min_span_s=0.01)
+    stop = threading.Event()
+
+    def write() -> None:
+        t, p = 0.0, 100.0
+        while not stop.is_set():
+            t += 0.001
+            p -= 0.0001
+            est.add(t, p)
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    errors: list[BaseException] = []
+    seen: list[float] = []
+    end = time.monotonic() + 0.3
+    try:
+        while time.monotonic() < end:
+            try:
+                drain = est.drain_pct_s()
+            except RuntimeError as exc:  # the old generator over the deque
+                errors.append(exc)
+                break
+            if drain is not None:
+                seen.append(drain)
+    finally:
+        stop.set()
+        writer.join()
+    assert not errors
+    assert seen and all(d == pytest.approx(0.1, rel=0.05) for d in seen)

@@ -17,7 +17,7 @@ from service.endurance_view import BatteryModel, battery_model, usable_remaining
 from service.frames import LocalFrame, Origin
 from service.relief_monitor import MOVE_S, material_change
 from service.relief_schemas import ReliefPublic
-from service.relief_view import ReliefMission, VehicleNow, relief_schedule
+from service.relief_view import ARM_S, TOUCHDOWN_S, ReliefMission, VehicleNow, relief_schedule
 
 HOME = GeoPosition(48.8656, 2.3212, 35.0)
 MODEL = BatteryModel(endurance_min=25.0, reserve_percent=20.0)
@@ -218,3 +218,19 @@ def test_only_material_changes_are_news() -> None:
     other = first.model_copy(update={"vehicle": "d9"})
     changed = public.model_copy(update={"orders": [other, *public.orders[1:]]})
     assert material_change(public, changed)
+
+
+def test_take_off_and_landing_count_the_transit_climb() -> None:
+    """Vehicles take off to a transit layer above the guards (50 m over a 30 m guard): the
+    take-off is the climb there at 3 m/s, the descent onto the guard at 2 m/s and the arming;
+    the landing the descent from the layer and the touch-down. Counted from the guard height
+    alone, a relief came late on ArduCopter SITL."""
+    vehicles = (_vehicle("d1", 90.0, guard=0), _vehicle("d2", 90.0, guard=1), _vehicle("d3", 100.0))
+    mission = replace(_mission(("d1", "d2", "d3")), transit_m=50.0)
+    public, _ = relief_schedule(
+        mission, {v.vehicle: v for v in vehicles}, now_s=NOW, horizon_s=3600.0, swap_s=600.0
+    )
+    assert public.times.takeoff_s == pytest.approx(ARM_S + 50.0 / 3.0 + 20.0 / 2.0, abs=0.1)
+    assert public.times.landing_s == pytest.approx(TOUCHDOWN_S + 50.0 / 2.0, abs=0.1)
+    plain, _ = _schedule(*vehicles)
+    assert plain.times.takeoff_s == pytest.approx(ARM_S + 30.0 / 3.0, abs=0.1)
