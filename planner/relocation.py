@@ -84,6 +84,12 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
+#: Added to every bound of a candidate's score: above the rounding of sums taken in another
+#: order (scores are ~10; a double's rounding there is ~1e-15).
+BOUND_MARGIN = 1e-9
+#: Candidates scored exactly at a time, best bound first.
+EXACT_CHUNK = 32
+
 
 @dataclass(frozen=True)
 class RelocationOptions:
@@ -263,6 +269,12 @@ class _Search:
         self.conflicts = conflicts
         self.options = options
         self.price = 0.0  # per move, set once the current targets' value is known
+        # (V, K, n, M): each drone's contribution at every candidate, the same for every
+        # change the search scores, so built once (12 drones over Munich's ~170-candidate
+        # pool and 12 instances: ~10 MB)
+        self.drones = np.stack(
+            [self.contribution(v, slice(None)) for v in range(len(arrival_s))]
+        ).reshape(len(arrival_s), *self.block.shape)
 
     def contribution(self, drone: int, cand: int | slice) -> FloatArray:
         """What ``drone`` flying to ``cand`` adds to each instance's points: the
@@ -290,15 +302,19 @@ class _Search:
     def _values(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """For coverages ``x`` ``(K, M)`` or ``(K, n, M)``: the score without prices (scalar
         or ``(n,)``) and the instances' minima (``(K,)`` or ``(K, n)``)."""
-        o = self.options
         mu = x.min(axis=-1)
         c = self.low_count
         part = np.partition(x, c - 1, axis=-1)[..., :c] if c < x.shape[-1] else x
-        low = part.mean(axis=-1)
+        return self._combine(mu, part.mean(axis=-1)), np.asarray(mu, dtype=np.float64)
+
+    def _combine(self, mu: FloatArray, low: FloatArray) -> FloatArray:
+        """The score without prices from the instances' least coverages ``mu`` and lowest
+        shares' means ``low`` (both ``(K,)`` or ``(K, n)``)."""
+        o = self.options
         each = mu + o.low_weight * low
         w = o.settled_weight
         value = w * each[-1] + (1.0 - w) * each[:-1].mean(axis=0) + o.worst_weight * mu.min(axis=0)
-        return np.asarray(value, dtype=np.float64), np.asarray(mu, dtype=np.float64)
+        return np.asarray(value, dtype=np.float64)
 
     def value(self, guards: Sequence[tuple[int, int]]) -> tuple[float, FloatArray]:
         """The score without prices, and the instances' least coverages ``(K,)``."""
@@ -309,10 +325,77 @@ class _Search:
         value, mu = self.value(guards)
         return value - self.price * self.moved(guards), mu
 
-    def scores(self, base: FloatArray, drone: int) -> FloatArray:
-        """``(n,)`` the score without prices with ``drone`` added at each candidate to the
-        coverages ``base`` ``(K, M)``."""
-        return self._values(base[:, None, :] + self.contribution(drone, slice(None)))[0]
+    def exact(self, bases: FloatArray, b: IntArray, u: IntArray, j: IntArray) -> FloatArray:
+        """``(C,)`` the score without prices of drone ``u[i]`` added at candidate ``j[i]`` to
+        the coverages ``bases[b[i]]`` (``bases`` ``(B, K, M)``), all in one array."""
+        x = bases[b] + self.drones[u, :, j, :]  # (C, K, M)
+        return self._values(x.transpose(1, 0, 2))[0]
+
+    def bounds(
+        self, bases: FloatArray, pairs: Sequence[tuple[int, int, IntArray]]
+    ) -> list[FloatArray]:
+        """For each ``(b, drone, cols)`` of ``pairs``: upper bounds ``(len(cols),)`` of the
+        score without prices with ``drone`` added at each candidate of ``cols`` to the
+        coverages ``bases[b]``, far cheaper than the scores: each instance scored on its
+        base's ``low_count`` least points only. A candidate lifts those points, maybe above
+        others, but the least and the lowest share of all the points are never above those
+        of a subset (the ``i``-th least of a set is at most the ``i``-th least of a part of
+        it), and the score grows with both; so a bound is the score when the candidate's
+        lift leaves those points the least, above it otherwise. No partition: the subset *is*
+        the lowest share. All pairs in one array."""
+        c = self.low_count
+        count, k_count, m_max = bases.shape
+        if c < m_max:
+            least = np.argpartition(bases, c - 1, axis=-1)[..., :c]  # (B, K, c)
+        else:
+            least = np.broadcast_to(np.arange(m_max), (count, k_count, m_max))
+        bs = np.array([p[0] for p in pairs], dtype=np.int64)[:, None, None]
+        us = np.array([p[1] for p in pairs], dtype=np.int64)[:, None, None]
+        ks = np.arange(k_count)[None, :, None]
+        idx = least[bs[:, 0, 0]]  # (P, K, c)
+        x = bases[bs, ks, idx][..., None] + self.drones[us, ks, :, idx]  # (P, K, c, n)
+        mu, low = x.min(axis=2), x.mean(axis=2)  # (P, K, n)
+        # a margin above the rounding of a sum taken in another order
+        value = self._combine(mu.transpose(1, 0, 2), low.transpose(1, 0, 2)) + BOUND_MARGIN
+        return [value[i, cols] for i, (_, _, cols) in enumerate(pairs)]
+
+    def best_first(
+        self,
+        bases: FloatArray,
+        pairs: Sequence[tuple[int, int, IntArray]],
+        offsets: Sequence[FloatArray],
+        floor: float,
+        keep: float,
+    ) -> list[FloatArray]:
+        """For each ``(b, drone, cols)`` of ``pairs``: its candidates' scores without prices
+        (``drone`` added at each of ``cols`` to ``bases[b]``) minus ``offsets`` (the moves'
+        prices, say), exact for every candidate that could be the best above ``floor`` --
+        ``-inf`` for the others, whose bound (:meth:`bounds`) is below ``floor`` or below the
+        best exact one found less ``keep`` (so candidates within ``keep`` of the best are all
+        scored, for the caller's own tie rule). Candidates are scored in order of their
+        bounds, :data:`EXACT_CHUNK` at a time, until no bound is left above the best found:
+        the same choice as scoring every candidate, for a few dozen exact scores instead of
+        the thousand or so a change has."""
+        if not pairs:
+            return []
+        sizes = [len(cols) for _, _, cols in pairs]
+        owner = np.repeat(np.arange(len(pairs)), sizes)
+        bs = np.array([p[0] for p in pairs], dtype=np.int64)[owner]
+        us = np.array([p[1] for p in pairs], dtype=np.int64)[owner]
+        js = np.concatenate([cols for _, _, cols in pairs])
+        off = np.concatenate(offsets)
+        flat = np.concatenate(self.bounds(bases, pairs)) - off
+        out = np.full(len(flat), -np.inf)
+        order = np.argsort(-flat, kind="stable")
+        threshold = floor
+        for at in range(0, len(order), EXACT_CHUNK):
+            chunk = order[at : at + EXACT_CHUNK]
+            chunk = chunk[flat[chunk] >= threshold]
+            if chunk.size == 0:
+                break  # the bounds are sorted: none after these reaches the threshold
+            out[chunk] = self.exact(bases, bs[chunk], us[chunk], js[chunk]) - off[chunk]
+            threshold = max(threshold, float(out[chunk].max()) - keep)
+        return np.split(out, np.cumsum(sizes)[:-1])
 
     def free(self, guards: Sequence[tuple[int, int]], skip: int) -> BoolArray:
         """Candidates a guard other than ``guards[skip]`` leaves open (allowed, unused,
@@ -332,25 +415,34 @@ class _Search:
         totals = self.totals(guards)
         moved = self.moved(guards)
         best: tuple[float, int, int, int] | None = None
+        o = self.options
+        if not guards:
+            return None
+        # every slot's base (the others' coverage), scored in one batch
+        bases = np.stack([totals - self.contribution(v, j) for v, j in guards])
+        pairs: list[tuple[int, int, IntArray]] = []
         for s, (v, j) in enumerate(guards):
             ok = self.free(guards, s)
-            if not ok.any():
-                continue
-            base = totals - self.contribution(v, j)
             for u in (v, *idle):
-                value = self.scores(base, u)
-                # the moves count of the changed choice: this slot's drone u at each candidate
-                stays = self.current[u] == np.arange(len(ok))
-                was = int(self.current[v] != j)
-                moves = moved - was + (~stays).astype(np.int64)
-                o = self.options
-                cand = value - self.price * moves
-                cand = np.where(ok & np.isfinite(self.arrival[u]), cand, -np.inf)
+                usable = ok & np.isfinite(self.arrival[u])
                 if u == v:
-                    cand[j] = -np.inf  # not a change
-                c = int(np.argmax(cand))
-                if cand[c] > score + o.tol and (best is None or cand[c] > best[0] + o.tol):
-                    best = (float(cand[c]), s, u, c)
+                    usable[j] = False  # not a change
+                cols = np.flatnonzero(usable)
+                if cols.size:  # only the usable columns are scored: no other can be chosen
+                    pairs.append((s, u, cols))
+        # the moves' prices of each changed choice: this slot's drone u at each candidate
+        prices = []
+        for s, u, cols in pairs:
+            v, j = guards[s]
+            was = int(self.current[v] != j)
+            moves = moved - was + (self.current[u] != cols).astype(np.int64)
+            prices.append(self.price * moves)
+        scored = self.best_first(bases, pairs, prices, score + o.tol, 2.0 * o.tol)
+        # in the old order (slot, then its drone before the idle ones): the first best wins
+        for (s, u, cols), cand in zip(pairs, scored, strict=True):
+            i = int(np.argmax(cand))
+            if cand[i] > score + o.tol and (best is None or cand[i] > best[0] + o.tol):
+                best = (float(cand[i]), s, u, int(cols[i]))
         return best
 
 
@@ -488,17 +580,21 @@ def _best_addition(search: _Search, guards: list[tuple[int, int]]) -> tuple[int,
     used = {v for v, _ in guards}
     totals = search.totals(guards)
     best: tuple[float, int, int] | None = None
-    for u in range(len(search.arrival)):
-        if u in used:
-            continue
-        cand = search.scores(totals, u)
-        # among equals, the nearest (a spare reaches it first)
-        cand = np.where(
-            ok & np.isfinite(search.arrival[u]), cand - 1e-9 * search.arrival[u], -np.inf
-        )
-        c = int(np.argmax(cand))
-        if np.isfinite(cand[c]) and (best is None or cand[c] > best[0]):
-            best = (float(cand[c]), u, c)
+    pairs = [
+        (0, u, np.flatnonzero(ok & np.isfinite(search.arrival[u])))
+        for u in range(len(search.arrival))
+        if u not in used
+    ]
+    pairs = [p for p in pairs if p[2].size]
+    if not pairs:
+        return None
+    # among equals, the nearest (a spare reaches it first)
+    nearest = [1e-9 * search.arrival[u, cols] for _, u, cols in pairs]
+    scored = search.best_first(totals[None], pairs, nearest, -np.inf, 0.0)
+    for (_, u, cols), cand in zip(pairs, scored, strict=True):
+        i = int(np.argmax(cand))
+        if np.isfinite(cand[i]) and (best is None or cand[i] > best[0]):
+            best = (float(cand[i]), u, int(cols[i]))
     return None if best is None else (best[1], best[2])
 
 
