@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import itertools
+from typing import Any
 
 import numpy as np
 import pytest
 
 from planner.errors import PlannerInputError
-from planner.relocation import RelocationOptions, horizon_value, relocate
+from planner.relocation import RelocationOptions, _Search, horizon_value, relocate
 from planner.separation import ConflictGraph, conflict_graph
 
 INF = np.inf
@@ -289,6 +290,65 @@ def test_bad_input_names_the_argument(change: dict[str, object], field: str) -> 
 @pytest.mark.parametrize("name", ["worst_weight", "low_weight", "low_share", "move_cost", "tol"])
 def test_options_refuse_negative_weights(name: str) -> None:
     """Options: a negative weight or tolerance is refused, naming it."""
+    bad: dict[str, Any] = {name: -1.0}  # one float field; mypy cannot tell which
     with pytest.raises(PlannerInputError) as info:
-        RelocationOptions(**{name: -1.0})
+        RelocationOptions(**bad)
     assert info.value.field == name
+
+
+def _random_search(seed: int) -> tuple[_Search, int]:
+    """A search over a random horizon (the private class: its bounds and its pruned scoring
+    are what makes a change cheap, and must not change which change wins)."""
+    rng = np.random.default_rng(seed)
+    m, n, v, k = 16, 40, 5, 4
+    coverage = rng.random((m, n)) * (rng.random((m, n)) < 0.4)
+    instances = np.zeros((k, m), dtype=bool)
+    for i in range(k):
+        instances[i, 2 * i : 2 * i + 9 + i % 2] = True  # sizes differ: padding is exercised
+    arrival = rng.random((v, n)) * 20.0
+    arrival[rng.random((v, n)) < 0.1] = INF
+    current = np.array([3, 7, -1, 12, -1])
+    for d, j in enumerate(current):
+        if j >= 0:
+            arrival[d, j] = 0.0
+    search = _Search(
+        coverage,
+        instances,
+        np.arange(k, dtype=np.float64) * 5.0,
+        arrival,
+        current,
+        np.ones(n, dtype=bool),
+        ConflictGraph.empty(n),
+        RelocationOptions(),
+    )
+    return search, n
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_bounds_are_above_the_scores_and_best_first_finds_the_best(seed: int) -> None:
+    """The cheap bound of every candidate's score is at least its exact score, and the
+    best-first scoring's best is the best of scoring every candidate exactly."""
+    search, n = _random_search(seed)
+    rng = np.random.default_rng(100 + seed)
+    guards = [(0, 3), (1, 7), (3, 12)]
+    totals = search.totals(guards)
+    bases = np.stack([totals - search.contribution(d, j) for d, j in guards])
+    pairs = [
+        (s, u, np.sort(rng.choice(n, size=25, replace=False)))
+        for s in range(3)
+        for u in (guards[s][0], 2, 4)
+    ]
+    bounds = search.bounds(bases, pairs)
+    exact = [search.exact(bases, np.full(len(c), b), np.full(len(c), u), c) for b, u, c in pairs]
+    for bound, value in zip(bounds, exact, strict=True):
+        assert np.all(bound >= value)
+    offsets = [0.01 * (search.current[u] != c) for _, u, c in pairs]
+    scored = search.best_first(bases, pairs, offsets, -np.inf, 0.0)
+    brute = max(float((e - o).max()) for e, o in zip(exact, offsets, strict=True))
+    found = max(float(s.max()) for s in scored)
+    assert found == pytest.approx(brute, abs=1e-12)
+    # every candidate scored is scored exactly; every one left out is below the best
+    for s, e, o, bound in zip(scored, exact, offsets, bounds, strict=True):
+        done = np.isfinite(s)
+        assert np.allclose(s[done], (e - o)[done], atol=1e-12)
+        assert np.all((bound - o)[~done] < found)
