@@ -19,12 +19,22 @@ Measured per route update of the 37-step parade:
 * **route updates per second** with dispatch off: a second mission (auto-dispatch off) fed
   the 37 updates back to back by one client.
 
+Twice, in one process, each on its own service and simulated fleet: **reactive** (the updates
+without a timestamp: each plan is for the route as posted) and **ahead** (the same updates
+with the ``properties.timestamp`` of a parade walking :data:`PARADE_SPEED_M_S`, so the
+service plans the horizon ahead of the parade, :mod:`service.planning_ahead`). Each plan's
+``properties.planned_for.mode`` is counted, so a run says how many of its plans really were
+ahead (the first timed update, and steps where the parade stands still, plan as posted). In
+the ahead run the mission's ``anticipation.replan_s`` is 0: its predicted re-plans between
+updates would be plans no POST waits for, competing for the CPU with the measured ones.
+
 Before the timed parade one warm-up update lifts the vehicles off (takeoffs) and is not
 counted; between timed steps the benchmark waits until the vehicles are where they were sent
 (at most 5 s), as in a parade whose updates come every few seconds.
 
-``python -m benchmarks.service_latency [--quick]`` runs it alone; ``run(ctx)`` is the hook of
-``python -m benchmarks``; :func:`measure` (``quick: bool``) returns the numbers.
+``python -m benchmarks.service_latency [--quick] [--modes reactive,ahead]`` runs it alone;
+``run(ctx)`` is the hook of ``python -m benchmarks``; :func:`measure` (``quick: bool``,
+``modes``) returns the numbers.
 """
 
 from __future__ import annotations
@@ -35,6 +45,7 @@ import statistics
 import sys
 import time
 from collections.abc import Sequence
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import httpx
@@ -42,11 +53,14 @@ import httpx
 from benchmarks.sim_service import service_on_sims, wait
 from fleet.sim import FAST_OVERRIDES, fleet_configs
 from fleet.types import GeoPosition
-from planner.scenarios import report_city
+from planner.scenarios import ParadeScenario, report_city
 from service.scenario_geojson import scenario_frame, scenario_mission_body, scenario_route_bodies
 
 NAME = "service_latency"
-DESCRIPTION = "e2e POST route -> last goto sent, 12 simulated vehicles, n=2048; updates/s"
+DESCRIPTION = (
+    "e2e POST route -> last goto sent, 12 simulated vehicles, n=2048, reactive and ahead plans;"
+    " updates/s"
+)
 
 VEHICLES = 12
 CANDIDATES = 2048
@@ -54,6 +68,12 @@ TARGET_MEDIAN_MS = 150.0
 TARGET_P95_MS = 300.0
 #: How long a step waits for every vehicle's first command before it counts as incomplete.
 SENT_WAIT_S = 10.0
+#: The ahead run's parade pace, m/s (``benchmarks.realized``'s): a step's timestamp is the
+#: parade's walk to it at this pace.
+PARADE_SPEED_M_S = 1.3
+#: The ahead run's parade clock (in the past: no check takes it for a future observation).
+PARADE_EPOCH = datetime(2025, 6, 1, 10, 0, tzinfo=UTC)
+MODES: tuple[str, ...] = ("reactive", "ahead")
 _FAST_SIM: dict[str, float] = {**FAST_OVERRIDES, "auto_disarm_s": 120.0}
 
 
@@ -66,7 +86,20 @@ def _percentile(values: Sequence[float], q: float) -> float:
     return ordered[lo] + (ordered[hi] - ordered[lo]) * (k - lo)
 
 
-async def _measure(quick: bool) -> dict[str, Any]:
+def parade_times_s(scenario: ParadeScenario) -> list[float]:
+    """Each step's parade time, seconds from the first: the walk to it at
+    :data:`PARADE_SPEED_M_S` (the head's advance, or the tail's once the head has stopped at
+    the route's end)."""
+    head = [float(h) for h in scenario.head_m]
+    tail = [float(t) for t in scenario.tail_m]
+    out = [0.0]
+    for k in range(1, len(head)):
+        advance = max(head[k] - head[k - 1], tail[k] - tail[k - 1], 0.0)
+        out.append(out[-1] + advance / PARADE_SPEED_M_S)
+    return out
+
+
+async def _measure(quick: bool, mode: str = "reactive") -> dict[str, Any]:
     scenario = report_city()
     frame = scenario_frame(scenario)
     lon, lat = frame.to_lonlat([20.0, 15.0]).tolist()
@@ -75,7 +108,7 @@ async def _measure(quick: bool) -> dict[str, Any]:
     configs = fleet_configs(VEHICLES, "mixed", home, spacing_m=15.0, **_FAST_SIM)  # type: ignore[arg-type]
     steps = list(range(scenario.steps)) if not quick else list(range(0, scenario.steps, 5))
     async with service_on_sims(configs) as (client, link, sims, headers):
-        return await _parade(client, link, sims, scenario, steps, headers, quick)
+        return await _parade(client, link, sims, scenario, steps, headers, quick, mode=mode)
 
 
 async def _parade(
@@ -87,15 +120,31 @@ async def _parade(
     headers: dict[str, str],
     quick: bool,
     candidates: int = CANDIDATES,
+    mode: str = "reactive",
 ) -> dict[str, Any]:
+    """The timed parade (module docstring); ``mode`` ``ahead``: the updates carry their
+    timestamps (the warm-up does not: it is planned as posted)."""
     vehicles = [f"d{i}" for i in range(1, VEHICLES + 1)]
+    extra: dict[str, Any] = {}
+    if mode == "ahead":
+        extra["anticipation"] = {"mode": "ahead", "replan_s": 0.0}
     body = scenario_mission_body(
-        scenario, vehicles=vehicles, robots=VEHICLES, candidates=candidates, auto_dispatch=True
+        scenario,
+        vehicles=vehicles,
+        robots=VEHICLES,
+        candidates=candidates,
+        auto_dispatch=True,
+        **extra,
     )
     r = await client.post("/v1/missions", json=body, headers=headers)
     r.raise_for_status()
     mission = r.json()["id"]
     routes = scenario_route_bodies(scenario, steps=[steps[0], *steps])
+    if mode == "ahead":
+        times = parade_times_s(scenario)
+        for route, step in zip(routes[1:], steps, strict=True):
+            stamp = PARADE_EPOCH + timedelta(seconds=times[step])
+            route["properties"]["timestamp"] = stamp.isoformat()
     dispatcher = link.dispatcher
 
     def settled() -> bool:
@@ -121,9 +170,13 @@ async def _parade(
     incomplete = 0
     unsettled = 0
     formation: list[float] = []
+    planned_for: dict[str, int] = {}
+    ahead_latencies: list[float] = []
     for route in routes[1:]:
         start, answered_at, plan = await post(route)
         seq = plan["properties"]["seq"]
+        planned = (plan["properties"].get("planned_for") or {}).get("mode", "none")
+        planned_for[planned] = planned_for.get(planned, 0) + 1
         compute.append(float(plan["properties"]["compute_ms"]))
         robots = int(plan["properties"]["robots"])
 
@@ -141,6 +194,8 @@ async def _parade(
             last = record.last_first_command_s
             assert last is not None
             latencies.append((last - start) * 1000.0)
+            if planned == "ahead":
+                ahead_latencies.append(latencies[-1])
             unhindered = record.last_unhindered_first_command_s
             if unhindered is not None:
                 latencies_unhindered.append((unhindered - start) * 1000.0)
@@ -155,6 +210,8 @@ async def _parade(
             # it out would flatter the percentiles with the worst steps removed
             incomplete += 1
             latencies.append(SENT_WAIT_S * 1000.0)
+            if planned == "ahead":
+                ahead_latencies.append(latencies[-1])
         if await wait(settled, 5.0):
             formation.append((time.monotonic() - start) * 1000.0)
         else:
@@ -172,6 +229,13 @@ async def _parade(
     throughput = len(routes[1:]) / (time.perf_counter() - t0)
 
     result: dict[str, Any] = {
+        "mode": mode,
+        "planned_for": planned_for,
+        # the ahead run's steps that were planned ahead only (its first timed update is not)
+        "e2e_ahead_plans_median_ms": statistics.median(ahead_latencies)
+        if ahead_latencies
+        else float("nan"),
+        "e2e_ahead_plans_p95_ms": _percentile(ahead_latencies, 0.95),
         "vehicles": VEHICLES,
         "candidates": candidates,
         "steps": len(routes) - 1,
@@ -205,56 +269,124 @@ async def _parade(
     return result
 
 
-def measure(quick: bool = False) -> dict[str, Any]:
-    """Run the benchmark (``quick``: every 5th step only) and return its numbers."""
-    return asyncio.run(_measure(quick))
+def measure(quick: bool = False, modes: Sequence[str] = MODES) -> dict[str, Any]:
+    """Run the benchmark (``quick``: every 5th step only) once per mode of ``modes``, one
+    after the other in this process, and return their numbers: the reactive run's at the top
+    level (as before the ahead run existed), every run's under ``runs``."""
+    runs = {mode: asyncio.run(_measure(quick, mode)) for mode in modes}
+    first = runs[modes[0]]
+    return {
+        **first,
+        "runs": runs,
+        "meets_targets": all(r["meets_targets"] for r in runs.values()),
+    }
+
+
+def _row(label: str, values: Sequence[str], note: str = "") -> str:
+    return f"  {label:<34}" + "".join(f"{v:>20}" for v in values) + (f"   {note}" if note else "")
+
+
+def _ms(median: float, p95: float) -> str:
+    return f"{median:7.1f} / {p95:7.1f}"
 
 
 def _print(result: dict[str, Any]) -> None:
+    runs: dict[str, dict[str, Any]] = result.get("runs") or {result.get("mode", "reactive"): result}
+    any_run = next(iter(runs.values()))
     print(
-        f"  {result['vehicles']} vehicles, n={result['candidates']}, {result['steps']} steps"
-        f"{' (quick)' if result['quick'] else ''}"
+        f"  {any_run['vehicles']} vehicles, n={any_run['candidates']}, {any_run['steps']} steps"
+        f"{' (quick)' if any_run['quick'] else ''}; ahead: timestamps of a parade walking"
+        f" {PARADE_SPEED_M_S} m/s"
     )
-    print("  metric                        median      p95    target")
+    modes = list(runs)
+    print(_row("metric (median / p95 ms)", modes, "target"))
+    target = f"<= {TARGET_MEDIAN_MS:.0f} / {TARGET_P95_MS:.0f} ms"
     print(
-        f"  e2e POST route -> last goto  {result['e2e_median_ms']:7.1f}"
-        f"  {result['e2e_p95_ms']:7.1f}"
-        f"   <= {TARGET_MEDIAN_MS:.0f} / {TARGET_P95_MS:.0f} ms"
-    )
-    print(
-        f"  e2e, vehicles not held       {result['e2e_unhindered_median_ms']:7.1f}"
-        f"  {result['e2e_unhindered_p95_ms']:7.1f}   (steps with a first command held"
-        f" for airspace: {result['steps_with_airspace_waits']})"
-    )
-    print(
-        f"  steps where a first goto flew the clear part of its motion only:"
-        f" {result['steps_with_partial_first_gotos']}"
-    )
-    print(
-        f"  formation complete (median ms, steps done within 5 s):"
-        f" {result['formation_complete_median_ms']:.0f}"
-        f" ({result['steps'] - result['steps_still_flying_at_next_update']}"
-        f" of {result['steps']})"
-    )
-    print(
-        f"  planner step (compute_ms)    {result['planner_median_ms']:7.1f}"
-        f"  {result['planner_p95_ms']:7.1f}"
-    )
-    print(
-        f"  service overhead (median)    "
-        f"{result['e2e_median_ms'] - result['planner_median_ms']:7.1f}"
-    )
-    print(
-        f"  route answered / dispatch started (median ms): "
-        f"{result['route_answer_median_ms']:.1f} / {result['dispatch_start_median_ms']:.1f}"
-    )
-    print(f"  route updates/s, dispatch off: {result['updates_per_s_dispatch_off']:.1f}")
-    if result["incomplete_dispatches"]:
-        print(
-            f"  dispatches not complete within {SENT_WAIT_S:.0f} s (counted as"
-            f" {SENT_WAIT_S:.0f} s): {result['incomplete_dispatches']}"
+        _row(
+            "e2e POST route -> last goto",
+            [_ms(r["e2e_median_ms"], r["e2e_p95_ms"]) for r in runs.values()],
+            target,
         )
-    print(f"  targets met: {result['meets_targets']}")
+    )
+    if "ahead" in runs:
+        print(
+            _row(
+                "e2e, the steps planned ahead",
+                [
+                    _ms(r["e2e_ahead_plans_median_ms"], r["e2e_ahead_plans_p95_ms"])
+                    for r in runs.values()
+                ],
+                target,
+            )
+        )
+    print(
+        _row(
+            "e2e, vehicles not held",
+            [_ms(r["e2e_unhindered_median_ms"], r["e2e_unhindered_p95_ms"]) for r in runs.values()],
+        )
+    )
+    print(
+        _row(
+            "planner step (compute_ms)",
+            [_ms(r["planner_median_ms"], r["planner_p95_ms"]) for r in runs.values()],
+        )
+    )
+    print(
+        _row(
+            "service overhead (median)",
+            [f"{r['e2e_median_ms'] - r['planner_median_ms']:7.1f}" for r in runs.values()],
+        )
+    )
+    print(
+        _row(
+            "plans: ahead / reactive",
+            [
+                f"{r['planned_for'].get('ahead', 0)} / {r['planned_for'].get('reactive', 0)}"
+                for r in runs.values()
+            ],
+        )
+    )
+    print(
+        _row(
+            "route answered / dispatch started",
+            [
+                f"{r['route_answer_median_ms']:.1f} / {r['dispatch_start_median_ms']:.1f}"
+                for r in runs.values()
+            ],
+        )
+    )
+    print(
+        _row(
+            "steps with a first goto held / partial",
+            [
+                f"{r['steps_with_airspace_waits']} / {r['steps_with_partial_first_gotos']}"
+                for r in runs.values()
+            ],
+        )
+    )
+    print(
+        _row(
+            "formation complete ms (done in 5 s)",
+            [
+                f"{r['formation_complete_median_ms']:.0f}"
+                f" ({r['steps'] - r['steps_still_flying_at_next_update']}/{r['steps']})"
+                for r in runs.values()
+            ],
+        )
+    )
+    print(
+        _row(
+            "route updates/s, dispatch off",
+            [f"{r['updates_per_s_dispatch_off']:.1f}" for r in runs.values()],
+        )
+    )
+    print(
+        _row(
+            f"dispatches incomplete in {SENT_WAIT_S:.0f} s",
+            [str(r["incomplete_dispatches"]) for r in runs.values()],
+        )
+    )
+    print(_row("targets met", [str(r["meets_targets"]) for r in runs.values()]))
 
 
 def run(ctx: Any) -> dict[str, Any]:
@@ -267,9 +399,17 @@ def run(ctx: Any) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.service_latency")
     parser.add_argument("--quick", action="store_true", help="every 5th parade step only")
+    parser.add_argument(
+        "--modes",
+        default=",".join(MODES),
+        help="comma-separated runs, in order (default: reactive,ahead)",
+    )
     args = parser.parse_args(argv)
+    modes = [m for m in args.modes.split(",") if m]
+    if not modes or any(m not in MODES for m in modes):
+        parser.error(f"--modes: each of {', '.join(MODES)}")
     print(f"== {NAME}: {DESCRIPTION}")
-    _print(measure(args.quick))
+    _print(measure(args.quick, modes))
     return 0
 
 
