@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -22,7 +22,9 @@ from scipy.optimize import linear_sum_assignment
 
 from planner.coverage import compute_coverage
 from planner.kinematics import travel_time_s
-from planner.relocation import RelocationOptions, relocate
+from planner.paths import PathTable
+from planner.relocation import Relocation, RelocationOptions, relocate
+from planner.separation import ConflictGraph
 from service.anticipation import FALLBACK_SPEED_M_S
 from service.planning import PlanningState, PlanResult
 
@@ -39,6 +41,9 @@ ON_STATION_M = 1.5
 #: Per route point, the candidates that see it best enter the relocation's search (the
 #: search's cost grows with its columns; a point's 8 best keep every point's options).
 POOL_PER_POINT = 8
+#: The relocation scores at most this many of a horizon's instances (its cost grows with
+#: them; a long horizon's instances 5 s apart differ by a few points each).
+MAX_INSTANCES = 1000
 
 
 def instance_masks(
@@ -67,6 +72,120 @@ def search_pool(
     top = np.argpartition(-seen, per - 1, axis=1)[:, :per]
     top = top[np.take_along_axis(seen, top, axis=1) > 0]
     return np.unique(np.concatenate([top.ravel(), fresh, current[current >= 0]])).astype(np.int64)
+
+
+def search_instances(offsets_s: FloatArray, limit: int) -> IntArray:
+    """Which of a horizon's instances (at ``offsets_s``, ascending) the relocation scores:
+    all of them up to ``limit``, else ``limit`` spread evenly over the horizon, the first
+    (the parade now) and the last (the settled formation's) always among them."""
+    k = len(offsets_s)
+    if k <= limit:
+        return np.arange(k, dtype=np.int64)
+    # the instances nearest to evenly spaced times (their offsets are themselves even)
+    want = np.linspace(float(offsets_s[0]), float(offsets_s[-1]), limit)
+    picked = np.unique(np.abs(offsets_s[None, :] - want[:, None]).argmin(axis=1))
+    return picked.astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class Horizon:
+    """What :func:`planner.relocation.relocate` is given for a plan ahead: the search pool's
+    columns of the horizon's coverage and flight times, and the seeds."""
+
+    pool: IntArray  # (P,) candidates of the search
+    matrix: FloatArray  # (m, n) the horizon's coverage by every candidate
+    headings_rad: FloatArray  # (n,) the candidates' camera headings for it
+    coverage: FloatArray  # (m, P) the pool's columns
+    masks: npt.NDArray[np.bool_]  # (K, m) the instances searched
+    offsets_s: FloatArray  # (K,)
+    arrival_s: FloatArray  # (V, P) parade seconds, with MOVE_OVERHEAD_S a move
+    current: IntArray  # (V,) pool column each vehicle holds or flies to, -1 none
+    allowed: npt.NDArray[np.bool_]  # (P,)
+    conflicts: ConflictGraph  # over the pool
+    seeds: tuple[tuple[tuple[int, int], ...], ...]  # (vehicle, pool column) each
+    table: PathTable
+
+    def relocate(self, robots: int, options: RelocationOptions | None) -> Relocation:
+        return relocate(
+            self.coverage,
+            self.masks,
+            self.offsets_s,
+            self.arrival_s,
+            robots,
+            self.conflicts,
+            self.current,
+            allowed=self.allowed,
+            seeds=self.seeds,
+            options=options,
+        )
+
+
+def horizon(
+    state: PlanningState,
+    route_enu: FloatArray,
+    offsets_s: Sequence[float],
+    spans_m: Sequence[tuple[float, float]],
+    vehicles: Sequence[str],
+    starts: FloatArray,
+    fresh: PlanResult,
+    *,
+    current: dict[str, int],
+    speeds: FloatArray | None,
+    rate: float,
+    max_instances: int | None = None,
+) -> Horizon | None:
+    """The relocation's inputs for the horizon (:func:`plan_ahead`, whose arguments these
+    are; ``fresh`` the horizon's fresh plan, a seed), or None when no point of the horizon is
+    in any instance. ``max_instances`` (default :data:`MAX_INSTANCES`): the instances
+    searched, at most (:func:`search_instances`)."""
+    route, points = state.route_points(route_enu)
+    cov = compute_coverage(state.scene, points, state.candidates, state.camera, cache=state.cache)
+    masks = instance_masks(route, points, spans_m, state.spacing_m)
+    keep = masks.any(axis=1)
+    if not keep.any():
+        return None
+    masks = masks[keep]
+    offsets = np.asarray(offsets_s, dtype=np.float64)[keep]
+    chosen = search_instances(offsets, MAX_INSTANCES if max_instances is None else max_instances)
+    masks, offsets = masks[chosen], offsets[chosen]
+    allowed = state.outside_standoff(route)
+    index = {v: i for i, v in enumerate(vehicles)}
+    cur = np.full(len(vehicles), -1, dtype=np.int64)
+    for v, j in current.items():
+        if v in index and 0 <= j < state.n:
+            cur[index[v]] = j
+    pool = search_pool(cov.matrix, allowed, cur, fresh.candidate_indices)
+    table = state.flight_graph.table(starts, state.candidates[pool])
+    sv = (
+        np.full((len(vehicles), 2), [FALLBACK_SPEED_M_S, np.inf])
+        if speeds is None
+        else np.asarray(speeds, dtype=np.float64).reshape(-1, 2)
+    )
+    flight = travel_time_s(table.lengths, sv[:, :1], sv[:, 1:]) * rate
+    arrival = np.where(table.lengths > ON_STATION_M, flight + MOVE_OVERHEAD_S, 0.0)  # (V, P)
+    at = {int(j): i for i, j in enumerate(pool)}
+    local_cur = np.array([at[int(j)] if j >= 0 else -1 for j in cur], dtype=np.int64)
+    fresh_cols = np.array([at[int(j)] for j in fresh.candidate_indices], dtype=np.int64)
+    seed = tuple((int(index[v]), int(c)) for v, c in zip(fresh.vehicles, fresh_cols, strict=True))
+    # the same selection flown with the least total flight time (the fresh plan minimises
+    # the longest flight, which swaps drones across the formation)
+    times = arrival[:, fresh_cols]
+    rows, cols = linear_sum_assignment(np.where(np.isfinite(times), times, 1e9))
+    nearest = tuple((int(r), int(fresh_cols[c])) for r, c in zip(rows, cols, strict=True))
+    return Horizon(
+        pool=pool,
+        matrix=cov.matrix,
+        headings_rad=cov.headings_rad,
+        coverage=cov.matrix[:, pool],
+        masks=masks,
+        offsets_s=offsets,
+        arrival_s=arrival,
+        current=local_cur,
+        allowed=allowed[pool],
+        conflicts=state.conflicts.subgraph(pool),
+        seeds=(seed, nearest),
+        table=table,
+    )
 
 
 def plan_ahead(
@@ -103,62 +222,34 @@ def plan_ahead(
     if robots == 0:
         return fresh
     t = time.perf_counter()
-    route, points = state.route_points(route_enu)
-    cov = compute_coverage(state.scene, points, state.candidates, state.camera, cache=state.cache)
-    masks = instance_masks(route, points, spans_m, state.spacing_m)
-    keep = masks.any(axis=1)
-    if not keep.any():  # no point of the horizon in any instance: nothing to time
+    ahead = horizon(
+        state,
+        route_enu,
+        offsets_s,
+        spans_m,
+        vehicles,
+        starts,
+        fresh,
+        current=current,
+        speeds=speeds,
+        rate=rate,
+    )
+    if ahead is None:  # no point of the horizon in any instance: nothing to time
         return fresh
-    masks = masks[keep]
-    offsets = np.asarray(offsets_s, dtype=np.float64)[keep]
-    allowed = state.outside_standoff(route)
-    index = {v: i for i, v in enumerate(vehicles)}
-    cur = np.full(len(vehicles), -1, dtype=np.int64)
-    for v, j in current.items():
-        if v in index and 0 <= j < state.n:
-            cur[index[v]] = j
-    pool = search_pool(cov.matrix, allowed, cur, fresh.candidate_indices)
-    table = state.flight_graph.table(starts, state.candidates[pool])
-    sv = (
-        np.full((len(vehicles), 2), [FALLBACK_SPEED_M_S, np.inf])
-        if speeds is None
-        else np.asarray(speeds, dtype=np.float64).reshape(-1, 2)
-    )
-    flight = travel_time_s(table.lengths, sv[:, :1], sv[:, 1:]) * rate
-    arrival = np.where(table.lengths > ON_STATION_M, flight + MOVE_OVERHEAD_S, 0.0)  # (V, P)
-    at = {int(j): i for i, j in enumerate(pool)}
-    local_cur = np.array([at[int(j)] if j >= 0 else -1 for j in cur], dtype=np.int64)
-    fresh_cols = np.array([at[int(j)] for j in fresh.candidate_indices], dtype=np.int64)
-    seed = [(int(index[v]), int(c)) for v, c in zip(fresh.vehicles, fresh_cols, strict=True)]
-    # the same selection flown with the least total flight time (the fresh plan minimises
-    # the longest flight, which swaps drones across the formation)
-    times = arrival[:, fresh_cols]
-    rows, cols = linear_sum_assignment(np.where(np.isfinite(times), times, 1e9))
-    nearest = [(int(r), int(fresh_cols[c])) for r, c in zip(rows, cols, strict=True)]
-    chosen = relocate(
-        cov.matrix[:, pool],
-        masks,
-        offsets,
-        arrival,
-        robots,
-        state.conflicts.subgraph(pool),
-        local_cur,
-        allowed=allowed[pool],
-        seeds=[seed, nearest],
-        options=options,
-    )
+    chosen = ahead.relocate(robots, options)
+    pool, table = ahead.pool, ahead.table
     picked = pool[chosen.candidates]
     paths = tuple(
         table.path(int(v), int(c)) for v, c in zip(chosen.vehicles, chosen.candidates, strict=True)
     )
-    guard_coverage = cov.matrix[:, picked]
+    guard_coverage = ahead.matrix[:, picked]
     point_coverage = guard_coverage.sum(axis=1)
     return replace(
         fresh,
         vehicles=tuple(vehicles[int(v)] for v in chosen.vehicles),
         candidate_indices=picked,
         positions=state.candidates[picked],
-        headings_rad=cov.headings_rad[picked],
+        headings_rad=ahead.headings_rad[picked],
         guard_coverage=guard_coverage,
         point_coverage=point_coverage,
         min_coverage=float(point_coverage.min()),
