@@ -60,10 +60,18 @@ The candidate of a change must be allowed, unused, and ``conflicts``-free with e
 guard, so the result keeps the separation of the solver's selections. The best seed's result
 wins (ties: the first seed). Deterministic.
 
-Each change is scored for every candidate at once, every instance in one ``(K, n, M)`` array
-(the other guards' coverage plus each candidate's contribution; its minimum and a partition
-for the lowest share); ``O(S V K m n)`` per change: ~0.2-0.4 s of CPU a plan for 12 drones
-over Munich's pool of ~170 candidates and 11 instances.
+Each change is scored best bound first. Every (slot, drone, candidate) of a change gets a
+cheap upper bound of its score, all in one array: each instance scored on the ``low_count``
+points its base (the other guards' coverage) sees least -- the least and the lowest share of
+all the points are never above those of a subset, and no partition is needed when the subset
+is the lowest share's size. Then candidates are scored exactly (every instance's points,
+``(K, C, M)``, a minimum and a partition) in order of their bounds, a chunk at a time, until
+no bound is left above the best score found: the same choice as scoring every candidate (the
+tests check it against exhaustive scoring), for ~5 % of the exact scores (a greedy seed's
+additions, from an empty formation whose bounds are loose: ~20 %). About 25 ms of CPU a plan
+for 12 drones over the report's pool of ~165 candidates and 12 instances from the drones'
+current targets and one fresh seed, ~60 ms with the greedy seed too (2.9x less than scoring
+every candidate of every change).
 """
 
 from __future__ import annotations
@@ -111,6 +119,8 @@ class RelocationOptions:
         Single-guard changes tried per seed, at most.
     tol
         A change must raise the score by more than this.
+    greedy_seed
+        Whether the search also starts from the greedy choice (module docstring).
     """
 
     worst_weight: float = 1.0
@@ -120,6 +130,7 @@ class RelocationOptions:
     settled_weight: float = 0.5
     max_changes: int = 24
     tol: float = 1e-9
+    greedy_seed: bool = True
 
     def __post_init__(self) -> None:
         if not 0 < self.low_share <= 1:
@@ -269,12 +280,15 @@ class _Search:
         self.conflicts = conflicts
         self.options = options
         self.price = 0.0  # per move, set once the current targets' value is known
-        # (V, K, n, M): each drone's contribution at every candidate, the same for every
+        # (V, K, M, n): each drone's contribution at every candidate, the same for every
         # change the search scores, so built once (12 drones over Munich's ~170-candidate
-        # pool and 12 instances: ~10 MB)
-        self.drones = np.stack(
-            [self.contribution(v, slice(None)) for v in range(len(arrival_s))]
-        ).reshape(len(arrival_s), *self.block.shape)
+        # pool and 12 instances: ~10 MB); candidates last, so the bounds' gather of a few
+        # points takes whole rows
+        self.drones = np.ascontiguousarray(
+            np.stack([self.contribution(v, slice(None)) for v in range(len(arrival_s))])
+            .reshape(len(arrival_s), *self.block.shape)
+            .transpose(0, 1, 3, 2)
+        )
 
     def contribution(self, drone: int, cand: int | slice) -> FloatArray:
         """What ``drone`` flying to ``cand`` adds to each instance's points: the
@@ -328,7 +342,7 @@ class _Search:
     def exact(self, bases: FloatArray, b: IntArray, u: IntArray, j: IntArray) -> FloatArray:
         """``(C,)`` the score without prices of drone ``u[i]`` added at candidate ``j[i]`` to
         the coverages ``bases[b[i]]`` (``bases`` ``(B, K, M)``), all in one array."""
-        x = bases[b] + self.drones[u, :, j, :]  # (C, K, M)
+        x = bases[b] + self.drones[u, :, :, j]  # (C, K, M)
         return self._values(x.transpose(1, 0, 2))[0]
 
     def bounds(
@@ -353,7 +367,7 @@ class _Search:
         us = np.array([p[1] for p in pairs], dtype=np.int64)[:, None, None]
         ks = np.arange(k_count)[None, :, None]
         idx = least[bs[:, 0, 0]]  # (P, K, c)
-        x = bases[bs, ks, idx][..., None] + self.drones[us, ks, :, idx]  # (P, K, c, n)
+        x = bases[bs, ks, idx][..., None] + self.drones[us, ks, idx, :]  # (P, K, c, n)
         mu, low = x.min(axis=2), x.mean(axis=2)  # (P, K, n)
         # a margin above the rounding of a sum taken in another order
         value = self._combine(mu.transpose(1, 0, 2), low.transpose(1, 0, 2)) + BOUND_MARGIN
@@ -501,7 +515,8 @@ def relocate(
     search = _Search(a, inst, off, arr, cur, ok, conflicts, opts)
     held = _current_seed(search, robots)
     search.price = opts.move_cost * max(search.value(held)[0], 0.0)
-    starts = [held, _greedy_seed(search, robots), *(_valid_seed(search, s, robots) for s in seeds)]
+    greedy = _greedy_seed(search, robots) if opts.greedy_seed else None
+    starts = [held, greedy, *(_valid_seed(search, s, robots) for s in seeds)]
     best: tuple[float, list[tuple[int, int]]] | None = None
     for guards in starts:
         if guards is None:
