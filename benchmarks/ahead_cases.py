@@ -10,11 +10,16 @@ apart; most moves are short hops), so every case starts from a formation.
 
 ``generate`` plays the parade once (the code under test decides the formations the later
 cases start from) and pickles each ahead plan's inputs; ``replay`` runs
-:func:`service.planning_ahead.plan_ahead` on them again and reports each case's time and
-the relocation's score, so two versions of the code can be compared on the same inputs:
+:func:`service.planning_ahead.plan_ahead` on them again and reports each case's time
+(``--profile``: where it goes); ``variants`` builds each case's relocation inputs
+(:func:`service.planning_ahead.horizon`) once and runs the relocation on them with each of
+:data:`VARIANTS` (seeds, options, the instances searched), scoring every variant's choice on
+the whole horizon with the default options, so quality and time compare on the same inputs:
 
-``python -m benchmarks.ahead_cases generate --city report --out out/ahead/report.pkl``
+``python -m benchmarks.ahead_cases generate --city report --out out/ahead/report.pkl
+[--minutes 5] [--candidates 2048] [--lead 60]``
 ``python -m benchmarks.ahead_cases replay out/ahead/report.pkl [--profile]``
+``python -m benchmarks.ahead_cases variants out/ahead/report.pkl out/ahead/munich.pkl``
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import statistics
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -36,13 +41,15 @@ import numpy as np
 import numpy.typing as npt
 
 from benchmarks.realized import _SCENARIOS, CANDIDATES, UPDATE_S, Options, Parade, Setup
+from planner.relocation import RelocationOptions
+from planner.relocation import choice_score as choice_score_of
 from service.anticipation import Anticipation, Target, flight_times_s
 from service.anticipation_options import AnticipationOptions
 from service.demo import home_points_enu
 from service.errors import FieldError
 from service.missions import DEFAULT_METHOD
 from service.planning import PlanningState
-from service.planning_ahead import plan_ahead
+from service.planning_ahead import Horizon, horizon, plan_ahead
 from service.schemas import MissionCreate
 
 FloatArray = npt.NDArray[np.float64]
@@ -115,8 +122,11 @@ def _plan(case: AheadCase, state: PlanningState) -> Any:
     )
 
 
-def generate(city: str, minutes: float, candidates: int | None = None) -> Cases:
-    """Every ahead plan of ``minutes`` of parade (module docstring)."""
+def generate(
+    city: str, minutes: float, candidates: int | None = None, lead_s: float | None = None
+) -> Cases:
+    """Every ahead plan of ``minutes`` of parade (module docstring); ``lead_s`` fixes the
+    mission's lead (a longer horizon: more instances)."""
     scenario = _SCENARIOS[city]()
     parade = Parade.of(scenario, minutes)
     homes = home_points_enu(scenario, VEHICLES)
@@ -129,7 +139,7 @@ def generate(city: str, minutes: float, candidates: int | None = None) -> Cases:
     state = PlanningState(spec, spec.candidates)
     vehicles = setup.vehicle_ids
     speeds = np.array([SPEEDS[i % 2] for i in range(VEHICLES)], dtype=np.float64)
-    options = AnticipationOptions(hold_s=20.0, replan_s=10.0)
+    options = AnticipationOptions(hold_s=20.0, replan_s=10.0, lead_s=lead_s)
     ahead = Anticipation.start(options, None)
     starts = homes.copy()
     current: dict[str, int] = {}
@@ -210,6 +220,101 @@ def replay(
     return rows
 
 
+@dataclass(frozen=True)
+class Variant:
+    """A way to run the relocation: its options, which of the horizon's seeds it is given
+    (indices), and at most how many instances it searches (None: all)."""
+
+    options: RelocationOptions = field(default_factory=RelocationOptions)
+    seeds: tuple[int, ...] = (0,)
+    max_instances: int | None = None
+
+
+VARIANTS: dict[str, Variant] = {
+    "default": Variant(),
+    "no greedy seed": Variant(RelocationOptions(greedy_seed=False)),
+    "current targets only": Variant(RelocationOptions(greedy_seed=False), ()),
+    "max 12 instances": Variant(max_instances=12),
+    "max 8 instances": Variant(max_instances=8),
+}
+
+
+def choice_score(ahead: Horizon, guards: Sequence[tuple[int, int]], robots: int) -> float:
+    """The default relocation's score of ``guards`` ((vehicle, pool column) each) on the
+    horizon ``ahead`` (:func:`planner.relocation.choice_score`)."""
+    return choice_score_of(
+        ahead.coverage,
+        ahead.masks,
+        ahead.offsets_s,
+        ahead.arrival_s,
+        robots,
+        ahead.conflicts,
+        ahead.current,
+        guards,
+        allowed=ahead.allowed,
+    )
+
+
+def variants(cases: Cases, names: Sequence[str]) -> dict[str, dict[str, list[float]]]:
+    """Each variant's relocation ms (the better of two runs) and score per case."""
+    out: dict[str, dict[str, list[float]]] = {n: {"ms": [], "score": []} for n in names}
+    for case, state in zip(cases.cases, cases.states(), strict=True):
+        vehicles = list(case.vehicles)
+        fresh = state.plan(
+            case.route,
+            vehicles,
+            case.starts,
+            VEHICLES,
+            warm_start=case.warm_start,
+            speeds=case.speeds,
+        )
+        whole: Horizon | None = None
+        for name in names:
+            v = VARIANTS[name]
+            ahead = horizon(
+                state,
+                case.route,
+                case.offsets_s,
+                case.spans_m,
+                vehicles,
+                case.starts,
+                fresh,
+                current=case.current,
+                speeds=case.speeds,
+                rate=1.0,
+                max_instances=v.max_instances or 10**6,
+            )
+            assert ahead is not None
+            if whole is None and v.max_instances is None:
+                whole = ahead  # every instance: what every variant is scored on
+            ahead = replace(ahead, seeds=tuple(ahead.seeds[i] for i in v.seeds))
+            times = []
+            for _ in range(2):
+                t = time.perf_counter()
+                got = ahead.relocate(VEHICLES, v.options)
+                times.append((time.perf_counter() - t) * 1e3)
+            guards = list(zip(got.vehicles.tolist(), got.candidates.tolist(), strict=True))
+            out[name]["ms"].append(min(times))
+            assert whole is not None, "the first variant searches every instance"
+            out[name]["score"].append(choice_score(whole, guards, VEHICLES))
+    return out
+
+
+def print_variants(result: dict[str, dict[str, list[float]]]) -> None:
+    names = list(result)
+    ref = np.array(result[names[0]]["score"])
+    print(f"  {len(ref)} cases; scores on the whole horizon, against {names[0]!r}")
+    print("  variant                   ms median    ms max  mean score  worst ratio  equal")
+    for name in names:
+        ms, score = result[name]["ms"], np.array(result[name]["score"])
+        ratio = score / np.where(np.abs(ref) > 0, ref, 1.0)
+        equal = int(np.sum(np.abs(score - ref) <= 1e-9))
+        print(
+            f"  {name:<24}{statistics.median(ms):10.1f}{max(ms):10.1f}{score.mean():12.4f}"
+            f"{ratio.min():13.4f}{equal:5d}/{len(ref)}"
+        )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.ahead_cases")
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -217,15 +322,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     g.add_argument("--city", default="report", choices=sorted(_SCENARIOS))
     g.add_argument("--minutes", type=float, default=5.0)
     g.add_argument("--candidates", type=int, default=None)
+    g.add_argument("--lead", type=float, default=None, help="fixed lead_s (default: measured)")
     g.add_argument("--out", type=Path, required=True)
     r = sub.add_parser("replay")
     r.add_argument("file", type=Path)
     r.add_argument("--repeat", type=int, default=1)
     r.add_argument("--profile", action="store_true")
+    va = sub.add_parser("variants")
+    va.add_argument("files", type=Path, nargs="+")
+    va.add_argument("--only", default=None, help="comma-separated variant names")
     args = parser.parse_args(argv)
+    if args.cmd == "variants":
+        names = list(VARIANTS) if args.only is None else args.only.split(",")
+        merged: dict[str, dict[str, list[float]]] = {n: {"ms": [], "score": []} for n in names}
+        for path in args.files:
+            print(f"  {path}")
+            part = variants(pickle.loads(path.read_bytes()), names)
+            print_variants(part)
+            for n in names:
+                for key in ("ms", "score"):
+                    merged[n][key].extend(part[n][key])
+        if len(args.files) > 1:
+            print("  all files")
+            print_variants(merged)
+        return 0
     if args.cmd == "generate":
         cands = args.candidates if args.candidates is not None else CANDIDATES[args.city]
-        cases = generate(args.city, args.minutes, cands)
+        cases = generate(args.city, args.minutes, cands, args.lead)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_bytes(pickle.dumps(cases))
         print(f"{len(cases.cases)} ahead cases ({args.city}, n={cands}) -> {args.out}")

@@ -86,7 +86,7 @@ import numpy.typing as npt
 from planner.errors import PlannerInputError
 from planner.separation import ConflictGraph
 
-__all__ = ["Relocation", "RelocationOptions", "horizon_value", "relocate"]
+__all__ = ["Relocation", "RelocationOptions", "choice_score", "horizon_value", "relocate"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -538,6 +538,35 @@ def relocate(
         moved=search.moved(guards),
         price=search.price,
     )
+
+
+def choice_score(
+    coverage: npt.ArrayLike,
+    instances: npt.ArrayLike,
+    offsets_s: npt.ArrayLike,
+    arrival_s: npt.ArrayLike,
+    robots: int,
+    conflicts: ConflictGraph,
+    current: npt.ArrayLike,
+    guards: Sequence[tuple[int, int]],
+    *,
+    allowed: npt.ArrayLike | None = None,
+    options: RelocationOptions | None = None,
+) -> float:
+    """The score :func:`relocate` (same arguments) gives the choice ``guards`` ((drone,
+    candidate) pairs), its price per move included: to compare choices made otherwise (with
+    other options, or over fewer instances) on the same horizon."""
+    a = np.asarray(coverage, dtype=np.float64)
+    inst = np.asarray(instances, dtype=bool)
+    off = np.asarray(offsets_s, dtype=np.float64)
+    arr = np.asarray(arrival_s, dtype=np.float64)
+    cur = np.asarray(current, dtype=np.int64)
+    ok = np.ones(a.shape[1], dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
+    opts = options or RelocationOptions()
+    _check(a, inst, off, arr, robots, cur, ok, conflicts)
+    search = _Search(a, inst, off, arr, cur, ok, conflicts, opts)
+    search.price = opts.move_cost * max(search.value(_current_seed(search, robots))[0], 0.0)
+    return search.score([(int(v), int(j)) for v, j in guards])[0]
 
 
 def _improve(search: _Search, guards: list[tuple[int, int]], drones: int, budget: int) -> float:

@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from planner.errors import PlannerInputError
-from planner.relocation import RelocationOptions, _Search, horizon_value, relocate
+from planner.relocation import (
+    RelocationOptions,
+    _Search,
+    choice_score,
+    horizon_value,
+    relocate,
+)
 from planner.separation import ConflictGraph, conflict_graph
 
 INF = np.inf
@@ -352,3 +358,28 @@ def test_bounds_are_above_the_scores_and_best_first_finds_the_best(seed: int) ->
         done = np.isfinite(s)
         assert np.allclose(s[done], (e - o)[done], atol=1e-12)
         assert np.all((bound - o)[~done] < found)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_choice_score_is_the_searchs_score_of_a_choice(seed: int) -> None:
+    """choice_score gives relocate's own choice relocate's score, and any other choice the
+    oracle's score at relocate's price."""
+    rng = np.random.default_rng(50 + seed)
+    m, n, v, robots = 10, 20, 4, 2
+    coverage = rng.random((m, n)) * (rng.random((m, n)) < 0.4)
+    instances = np.zeros((3, m), dtype=bool)
+    for i in range(3):
+        instances[i, 2 * i : 2 * i + 6] = True
+    offsets = np.array([0.0, 5.0, 10.0])
+    arrival = rng.random((v, n)) * 15.0
+    current = np.array([1, 4, -1, -1])
+    arrival[0, 1] = arrival[1, 4] = 0.0
+    args = (coverage, instances, offsets, arrival, robots, ConflictGraph.empty(n), current)
+    got = relocate(*args)
+    chosen = list(zip(got.vehicles.tolist(), got.candidates.tolist(), strict=True))
+    assert choice_score(*args, chosen) == pytest.approx(got.score)
+    other = [(2, 7), (3, 9)]
+    oracle = _score_of(
+        coverage, instances, offsets, arrival, current, other, RelocationOptions(), got.price
+    )
+    assert choice_score(*args, other) == pytest.approx(oracle)
