@@ -10,7 +10,13 @@ import pytest
 
 from planner.scenarios import polyline_length, report_city, route_stretch
 from service.planning import PlanningState
-from service.planning_ahead import POOL_PER_POINT, instance_masks, plan_ahead, search_pool
+from service.planning_ahead import (
+    POOL_PER_POINT,
+    instance_masks,
+    plan_ahead,
+    search_instances,
+    search_pool,
+)
 from service.scenario_geojson import scenario_mission_body
 from service.schemas import MissionCreate
 
@@ -119,3 +125,17 @@ def test_a_plan_ahead_keeps_the_rules_and_moves_fewer_drones_than_a_fresh_one() 
     for path, v, goal in zip(ahead.paths, ahead.vehicles, ahead.positions, strict=True):
         assert np.allclose(path[0], starts[vehicles.index(v)])
         assert np.allclose(path[-1], goal)
+
+
+def test_a_long_horizon_searches_a_spread_of_its_instances() -> None:
+    """Up to the limit every instance is searched; beyond it, that many spread evenly, the
+    parade now and the settled formation's (the last) among them, in order."""
+    short = np.arange(0.0, 51.0, 5.0)
+    assert search_instances(short, 12).tolist() == list(range(11))
+    long = np.arange(0.0, 111.0, 5.0)  # 23 instances
+    picked = search_instances(long, 12)
+    assert len(picked) == 12
+    assert picked[0] == 0 and picked[-1] == len(long) - 1
+    assert np.all(np.diff(picked) > 0)
+    gaps = np.diff(long[picked])
+    assert gaps.max() <= 2 * gaps.min()  # spread, not bunched
