@@ -16,8 +16,9 @@ import asyncio
 import contextlib
 import tempfile
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import httpx
 from pydantic import SecretStr
@@ -95,14 +96,26 @@ BENCH_OPTIONS = FleetOptions(
 )
 
 
-def sims_settings(tmp: Path, sims: SimFleet, tokens: str, db_name: str = "bench.db") -> Settings:
-    """Settings of a service on ``sims``: their fleet file and a database in ``tmp``."""
+def sims_settings(
+    tmp: Path,
+    sims: SimFleet,
+    tokens: str,
+    db_name: str = "bench.db",
+    overrides: Mapping[str, Any] | None = None,
+) -> Settings:
+    """Settings of a service on ``sims``: their fleet file and a database in ``tmp``, and
+    ``overrides`` (other :class:`Settings` fields, validated as the environment's would be)."""
     specs = [
         VehicleSpec(f"d{h.sysid}", h.url, h.autopilot, h.sysid, h.config.home) for h in sims.handles
     ]
     fleet_file = tmp / "fleet.toml"
     fleet_file.write_text(dump_fleet(specs))
-    return Settings(db_path=tmp / db_name, fleet_file=fleet_file, tokens=SecretStr(tokens))
+    return Settings(
+        db_path=tmp / db_name,
+        fleet_file=fleet_file,
+        tokens=SecretStr(tokens),
+        **dict(overrides or {}),
+    )
 
 
 def sims_ready(sims: SimFleet, fleet: Fleet) -> bool:
@@ -117,13 +130,16 @@ def sims_ready(sims: SimFleet, fleet: Fleet) -> bool:
 @contextlib.asynccontextmanager
 async def service_on_sims(
     configs: Sequence[SimConfig],
+    settings: Mapping[str, Any] | None = None,
 ) -> AsyncIterator[tuple[httpx.AsyncClient, FleetLink, SimFleet, dict[str, str]]]:
+    """The app on ``configs``' simulated fleet (module docstring); ``settings`` overrides
+    :class:`Settings` fields (a benchmark's relief timings scaled to its speed-up)."""
     runner = SimFleetThread(configs)
     sims = runner.start()
     try:
         with tempfile.TemporaryDirectory(prefix="pg-bench-") as tmp:
-            settings = sims_settings(Path(tmp), sims, f"{OPERATOR}:operator")
-            app = build_app(settings, fleet_options=BENCH_OPTIONS)
+            settings_ = sims_settings(Path(tmp), sims, f"{OPERATOR}:operator", overrides=settings)
+            app = build_app(settings_, fleet_options=BENCH_OPTIONS)
             async with app.router.lifespan_context(app):
                 link = link_of(app)
                 fleet = link.fleet
