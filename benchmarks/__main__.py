@@ -33,6 +33,7 @@ BENCHMARKS: tuple[str, ...] = (
     "benchmarks.sight",
     "benchmarks.paths",
     "benchmarks.soak",
+    "benchmarks.endurance",
 )
 
 
