@@ -45,3 +45,30 @@ def test_unknown_benchmark_is_refused(tmp_path: Path) -> None:
     """``--only`` with an unknown name fails without running anything."""
     assert main(["--only", "nope", "--json", str(tmp_path / "r.json")]) == 2
     assert not (tmp_path / "r.json").exists()
+
+
+def test_endurance_asks_the_spares_cli_and_restores_the_service_constants(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The endurance benchmark's count is ``paradeguard spares``'s for the same event, and the
+    service constants it scales for its speed-up are back to life's after the block (the
+    flights themselves take minutes: ``python -m benchmarks.endurance --quick``)."""
+    import argparse
+
+    import service.relief_flights
+    import service.spares
+    from benchmarks import endurance
+
+    parser = argparse.ArgumentParser()
+    service.spares.add_arguments(parser)
+    argv = ["--event-min", "180", "--distance-m", "462", "--speed", "5", "--json"]
+    assert service.spares.run(parser.parse_args(argv)) == 0
+    cli = json.loads(capsys.readouterr().out)
+    ours = endurance.spares_for(3.0, 462.0, 5.0)
+    assert ours.spares == cli["spares"] and ours.vehicles == cli["vehicles"]
+    life = service.relief_flights.LAUNCH_LEAD_S
+    with endurance.scaled_constants(10.0) as scaled:
+        during = service.relief_flights.LAUNCH_LEAD_S
+        assert scaled["service.relief_flights.LAUNCH_LEAD_S"] == (life, life / 10.0)
+    after = service.relief_flights.LAUNCH_LEAD_S
+    assert during == life / 10.0 and after == life
