@@ -106,6 +106,7 @@ from planner.endurance import SparesResult, spares_required
 from planner.scenarios import ParadeScenario, report_city
 from service.demo import home_points_enu
 from service.dispatch.dispatcher import Dispatcher
+from service.endurance_view import ARDUPILOT_RESERVE_PERCENT
 from service.errors import ServiceError
 from service.events import EventKind
 from service.frames import LocalFrame
@@ -146,11 +147,12 @@ CANDIDATES = 1024
 WARMUP_S = 600.0
 #: The target share of time with every guard held.
 TARGET_HELD = 0.99
-RESERVE_PERCENT: float = service.spares.DEFAULT_RESERVE_PCT
+#: The landing reserve of the count and of every vehicle: half the fleet is ArduCopter, whose
+#: low-voltage failsafe trips at about 24.5 % (service.endurance_view.ARDUPILOT_RESERVE_PERCENT;
+#: with the 20 % default every ArduCopter landed in its failsafe).
+RESERVE_PERCENT: float = ARDUPILOT_RESERVE_PERCENT
 #: Service constants that are seconds of life but no setting: (module, name).
 SCALED_CONSTANTS: tuple[tuple[Any, str], ...] = (
-    (service.relief_flights, "LAUNCH_LEAD_S"),
-    (service.relief_flights, "REPLAN_S"),
     (service.relief_view, "ARM_S"),
     (service.relief_view, "TOUCHDOWN_S"),
 )
@@ -193,6 +195,7 @@ def spares_for(hours: float, leg_m: float, speed_m_s: float) -> SparesResult:
             f"--event-min={60.0 * hours}",
             f"--endurance-min={ENDURANCE_MIN}",
             f"--swap-min={SWAP_MIN}",
+            f"--reserve-pct={RESERVE_PERCENT}",
             f"--distance-m={leg_m}",
             f"--speed={speed_m_s}",
         ]
@@ -204,10 +207,12 @@ def spares_for(hours: float, leg_m: float, speed_m_s: float) -> SparesResult:
 # -- the service's clock -----------------------------------------------------------------------
 
 
-def relief_settings(speedup: float, event_s: float) -> dict[str, Any]:
-    """The relief settings of life, divided by the speed-up (module docstring)."""
+def relief_settings(speedup: float, event_s: float, stagger_s: float) -> dict[str, Any]:
+    """The relief settings of life, divided by the speed-up (module docstring); the service
+    runs with the stagger the count was made with."""
     x = speedup
     return {
+        "relief_stagger_s": stagger_s / x,
         "relief_swap_min": SWAP_MIN / x,
         "relief_overlap_s": 30.0 / x,
         "relief_margin_s": 30.0 / x,
@@ -437,6 +442,7 @@ async def fly_event(
     spares: int,
     event_s: float,
     speedup: float,
+    stagger_s: float,
     progress: bool = True,
 ) -> Run:
     """One fleet of ``GUARDS + spares`` vehicles through the event (module docstring)."""
@@ -450,7 +456,7 @@ async def fly_event(
     run = Run(vehicles=n, spares=spares, event_s=event_s)
     started = time.perf_counter()
     configs = real_speed_configs(homes, x)
-    async with service_on_sims(configs, relief_settings(x, event_s)) as (
+    async with service_on_sims(configs, relief_settings(x, event_s, stagger_s)) as (
         client,
         link,
         sims,
@@ -802,7 +808,9 @@ def measure(
                 continue
             if progress:
                 print(f"  flying {GUARDS + s} vehicles ({s} spares) at {speedup:g}x", flush=True)
-            r = asyncio.run(fly_event(scenario, homes, s, event_s, speedup, progress))
+            r = asyncio.run(
+                fly_event(scenario, homes, s, event_s, speedup, result.stagger_s, progress)
+            )
             row = run_json(r)
             runs.append(row)
             if progress:
@@ -834,7 +842,7 @@ def measure(
         "spares_optimal": result.optimal,
         "spares_lower_bound": result.lower_bound,
         "predicted_fewer": predicted_fewer,
-        "settings": relief_settings(speedup, event_s),
+        "settings": relief_settings(speedup, event_s, result.stagger_s),
         "scaled_constants": {k: list(v) for k, v in constants.items()},
         "definitions": {
             "sample_s": SAMPLE_S,

@@ -365,6 +365,9 @@ class ReliefPlan:
         ``short_from_s`` is ``None``), giving up the others now.
     kept
         Which guards those are (indices into the caller's ``S``).
+    leave_by_s
+        Every vehicle on station now: the latest it may leave its guard and still land above
+        its reserve (the guards given up included).
     standby_home_by_s
         For each standby vehicle no order uses: when it must head home (its reserve).
     late
@@ -384,6 +387,9 @@ class ReliefPlan:
     kept: tuple[int, ...]
     standby_home_by_s: dict[str, float]
     late: tuple[ReliefOrder, ...] = ()
+    #: every vehicle on station now: the latest it may leave its guard (kept or not: a guard
+    #: given up still has to go home on time)
+    leave_by_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def on_time(self) -> bool:
@@ -464,7 +470,12 @@ def plan_reliefs(state: FleetState) -> ReliefPlan:
     ReliefPlan
         Orders, sorties, gaps and, when the fleet cannot hold ``S`` guards, how many it can.
     """
-    plan = _Simulation(state).run()
+    leave = {
+        v.vehicle: _leave_by(state, v, i)
+        for i, v in enumerate(state.vehicles)
+        if v.state == "on_station" and v.guard is not None
+    }
+    plan = replace(_Simulation(state).run(), leave_by_s=leave)
     if not plan.gaps:
         return plan
     kept_n: int = 0

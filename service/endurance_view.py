@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from fleet.types import Telemetry, VehicleSpec
+from fleet.types import Autopilot, Telemetry, VehicleSpec
 
 __all__ = ["BatteryModel", "Remaining", "RemainingSource", "battery_model", "usable_remaining"]
 
@@ -59,14 +59,24 @@ class BatteryModel:
         return self.endurance_min * 60.0 * (1.0 - self.reserve_percent / 100.0)
 
 
+#: ArduCopter's low-battery failsafe trips at ``BATT_LOW_VOLT`` 10.5 V, about 24.5 % charge on
+#: the 3S resting curve of ArduPilot's SITL (fleet/sim/battery.py): a default reserve of 20 %
+#: would land every ArduCopter in its failsafe (seen in the 3-hour endurance benchmark).
+ARDUPILOT_RESERVE_PERCENT = 30.0
+
+
 def battery_model(
     spec: VehicleSpec | None, *, endurance_min: float, reserve_percent: float
 ) -> BatteryModel:
-    """The fleet file's figures for the vehicle, the given defaults where it has none."""
+    """The fleet file's figures for the vehicle, the given defaults where it has none; an
+    ArduPilot vehicle's default reserve is at least :data:`ARDUPILOT_RESERVE_PERCENT`."""
     endurance = endurance_min if spec is None or spec.endurance_min is None else spec.endurance_min
-    reserve = (
-        reserve_percent if spec is None or spec.reserve_percent is None else spec.reserve_percent
-    )
+    if spec is not None and spec.reserve_percent is not None:
+        reserve = spec.reserve_percent
+    elif spec is not None and spec.autopilot is Autopilot.ARDUPILOT:
+        reserve = max(reserve_percent, ARDUPILOT_RESERVE_PERCENT)
+    else:
+        reserve = reserve_percent
     return BatteryModel(endurance, reserve)
 
 

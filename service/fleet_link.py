@@ -421,6 +421,7 @@ def relief_monitor(
         flight,
         overlap_s=settings.relief_overlap_s,
         margin_s=settings.relief_margin_s,
+        period_s=settings.relief_period_s,
         enabled=settings.relief_fly,
     )
     link.directory.busy = flights.busy
@@ -438,6 +439,7 @@ def relief_monitor(
         swap_s=settings.relief_swap_min * 60.0,
         overlap_s=settings.relief_overlap_s,
         margin_s=settings.relief_margin_s,
+        stagger_s=settings.relief_stagger_s,
         period_s=settings.relief_period_s,
         on_schedule=flights.step,
     )

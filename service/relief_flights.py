@@ -9,7 +9,7 @@ schedule is a view), and only when ``Settings.relief_fly`` is on.
 A relief's phases:
 
 ``out``
-    The schedule's order is due (its launch time is :data:`LAUNCH_LEAD_S` away): the spare
+    The schedule's order is due (its launch time a third of the margin away): the spare
     flies (taking off if on the ground) to its waiting spot beside the tired vehicle's guard,
     at the guard altitude (:func:`planner.handover.handover_spot`). If the guard moves (a
     re-plan), the spot follows.
@@ -66,7 +66,16 @@ from service.schemas import CommandResultPublic, MissionPublic
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["ATTR", "PHASES", "READY_PERCENT", "REPLAN_S", "Phase", "ReliefFlights", "Sortie"]
+__all__ = [
+    "ATTR",
+    "LAUNCH_LEAD_SHARE",
+    "PHASES",
+    "READY_PERCENT",
+    "REPLAN_ROUNDS",
+    "Phase",
+    "ReliefFlights",
+    "Sortie",
+]
 
 #: The ``app.state`` attribute holding the app's relief flights (set by the fleet coupling).
 ATTR = "relief_flights"
@@ -76,12 +85,13 @@ Phase = Literal["out", "waiting", "handing", "home", "landing", "resting", "fail
 PHASES: tuple[Phase, ...] = ("out", "waiting", "handing", "home", "landing", "resting", "failed")
 #: A landed vehicle whose battery reads this much is fresh again: a spare.
 READY_PERCENT = 95.0
-#: Least seconds between two re-plans of one mission for its guard count.
-REPLAN_S = 10.0
-#: An order is launched once its launch time is this close: battery estimates wander by a few
-#: seconds from round to round, and a launch planned "as late as allowed" would otherwise slide
-#: ahead of the clock round after round (seen on the simulated PX4's time_remaining).
-LAUNCH_LEAD_S = 10.0
+#: Least rounds of the relief monitor between two re-plans of one mission for its guard count.
+REPLAN_ROUNDS = 5
+#: An order is launched once its launch time is this share of the margin away: battery
+#: estimates wander by a few seconds from round to round, and a launch planned "as late as
+#: allowed" would otherwise slide ahead of the clock round after round (seen on the simulated
+#: PX4's time_remaining); a third of the 30 s margin is 10 s.
+LAUNCH_LEAD_SHARE = 1.0 / 3.0
 #: A guard that moved more than this (a re-plan) moves its relief's waiting spot.
 SPOT_MOVE_M = 2.0
 
@@ -118,6 +128,8 @@ class ReliefFlights:
     margin_s
         A guard with no relief waiting leaves this long before its leave-by (the schedule's
         margin for flight-time error: a relief on time would have relieved it then too).
+    period_s
+        The relief monitor's period (re-plans for the guard count are spaced by rounds).
     enabled
         ``Settings.relief_fly``.
     """
@@ -130,12 +142,14 @@ class ReliefFlights:
         *,
         overlap_s: float,
         margin_s: float = 0.0,
+        period_s: float = 2.0,
         enabled: bool = True,
     ) -> None:
         for name, value in (("overlap_s", overlap_s), ("margin_s", margin_s)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         self.margin_s = margin_s
+        self.period_s = period_s
         self.missions = missions
         self.dispatcher = dispatcher
         self.publish = publish
@@ -153,6 +167,10 @@ class ReliefFlights:
 
     def sortie(self, vehicle: str) -> Sortie | None:
         return self.sorties.get(vehicle)
+
+    def _sortie_phase(self, vehicle: str) -> Phase | None:
+        s = self.sorties.get(vehicle)
+        return None if s is None else s.phase
 
     def mark_ready(self, vehicle: str) -> bool:
         """An operator says ``vehicle`` has a fresh battery (or is fixed): a spare again.
@@ -263,8 +281,15 @@ class ReliefFlights:
                     s.phase, s.since_s = "landing", now_s
                     self._event(s.mission, s.vehicle, "landing")
             elif v.dispatch in ("failed", "idle") and t.in_air:
-                # its flight home was refused or cut (airspace, a lost link): try again
-                await self._send_home(spec, mission, s.vehicle, vehicles, now_s, s.note or "home")
+                # its flight home was refused or timed out (the airspace stayed busy): no second
+                # wait on a falling battery -- the autopilot's return, at the altitude the
+                # mission gave it alone
+                outcome = await self.dispatcher.return_home(
+                    s.vehicle, mission_id=s.mission, reason="flight home failed: return"
+                )
+                if outcome.ok:
+                    s.phase, s.since_s = "landing", now_s
+                    self._event(s.mission, s.vehicle, "returning", note="autopilot return")
         elif s.phase == "landing":
             if not t.in_air:
                 s.phase, s.since_s = "resting", now_s
@@ -300,7 +325,7 @@ class ReliefFlights:
         now_s: float,
     ) -> None:
         """Guards at their leave-by with no relief waiting go home; the mission re-plans."""
-        leave_by = {s.vehicle: s.leave_by_s for s in plan.sorties if s.launch_s is None}
+        leave_by = plan.leave_by_s
         waiting = {s.relieves for s in self.sorties.values() if s.phase in ("waiting", "handing")}
         expired = [
             vid
@@ -308,7 +333,7 @@ class ReliefFlights:
             if vid in leave_by
             and now_s >= leave_by[vid] - self.margin_s
             and vid not in waiting
-            and vid not in self.sorties
+            and self._sortie_phase(vid) not in ("home", "landing")
             and vid in vehicles
             and vehicles[vid].telemetry.in_air
         ]
@@ -333,7 +358,7 @@ class ReliefFlights:
             if s.relieves is not None and s.phase in ("out", "waiting", "handing")
         }
         for order in plan.orders:
-            if order.launch_s > now_s + LAUNCH_LEAD_S:
+            if order.launch_s > now_s + LAUNCH_LEAD_SHARE * self.margin_s:
                 break  # by launch time
             tired = order.relieves
             if tired is None or tired not in guards or tired in relieved:
@@ -459,7 +484,7 @@ class ReliefFlights:
 
     def _replan(self, mission_id: int, now_s: float, *, force: bool = False) -> None:
         last = self._replanned_s.get(mission_id, -math.inf)
-        if not force and now_s - last < REPLAN_S:
+        if not force and now_s - last < REPLAN_ROUNDS * self.period_s:
             return
         self._replanned_s[mission_id] = now_s
         task = asyncio.get_running_loop().create_task(

@@ -112,6 +112,8 @@ class ReliefMonitor:
     horizon_s, swap_s, overlap_s, margin_s
         How far ahead the schedule looks; landed to ready again; the handover's overlap and
         the margin a relief is planned on station before it is needed.
+    stagger_s
+        The least spacing of the next reliefs (None: :func:`service.relief_view.auto_stagger_s`).
     on_schedule
         Awaited with ``(mission, plan, vehicles, now)`` after each mission's schedule (the
         planner's plan, None when it could not be made): flies what is due.
@@ -132,6 +134,7 @@ class ReliefMonitor:
         swap_s: float,
         overlap_s: float = 30.0,
         margin_s: float = 30.0,
+        stagger_s: float | None = None,
         period_s: float = PERIOD_S,
         clock: Callable[[], float] = time.time,
         on_schedule: Callable[
@@ -152,6 +155,7 @@ class ReliefMonitor:
         self.swap_s = swap_s
         self.overlap_s = overlap_s
         self.margin_s = margin_s
+        self.stagger_s = stagger_s
         self.on_schedule = on_schedule
         self.period_s = period_s
         self.clock = clock
@@ -190,6 +194,7 @@ class ReliefMonitor:
                 max_orders=MAX_ORDERS,
                 overlap_s=self.overlap_s,
                 margin_s=self.margin_s,
+                stagger_s=self.stagger_s,
             )
             for mission, vehicles in inputs
         ]

@@ -20,21 +20,22 @@
 An airborne vehicle whose battery is unknown is counted with **no** usable time left: the
 schedule relieves it at once rather than trust a battery nobody can read.
 
-Flight times are straight legs at each vehicle's cruise speed and acceleration
-(:func:`planner.relief.flight_times_s`) between its position, its home and the guards, in the
-mission's local frame. Take-off is the climb to the transit height (``transit_m``: vehicles
-take off to a transit layer above the guards) at the vehicle's take-off speed, the descent
-from it onto the guard, plus :data:`ARM_S`; landing the descent from the transit height plus
-:data:`TOUCHDOWN_S` (the slowest of the mission's vehicles: the times are fleet-wide). Seen on
-ArduCopter SITL: counted from the guard height, a relief taking off to a 50 m layer at 2.5 m/s
-came after its tired guard had to leave.
+Flight times are straight legs :data:`DETOUR` times longer at each vehicle's cruise speed
+and acceleration (:func:`planner.relief.flight_times_s`) between its position, its home and the
+guards, in the mission's local frame. Take-off is the climb to the transit height
+(``transit_m``: vehicles take off to a transit layer above the guards) at the vehicle's
+take-off speed, the descent from it onto the guard, plus :data:`ARM_S`; landing the climb from
+the guard to the transit height, the descent from it plus :data:`TOUCHDOWN_S` (the slowest of
+the mission's vehicles: the times are fleet-wide). Seen on ArduCopter SITL: counted from the
+guard height, a relief taking off to a 50 m layer at 2.5 m/s came after its tired guard had to
+leave.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 
 import numpy as np
@@ -81,6 +82,12 @@ ARM_S = 5.0
 TOUCHDOWN_S = 5.0
 #: Flight modes of a vehicle on its way down or home (fleet.autopilots' names).
 _HOMEWARD_MODES = frozenset({"rtl", "land", "return_to_launch", "smart_rtl"})
+#: Flights count this many times the straight leg: paths bend round buildings and layers, and
+#: forward flight drains ~10 % more than hover (fleet.endurance.DrainRates); with straight
+#: legs the 3-hour benchmark's guards relieved on time landed at 16-20 % for a 20 % reserve.
+DETOUR = 1.25
+#: Share of the steady state's spacing between reliefs the next reliefs are staggered by.
+STAGGER_SHARE = 0.5
 #: Phases of a relief flight (service.relief_flights) counted at the guard it takes over.
 _RELIEVING = frozenset({"out", "waiting", "handing"})
 
@@ -169,7 +176,8 @@ def relief_times(
     top = max(mission.altitude_m, mission.transit_m or 0.0)
     above = top - mission.altitude_m
     up = max((top / v.takeoff_m_s + above / v.descent_m_s for v in vehicles), default=0.0)
-    down = max((top / v.descent_m_s for v in vehicles), default=0.0)
+    # the climb from the guard to the layer belongs to the flight home too
+    down = max((above / v.takeoff_m_s + top / v.descent_m_s for v in vehicles), default=0.0)
     return ReliefTimes(
         takeoff_s=ARM_S + up,
         landing_s=TOUCHDOWN_S + down,
@@ -214,7 +222,7 @@ def _status(
     home_shift = 0.0
     until: float | None = None
     mine = guard is not None
-    kw = {"speed_m_s": v.cruise_m_s, "accel_m_s2": v.accel_m_s2}
+    kw = {"speed_m_s": v.cruise_m_s, "accel_m_s2": v.accel_m_s2, "detour": DETOUR}
     if phase in ("out", "waiting", "handing") and guard is not None:
         # a relief on its way to (or waiting beside) the guard of the vehicle it relieves
         if phase != "out":
@@ -317,6 +325,7 @@ def relief_schedule(
     max_orders: int = 50,
     overlap_s: float = 30.0,
     margin_s: float = 30.0,
+    stagger_s: float | None = None,
 ) -> tuple[ReliefPublic, ReliefPlan | None]:
     """The mission's relief schedule now (module docstring), and the planner's plan (None
     when it could not be made: the answer's ``error`` says why). Times are epoch seconds."""
@@ -370,7 +379,7 @@ def relief_schedule(
         why = "the latest plan has no guards" if not mission.guards else "no vehicle to plan with"
         return _empty(base, ordered_lines(plain), why), None
     try:
-        plan = plan_reliefs(_fleet_state(rows, guards_en, times, now_s, horizon_s))
+        plan = plan_reliefs(_fleet_state(rows, guards_en, times, now_s, horizon_s, stagger_s))
     except PlannerError as exc:
         return _empty(base, ordered_lines(plain), str(exc)), None
     departure = {s.vehicle: s.leave_by_s for s in plan.sorties if s.launch_s is None}
@@ -447,19 +456,26 @@ def _empty(base: dict[str, object], lines: list[ReliefVehiclePublic], why: str) 
 
 
 def _fleet_state(
-    rows: list[_Row], guards_en: FloatArray, times: ReliefTimes, now_s: float, horizon_s: float
+    rows: list[_Row],
+    guards_en: FloatArray,
+    times: ReliefTimes,
+    now_s: float,
+    horizon_s: float,
+    stagger_s: float | None = None,
 ) -> FleetState:
     n_v, n_g = len(rows), len(guards_en)
     to_guard = np.zeros((n_v, n_g))
     home_to_guard = np.zeros((n_v, n_g))
     to_home = np.zeros(n_v)
     for i, r in enumerate(rows):
-        kw = {"speed_m_s": r.now.cruise_m_s, "accel_m_s2": r.now.accel_m_s2}
+        kw = {"speed_m_s": r.now.cruise_m_s, "accel_m_s2": r.now.accel_m_s2, "detour": DETOUR}
         airborne = r.status.state in ("on_station", "flying_out", "standby", "returning")
         start = r.here if airborne else r.home
         to_guard[i] = flight_times_s(start, guards_en, **kw)[0]
         home_to_guard[i] = flight_times_s(r.home, guards_en, **kw)[0]
         to_home[i] = float(flight_times_s(r.here, r.home, **kw)[0, 0]) if airborne else 0.0
+    if stagger_s is None:
+        stagger_s = auto_stagger_s(rows, home_to_guard, times)
     return FleetState(
         now_s=now_s,
         until_s=now_s + horizon_s,
@@ -467,5 +483,22 @@ def _fleet_state(
         to_guard_s=to_guard,
         home_to_guard_s=home_to_guard,
         to_home_s=to_home,
-        times=times,
+        times=replace(times, stagger_s=stagger_s),
     )
+
+
+def auto_stagger_s(rows: list[_Row], home_to_guard: FloatArray, times: ReliefTimes) -> float:
+    """The spacing of the next reliefs when the service is not told one: half the time between
+    two reliefs of the fleet in the steady state, ``D / S`` with ``D`` a fresh battery's stay at
+    a guard (endurance less the take-off, the legs out and home, the landing, the overlap and
+    the margin: :attr:`planner.endurance.SparesProblem.relief_every_s`). Without it the guards
+    that started together are relieved together, in waves a spare per guard each (seen in the
+    3-hour benchmark); ``paradeguard spares`` finds the best stagger for an event."""
+    guards = home_to_guard.shape[1] if home_to_guard.ndim == 2 else 0
+    if guards < 2 or not rows:
+        return 0.0
+    fresh = min(r.status.endurance_s for r in rows)
+    leg = float(np.mean(home_to_guard))
+    stay = fresh - times.takeoff_s - 2.0 * leg - times.landing_s
+    every = stay - times.overlap_s - times.margin_s
+    return max(0.0, STAGGER_SHARE * every / guards)

@@ -86,6 +86,13 @@ class Settings(BaseSettings):
         le=600.0,
         description="seconds a relief is planned on station before it is needed",
     )
+    relief_stagger_s: float | None = Field(
+        default=None,
+        ge=0.0,
+        le=3600.0,
+        description="least seconds between the next reliefs' arrivals (paradeguard spares"
+        " prints the event's); none: half the fleet's steady-state spacing",
+    )
 
     # limits of the API edge
     max_missions: int = Field(default=10_000, ge=1)

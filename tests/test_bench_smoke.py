@@ -55,20 +55,21 @@ def test_endurance_asks_the_spares_cli_and_restores_the_service_constants(
     flights themselves take minutes: ``python -m benchmarks.endurance --quick``)."""
     import argparse
 
-    import service.relief_flights
+    import service.relief_view
     import service.spares
     from benchmarks import endurance
 
     parser = argparse.ArgumentParser()
     service.spares.add_arguments(parser)
-    argv = ["--event-min", "180", "--distance-m", "462", "--speed", "5", "--json"]
-    assert service.spares.run(parser.parse_args(argv)) == 0
+    reserve = str(endurance.RESERVE_PERCENT)
+    argv = ["--event-min", "180", "--distance-m", "462", "--speed", "5", "--reserve-pct", reserve]
+    assert service.spares.run(parser.parse_args([*argv, "--json"])) == 0
     cli = json.loads(capsys.readouterr().out)
     ours = endurance.spares_for(3.0, 462.0, 5.0)
     assert ours.spares == cli["spares"] and ours.vehicles == cli["vehicles"]
-    life = service.relief_flights.LAUNCH_LEAD_S
+    life = service.relief_view.ARM_S
     with endurance.scaled_constants(10.0) as scaled:
-        during = service.relief_flights.LAUNCH_LEAD_S
-        assert scaled["service.relief_flights.LAUNCH_LEAD_S"] == (life, life / 10.0)
-    after = service.relief_flights.LAUNCH_LEAD_S
+        during = service.relief_view.ARM_S
+        assert scaled["service.relief_view.ARM_S"] == (life, life / 10.0)
+    after = service.relief_view.ARM_S
     assert during == life / 10.0 and after == life

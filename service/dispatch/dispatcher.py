@@ -191,8 +191,12 @@ class Dispatcher:
             return None  # that HEARTBEAT came before the last command took effect
         modes = self.fleet.client_modes(vehicle_id)
         accepted = self._accepted_mode.get(vehicle_id)
-        if accepted is not None and t.flight_mode in modes:
-            del self._accepted_mode[vehicle_id]  # back under the service's own modes
+        # back under the service's own modes: the accepted one is over -- but the service's own
+        # landing or return only once down (a HEARTBEAT from before it still shows GUIDED/Hold)
+        own = accepted in ("land", "rtl")
+        over = t.flight_mode in modes and not (own and t.in_air)
+        if accepted is not None and (over or (own and not t.in_air)):
+            del self._accepted_mode[vehicle_id]
             accepted = None
         return foreign_mode(t, modes, accepted)
 
@@ -598,6 +602,28 @@ class Dispatcher:
         self._plan_layers([order], layers)
         self.pilot(vehicle_id).assign(order)
         return future
+
+    async def return_home(self, vehicle_id: str, *, mission_id: int, reason: str) -> CommandOutcome:
+        """The autopilot's own return (RTL) for a vehicle whose flight home by the pilot failed:
+        it climbs to the return altitude the mission set on it (one separation from every other
+        vehicle's, above the layers) and lands at home. Its pilot stops; the mode is the
+        service's own, not a takeover."""
+        pilot = self._pilots.get(vehicle_id)
+        if pilot is not None:
+            pilot.stop()
+        self._accepted_mode[vehicle_id] = "rtl"
+        outcome = await self.command(
+            None,
+            "return_to_launch",
+            {"reason": reason},
+            lambda f: f.return_to_launch(vehicle_id),
+            vehicle_id=vehicle_id,
+            mission_id=mission_id,
+        )
+        if not outcome.ok and self._accepted_mode.get(vehicle_id) == "rtl":
+            del self._accepted_mode[vehicle_id]
+        self.airspace.release(vehicle_id)
+        return outcome
 
     async def land(self, vehicle_id: str, *, mission_id: int, reason: str) -> CommandOutcome:
         """Land ``vehicle_id`` where it is (a relieved guard over its home): its pilot stops

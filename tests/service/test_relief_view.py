@@ -17,7 +17,14 @@ from service.endurance_view import BatteryModel, battery_model, usable_remaining
 from service.frames import LocalFrame, Origin
 from service.relief_monitor import MOVE_S, material_change
 from service.relief_schemas import ReliefPublic
-from service.relief_view import ARM_S, TOUCHDOWN_S, ReliefMission, VehicleNow, relief_schedule
+from service.relief_view import (
+    ARM_S,
+    DETOUR,
+    TOUCHDOWN_S,
+    ReliefMission,
+    VehicleNow,
+    relief_schedule,
+)
 
 HOME = GeoPosition(48.8656, 2.3212, 35.0)
 MODEL = BatteryModel(endurance_min=25.0, reserve_percent=20.0)
@@ -156,9 +163,10 @@ def test_a_vehicle_flying_out_is_no_shortfall_and_leaves_by_from_its_guard() -> 
     line = next(v for v in public.vehicles if v.vehicle == "d1")
     assert line.state == "flying_out" and (line.note or "").startswith("on station in about")
     assert line.leave_by is not None and line.remaining_s is not None
-    # 200 m east of the origin to d1's home 10 m east, 10 m south, at 10 m/s and 3 m/s^2
+    # 200 m east of the origin to d1's home 10 m east, 10 m south, at 10 m/s and 3 m/s^2, the
+    # leg DETOUR times the straight line
     back = float(flight_times_s(np.array(GUARDS[0]), np.array([10.0, -10.0]),
-                                speed_m_s=10.0, accel_m_s2=3.0)[0, 0])  # fmt: skip
+                                speed_m_s=10.0, accel_m_s2=3.0, detour=DETOUR)[0, 0])  # fmt: skip
     landing = public.times.landing_s
     want = NOW + line.remaining_s - back - landing
     assert line.leave_by.timestamp() == pytest.approx(want, abs=1.0)
@@ -231,6 +239,6 @@ def test_take_off_and_landing_count_the_transit_climb() -> None:
         mission, {v.vehicle: v for v in vehicles}, now_s=NOW, horizon_s=3600.0, swap_s=600.0
     )
     assert public.times.takeoff_s == pytest.approx(ARM_S + 50.0 / 3.0 + 20.0 / 2.0, abs=0.1)
-    assert public.times.landing_s == pytest.approx(TOUCHDOWN_S + 50.0 / 2.0, abs=0.1)
+    assert public.times.landing_s == pytest.approx(TOUCHDOWN_S + 20.0 / 3.0 + 50.0 / 2.0, abs=0.1)
     plain, _ = _schedule(*vehicles)
     assert plain.times.takeoff_s == pytest.approx(ARM_S + 30.0 / 3.0, abs=0.1)
