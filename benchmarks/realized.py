@@ -126,7 +126,7 @@ WINDOW_S = 60.0
 #: reactive: realized / best 0.590, 0.580, 0.593, 0.576 at 4x, 6x, 8x, 12x -- the service and
 #: the simulator keep up; the event loop's worst stall stays under 0.2 parade s).
 SPEEDUP = 8.0
-#: Per city: Munich's plans take ~0.5-1.5 s of CPU for 12 vehicles over 4,096 candidates,
+#: Per city: Munich's plans took ~0.5-1.5 s of CPU for 12 vehicles over 4,096 candidates,
 #: which at 8x are 4-12 parade seconds (a re-plan is due every 10): at 4x the planner's own
 #: time distorts the parade's clock half as much (in life it is 8 times less again).
 SPEEDUPS: dict[str, float] = {"report": SPEEDUP, "munich": 4.0}

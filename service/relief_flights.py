@@ -30,6 +30,9 @@ the ground until its battery reads fresh again (:data:`READY_PERCENT`) or an ope
 lost link) is ``failed``: the schedule's next round gives the order to another spare, and it
 stays out until an operator sends ``ready``.
 
+An airborne vehicle no plan and no order uses (a re-plan left it out, its relief was
+cancelled) is a standby spare: it goes home at its own leave-by (less the margin).
+
 A guard whose leave-by (less the schedule's margin) comes with no relief waiting is sent home
 all the same (its reserve is not traded for coverage) and the mission re-plans with the
 vehicles left (trigger ``relief``): fewer guards, said in a ``relief_flight`` event, by the
@@ -47,7 +50,7 @@ import asyncio
 import logging
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -92,6 +95,8 @@ REPLAN_ROUNDS = 5
 #: allowed" would otherwise slide ahead of the clock round after round (seen on the simulated
 #: PX4's time_remaining); a third of the 30 s margin is 10 s.
 LAUNCH_LEAD_SHARE = 1.0 / 3.0
+#: A vehicle this close (horizontally) to its home is over it: it may land.
+HOME_TOLERANCE_M = 5.0
 #: A guard that moved more than this (a re-plan) moves its relief's waiting spot.
 SPOT_MOVE_M = 2.0
 
@@ -273,6 +278,18 @@ class ReliefFlights:
                 self._event(s.mission, s.vehicle, "handed_over", relieves=s.relieves,
                             revision=plan.properties.revision)  # fmt: skip
         elif s.phase == "home":
+            refused = s.first is not None and s.first.done() and not s.first.result().ok
+            home_en, here_en = _en(mission, v.home), _en(mission, t.position)
+            over_home = (
+                home_en is not None
+                and here_en is not None
+                and math.dist(home_en, here_en) <= HOME_TOLERANCE_M
+            )
+            if refused:
+                v = replace(v, dispatch="failed")  # its flight home never started
+            if v.dispatch == "arrived" and not over_home:
+                # the pilot's "arrived" is still its guard's (the order home not taken yet)
+                return
             if v.dispatch == "arrived":
                 outcome = await self.dispatcher.land(
                     s.vehicle, mission_id=s.mission, reason="relieved: landing at home"
@@ -324,7 +341,8 @@ class ReliefFlights:
         guards: Mapping[str, tuple[float, float]],
         now_s: float,
     ) -> None:
-        """Guards at their leave-by with no relief waiting go home; the mission re-plans."""
+        """Guards at their leave-by with no relief waiting go home (the mission re-plans), and
+        airborne spares no order uses at theirs."""
         leave_by = plan.leave_by_s
         waiting = {s.relieves for s in self.sorties.values() if s.phase in ("waiting", "handing")}
         expired = [
@@ -341,6 +359,14 @@ class ReliefFlights:
             await self._send_home(spec, mission, vid, vehicles, now_s, "reserve: no relief")
         if expired:
             self._replan(mission.mission, now_s, force=True)
+        # airborne vehicles no plan or order uses (left out by a re-plan, a cancelled relief):
+        # the dispatcher sends them nothing, so they would hover until empty
+        for vid, home_by in plan.standby_home_by_s.items():
+            v = vehicles.get(vid)
+            if vid in guards or vid in self.sorties or v is None or not v.telemetry.in_air:
+                continue
+            if now_s >= home_by - self.margin_s:
+                await self._send_home(spec, mission, vid, vehicles, now_s, "standby: reserve")
 
     async def _launch(
         self,
