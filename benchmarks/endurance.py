@@ -9,10 +9,11 @@ coverage is lost (so the number is honest)."
 
 The spares
     The count comes from the service's own computation, the one ``paradeguard spares`` makes
-    (:mod:`service.spares`, its options' defaults: 20 % reserve, 30 s take-off, 60 s landing,
-    30 s overlap and margin): :data:`GUARDS` guards, the event's hours, 25-minute batteries, a
-    10-minute swap, and a leg of the longest straight distance from a vehicle's home to a
-    point of the route at the slowest vehicle's default cruise speed (PX4's 5 m/s).
+    (:mod:`service.spares`, its options' defaults: 30 s take-off, 60 s landing, 30 s overlap
+    and margin) with the :data:`RESERVE_PERCENT` reserve: :data:`GUARDS` guards, the event's
+    hours, 25-minute batteries, a 10-minute swap, and a leg of the longest straight distance
+    from a vehicle's home to a point of the route at the slowest vehicle's default cruise
+    speed (PX4's 5 m/s).
 
 The event
     The report's city (:func:`planner.scenarios.report_city`); its 37 route steps spread
@@ -32,12 +33,11 @@ Scaled alike
     The service's relief settings are divided by X (``relief_swap_min`` 10/X,
     ``relief_overlap_s`` and ``relief_margin_s`` 30/X, ``relief_period_s`` 2/X but at least
     :data:`MIN_PERIOD_S`, ``relief_endurance_min`` 25/X -- the fleet file gives none -- and
-    ``relief_horizon_min`` the event's length / X). So are four constants of the
-    service that are seconds of life but no setting (:data:`SCALED_CONSTANTS`: the relief
-    launch lead and re-plan throttle of :mod:`service.relief_flights`, the arming and
-    touch-down allowances of :mod:`service.relief_view`); left at 10 s, the launch lead alone
-    would send every relief 10 x X parade seconds early and every tired guard home that much
-    sooner. They are patched for the run and restored after; the printout says so.
+    ``relief_horizon_min`` the event's length / X, ``relief_stagger_s`` the count's / X). So
+    are two constants of the service that are seconds of life but no setting
+    (:data:`SCALED_CONSTANTS`: the arming and touch-down allowances of
+    :mod:`service.relief_view`). They are patched for the run and restored after; the printout
+    says so.
 
 The ground crew
     A vehicle that landed and disarmed gets a fresh battery
@@ -62,7 +62,7 @@ gaps
     start, length, least held and the vehicles whose guards were not held.
 
 Also: every touch-down's battery (the simulator's, at the sample it lands; the service's
-``landed`` event's), the least against the 20 % reserve; every battery failsafe the simulated
+``landed`` event's), the least against the reserve; every battery failsafe the simulated
 autopilots triggered (``SimHandle.battery_failsafes``); the ``relief_flight`` actions counted;
 the plans by trigger and the time the latest plan had fewer than 6 guards; the relief
 schedule's ``short`` warnings; and whether the loop kept up (the event loop's worst stall, the

@@ -117,6 +117,18 @@ class Sortie:
     note: str | None = None
 
 
+@dataclass(frozen=True)
+class _Round:
+    """One mission's round: its spec, its schedule's view of it, its vehicles now, its
+    guards (vehicle -> ENU) and the clock."""
+
+    spec: MissionPublic
+    mission: ReliefMission
+    vehicles: Mapping[str, VehicleNow]
+    guards: Mapping[str, tuple[float, float]]
+    now_s: float
+
+
 class ReliefFlights:
     """Flies the reliefs of every mission (module docstring).
 
@@ -206,25 +218,23 @@ class ReliefFlights:
         if not spec.auto_dispatch:
             return
         guards = {vid: (e, n) for vid, e, n in mission.guards}
+        r = _Round(spec, mission, vehicles, guards, now_s)
         for s in [s for s in self.sorties.values() if s.mission == mission.mission]:
             v = vehicles.get(s.vehicle)
             if v is not None:
-                await self._advance(spec, mission, s, v, guards, vehicles, now_s)
+                await self._advance(r, s, v)
         if plan is not None:
-            await self._expire(spec, mission, plan, vehicles, guards, now_s)
-            await self._launch(spec, mission, plan, vehicles, guards, now_s)
-        self._restore(spec, mission, vehicles, now_s)
+            await self._expire(r, plan)
+            await self._launch(r, plan)
+        self._restore(r)
 
     async def _advance(
         self,
-        spec: MissionPublic,
-        mission: ReliefMission,
+        r: _Round,
         s: Sortie,
         v: VehicleNow,
-        guards: Mapping[str, tuple[float, float]],
-        vehicles: Mapping[str, VehicleNow],
-        now_s: float,
     ) -> None:
+        spec, mission, vehicles, guards, now_s = r.spec, r.mission, r.vehicles, r.guards, r.now_s
         t = v.telemetry
         if v.held is not None and s.phase in ("handing", "home", "landing"):
             # an operator, a pilot or a failsafe has it now: theirs to bring down
@@ -237,7 +247,7 @@ class ReliefFlights:
                 why = v.held or (s.first.result().error if failed and s.first else None)
                 self._fail(s, now_s, why or "its order failed")
                 if t.in_air and v.held is None:  # not stranded in the air: home, and land
-                    await self._send_home(spec, mission, s.vehicle, vehicles, now_s, "failed")
+                    await self._send_home(r, s.vehicle, "failed")
                 return
             assert s.relieves is not None
             guard = guards.get(s.relieves)
@@ -249,7 +259,7 @@ class ReliefFlights:
                             note=f"{s.relieves} holds no guard any more")  # fmt: skip
                 return
             if s.guard_en is None or math.dist(guard, s.guard_en) > SPOT_MOVE_M:
-                await self._fly_out(spec, mission, s, guard, vehicles, now_s)
+                await self._fly_out(r, s, guard)
                 return
             if s.phase == "out" and v.dispatch == "arrived":
                 s.phase, s.since_s = "waiting", now_s
@@ -258,7 +268,7 @@ class ReliefFlights:
                 tired = self.sorties.get(s.relieves)
                 due = now_s - s.since_s >= self.overlap_s
                 if due or (tired is not None and tired.phase == "home"):
-                    await self._send_home(spec, mission, s.relieves, vehicles, now_s, "relieved")
+                    await self._send_home(r, s.relieves, "relieved")
                     s.phase, s.since_s = "handing", now_s
         elif s.phase == "handing":
             assert s.relieves is not None and s.spot_en is not None
@@ -334,15 +344,12 @@ class ReliefFlights:
 
     async def _expire(
         self,
-        spec: MissionPublic,
-        mission: ReliefMission,
+        r: _Round,
         plan: ReliefPlan,
-        vehicles: Mapping[str, VehicleNow],
-        guards: Mapping[str, tuple[float, float]],
-        now_s: float,
     ) -> None:
         """Guards at their leave-by with no relief waiting go home (the mission re-plans), and
         airborne spares no order uses at theirs."""
+        mission, vehicles, guards, now_s = r.mission, r.vehicles, r.guards, r.now_s
         leave_by = plan.leave_by_s
         waiting = {s.relieves for s in self.sorties.values() if s.phase in ("waiting", "handing")}
         expired = [
@@ -356,7 +363,7 @@ class ReliefFlights:
             and vehicles[vid].telemetry.in_air
         ]
         for vid in expired:
-            await self._send_home(spec, mission, vid, vehicles, now_s, "reserve: no relief")
+            await self._send_home(r, vid, "reserve: no relief")
         if expired:
             self._replan(mission.mission, now_s, force=True)
         # airborne vehicles no plan or order uses (left out by a re-plan, a cancelled relief):
@@ -366,18 +373,15 @@ class ReliefFlights:
             if vid in guards or vid in self.sorties or v is None or not v.telemetry.in_air:
                 continue
             if now_s >= home_by - self.margin_s:
-                await self._send_home(spec, mission, vid, vehicles, now_s, "standby: reserve")
+                await self._send_home(r, vid, "standby: reserve")
 
     async def _launch(
         self,
-        spec: MissionPublic,
-        mission: ReliefMission,
+        r: _Round,
         plan: ReliefPlan,
-        vehicles: Mapping[str, VehicleNow],
-        guards: Mapping[str, tuple[float, float]],
-        now_s: float,
     ) -> None:
         """Start every order due by the next round."""
+        mission, vehicles, guards, now_s = r.mission, r.vehicles, r.guards, r.now_s
         relieved = {
             s.relieves
             for s in self.sorties.values()
@@ -397,16 +401,14 @@ class ReliefFlights:
             s = Sortie(order.vehicle, mission.mission, "out", now_s, relieves=tired)
             self.sorties[order.vehicle] = s
             relieved.add(tired)
-            await self._fly_out(spec, mission, s, guards[tired], vehicles, now_s)
+            await self._fly_out(r, s, guards[tired])
 
     def _restore(
         self,
-        spec: MissionPublic,
-        mission: ReliefMission,
-        vehicles: Mapping[str, VehicleNow],
-        now_s: float,
+        r: _Round,
     ) -> None:
         """Fewer guards than the mission's robots and a spare free: re-plan with it."""
+        spec, mission, vehicles, now_s = r.spec, r.mission, r.vehicles, r.now_s
         if len(mission.guards) >= spec.robots:
             return
         held = {vid for vid, _, _ in mission.guards}
@@ -425,13 +427,11 @@ class ReliefFlights:
 
     async def _fly_out(
         self,
-        spec: MissionPublic,
-        mission: ReliefMission,
+        r: _Round,
         s: Sortie,
         guard: tuple[float, float],
-        vehicles: Mapping[str, VehicleNow],
-        now_s: float,
     ) -> None:
+        spec, mission, vehicles, now_s = r.spec, r.mission, r.vehicles, r.now_s
         v = vehicles[s.vehicle]
         state = await self.missions.planning_state(s.mission)
         start = _start_en(mission, v)
@@ -462,13 +462,11 @@ class ReliefFlights:
 
     async def _send_home(
         self,
-        spec: MissionPublic,
-        mission: ReliefMission,
+        r: _Round,
         vehicle: str,
-        vehicles: Mapping[str, VehicleNow],
-        now_s: float,
         why: str,
     ) -> None:
+        spec, mission, vehicles, now_s = r.spec, r.mission, r.vehicles, r.now_s
         v = vehicles.get(vehicle)
         if v is None:
             return
