@@ -502,17 +502,10 @@ def relocate(
     PlannerInputError
         Inconsistent shapes or values, naming the argument.
     """
-    a = np.asarray(coverage, dtype=np.float64)
-    if a.ndim != 2 or not np.isfinite(a).all():
-        raise PlannerInputError("coverage", "must be a finite (m, n) array")
-    inst = np.asarray(instances, dtype=bool)
-    off = np.asarray(offsets_s, dtype=np.float64)
-    arr = np.asarray(arrival_s, dtype=np.float64)
-    cur = np.asarray(current, dtype=np.int64)
-    ok = np.ones(a.shape[1], dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
     opts = options or RelocationOptions()
-    _check(a, inst, off, arr, robots, cur, ok, conflicts)
-    search = _Search(a, inst, off, arr, cur, ok, conflicts, opts)
+    search, arr, inst = _search_of(
+        coverage, instances, offsets_s, arrival_s, robots, conflicts, current, allowed, opts
+    )
     held = _current_seed(search, robots)
     search.price = opts.move_cost * max(search.value(held)[0], 0.0)
     greedy = _greedy_seed(search, robots) if opts.greedy_seed else None
@@ -540,6 +533,32 @@ def relocate(
     )
 
 
+def _search_of(
+    coverage: npt.ArrayLike,
+    instances: npt.ArrayLike,
+    offsets_s: npt.ArrayLike,
+    arrival_s: npt.ArrayLike,
+    robots: int,
+    conflicts: ConflictGraph,
+    current: npt.ArrayLike,
+    allowed: npt.ArrayLike | None,
+    options: RelocationOptions | None,
+) -> tuple[_Search, FloatArray, npt.NDArray[np.bool_]]:
+    """The checked inputs of :func:`relocate` and :func:`choice_score` as a search, with the
+    arrival times ``(V, n)`` and instances ``(K, m)`` as arrays."""
+    a = np.asarray(coverage, dtype=np.float64)
+    if a.ndim != 2 or not np.isfinite(a).all():
+        raise PlannerInputError("coverage", "must be a finite (m, n) array")
+    inst = np.asarray(instances, dtype=bool)
+    off = np.asarray(offsets_s, dtype=np.float64)
+    arr = np.asarray(arrival_s, dtype=np.float64)
+    cur = np.asarray(current, dtype=np.int64)
+    ok = np.ones(a.shape[1], dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
+    opts = options or RelocationOptions()
+    _check(a, inst, off, arr, robots, cur, ok, conflicts)
+    return _Search(a, inst, off, arr, cur, ok, conflicts, opts), arr, inst
+
+
 def choice_score(
     coverage: npt.ArrayLike,
     instances: npt.ArrayLike,
@@ -556,15 +575,10 @@ def choice_score(
     """The score :func:`relocate` (same arguments) gives the choice ``guards`` ((drone,
     candidate) pairs), its price per move included: to compare choices made otherwise (with
     other options, or over fewer instances) on the same horizon."""
-    a = np.asarray(coverage, dtype=np.float64)
-    inst = np.asarray(instances, dtype=bool)
-    off = np.asarray(offsets_s, dtype=np.float64)
-    arr = np.asarray(arrival_s, dtype=np.float64)
-    cur = np.asarray(current, dtype=np.int64)
-    ok = np.ones(a.shape[1], dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
     opts = options or RelocationOptions()
-    _check(a, inst, off, arr, robots, cur, ok, conflicts)
-    search = _Search(a, inst, off, arr, cur, ok, conflicts, opts)
+    search, _, _ = _search_of(
+        coverage, instances, offsets_s, arrival_s, robots, conflicts, current, allowed, opts
+    )
     search.price = opts.move_cost * max(search.value(_current_seed(search, robots))[0], 0.0)
     return search.score([(int(v), int(j)) for v, j in guards])[0]
 
