@@ -43,6 +43,11 @@ class DispatchConfig:
     fence_margin_m
         Without a mission geofence, the gate's fence is the bounding box of the buildings, the
         plan and the vehicles, grown by this.
+    launch_attempts, launch_retry_s
+        An arming or take-off the vehicle refuses is tried this many times in all, this long
+        apart: ArduCopter refuses its first arming until its EKF and pre-arm checks settle
+        (seen on SITL right after boot and after a landing), and a guard left on the ground
+        stays empty until the next route update.
     """
 
     arrive_tolerance_m: float = 2.0
@@ -58,8 +63,12 @@ class DispatchConfig:
     min_alt_m: float = 5.0
     max_alt_m: float = 150.0
     fence_margin_m: float = 200.0
+    launch_attempts: int = 3
+    launch_retry_s: float = 3.0
 
     def __post_init__(self) -> None:
+        if self.launch_attempts < 1:
+            raise ValueError(f"launch_attempts must be >= 1, got {self.launch_attempts}")
         for name in (
             "arrive_tolerance_m",
             "arrive_alt_tolerance_m",
@@ -71,6 +80,7 @@ class DispatchConfig:
             "first_command_wait_s",
             "poll_s",
             "fence_margin_m",
+            "launch_retry_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

@@ -530,21 +530,30 @@ class Pilot:
         top = GeoPosition(here.lat, here.lon, order.layer_amsl_m)
         await self._wait_clear(order, here, top, "takeoff")
         d.airspace.reserve(self.vehicle_id, d.airspace.xyz(here), d.airspace.xyz(top), "takeoff")
-        if not telemetry.armed:
-            outcome = await d.command(order, "arm", {}, lambda f: f.arm(self.vehicle_id))
-            if not outcome.ok:
-                raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
         alt_rel = order.layer_amsl_m - home.alt_amsl_m
-        outcome = await d.command(
-            order,
-            "takeoff",
-            {"alt_rel_m": alt_rel},
-            lambda f: f.takeoff(alt_rel, self.vehicle_id),
-            gate=order.gate,
-        )
+        for attempt in range(1, cfg.launch_attempts + 1):
+            outcome = None
+            if not self._telemetry().armed:
+                outcome = await d.command(order, "arm", {}, lambda f: f.arm(self.vehicle_id))
+            if outcome is None or outcome.ok:
+                outcome = await d.command(
+                    order,
+                    "takeoff",
+                    {"alt_rel_m": alt_rel},
+                    lambda f: f.takeoff(alt_rel, self.vehicle_id),
+                    gate=order.gate,
+                )
+            if outcome.ok:
+                break
+            # the vehicle said no (not ready yet): again, a few seconds on; the gate, a lost
+            # link or manual control: no
+            if outcome.error_type != "CommandError" or attempt == cfg.launch_attempts:
+                raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
+            retry = time.monotonic() + cfg.launch_retry_s
+            while time.monotonic() < retry:
+                await self._poll(order, outcome.command, math.inf, "", "")
+        assert outcome is not None
         result = CommandResultPublic.from_outcome(outcome)
-        if not outcome.ok:
-            raise _OrderFailed(result)
         if not order.first.done():
             order.first.set_result(result)
 

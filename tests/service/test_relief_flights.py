@@ -37,8 +37,8 @@ OPERATOR = "op-5b2e9c1d7a4f8e3b6c0d2a9f"
 #: The landing reserve (the service's default); PX4 reports whole percents (rounded).
 RESERVE = 20.0
 OP = {"Authorization": f"Bearer {OPERATOR}"}
-#: MAV_CMD_COMPONENT_ARM_DISARM, and MAV_RESULT_DENIED
-ARM, DENIED = 400, 2
+#: MAV_CMD_COMPONENT_ARM_DISARM, and MAV_RESULT_DENIED / TEMPORARILY_REJECTED
+ARM, DENIED, TEMPORARILY_REJECTED = 400, 2, 1
 SEPARATION_M = 10.0
 
 
@@ -293,3 +293,39 @@ async def _next_plan(events: Subscription, match: Any, timeout_s: float = 30.0) 
         if event.type is EventKind.PLAN and match(event.data):
             return dict(event.data)
     raise AssertionError(f"no matching plan in {timeout_s} s")
+
+
+async def test_a_vehicle_not_ready_to_arm_is_armed_on_a_later_try(tmp_path: Path) -> None:
+    """Every vehicle refuses its first arming (ArduCopter does until its EKF and pre-arm checks
+    settle, seen on SITL right after boot and after a landing): the pilot tries again a few
+    seconds on instead of leaving the guard empty until the next route update, and the
+    vehicles reach their guards; the command log shows the refusal, then the arming."""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(2, home, autopilot="px4", spacing_m=15.0)
+    try:
+        async with running_app(_settings(tmp_path, sims)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            for vid in ("d1", "d2"):
+                sims.handle(vid).faults.refuse[ARM] = TEMPORARILY_REJECTED
+
+            async def settle() -> None:
+                await asyncio.sleep(1.5)
+                for vid in ("d1", "d2"):
+                    del sims.handle(vid).faults.refuse[ARM]
+
+            settling = asyncio.get_running_loop().create_task(settle())
+            mission, guards = await _mission(client, fl, ["d1", "d2"])
+            await settling
+            assert set(guards) == {"d1", "d2"}
+            log = await client.get(
+                f"/v1/missions/{mission}/commands", params={"limit": 1000}, headers=OP
+            )
+            arms = [
+                (c["vehicle"], c["result"]) for c in log.json()["data"] if c["command"] == "arm"
+            ]
+            for vid in ("d1", "d2"):
+                mine = [result for v, result in arms if v == vid]
+                assert mine[0] == "refused" and "ok" in mine, arms
+    finally:
+        sims.stop()
