@@ -61,10 +61,9 @@ from planner.errors import PlannerError
 from planner.handover import handover_spot
 from planner.relief import ReliefPlan
 from service.dispatch.dispatcher import Dispatcher
-from service.dispatch.pilot import horizontal_m
 from service.missions import MissionService
 from service.plan_geojson import guards_of
-from service.relief_view import ReliefMission, VehicleNow
+from service.relief_view import ReliefMission, VehicleNow, position_enu
 from service.schemas import CommandResultPublic, MissionPublic
 
 logger = logging.getLogger(__name__)
@@ -289,7 +288,8 @@ class ReliefFlights:
                             revision=plan.properties.revision)  # fmt: skip
         elif s.phase == "home":
             refused = s.first is not None and s.first.done() and not s.first.result().ok
-            home_en, here_en = _en(mission, v.home), _en(mission, t.position)
+            home_en = position_enu(mission.frame, v.home)
+            here_en = position_enu(mission.frame, t.position)
             over_home = (
                 home_en is not None
                 and here_en is not None
@@ -334,13 +334,11 @@ class ReliefFlights:
     ) -> bool:
         """Whether the tired vehicle is the separation away from its guard (3-D)."""
         p = tired.telemetry.position
-        if p is None or not tired.telemetry.in_air:
+        here = position_enu(mission.frame, p)
+        if p is None or here is None or not tired.telemetry.in_air:
             return True
-        lonlat = mission.frame.to_lonlat(np.array(guard), field="position").reshape(2)
-        alt = spec.origin.ground_alt_amsl_m + mission.altitude_m
-        at_guard = GeoPosition(float(lonlat[1]), float(lonlat[0]), alt)
-        dz = p.alt_amsl_m - alt
-        return math.hypot(horizontal_m(p, at_guard), dz) >= spec.min_separation_m
+        dz = p.alt_amsl_m - (spec.origin.ground_alt_amsl_m + mission.altitude_m)
+        return math.hypot(*(here - np.asarray(guard)), dz) >= spec.min_separation_m
 
     async def _expire(
         self,
@@ -471,7 +469,7 @@ class ReliefFlights:
         if v is None:
             return
         start = _start_en(mission, v)
-        home = _en(mission, v.home)
+        home = position_enu(mission.frame, v.home)
         s = self.sorties.get(vehicle)
         if s is None or s.phase != "home":
             s = self.sorties[vehicle] = Sortie(vehicle, mission.mission, "home", now_s, note=why)
@@ -526,20 +524,10 @@ class ReliefFlights:
             task.cancel()
 
 
-def _en(mission: ReliefMission, p: GeoPosition | None) -> FloatArray | None:
-    if p is None:
-        return None
-    try:
-        out: FloatArray = mission.frame.to_enu(np.array([p.lon, p.lat]), field="position")
-    except ValueError:
-        return None
-    return out.reshape(2)
-
-
 def _start_en(mission: ReliefMission, v: VehicleNow) -> FloatArray | None:
     """Where a sortie of ``v`` starts: where it is, or its home on the ground."""
     t = v.telemetry
-    return _en(mission, t.position if t.position is not None else v.home)
+    return position_enu(mission.frame, t.position if t.position is not None else v.home)
 
 
 def _heading_of(missions: MissionService, mission_id: int, vehicle: str) -> float:

@@ -69,6 +69,7 @@ __all__ = [
     "TOUCHDOWN_S",
     "ReliefMission",
     "VehicleNow",
+    "position_enu",
     "relief_schedule",
 ]
 
@@ -155,7 +156,8 @@ def _iso(t: float) -> datetime:
     return datetime.fromtimestamp(t, UTC)
 
 
-def _enu(frame: LocalFrame, p: GeoPosition | None) -> FloatArray | None:
+def position_enu(frame: LocalFrame, p: GeoPosition | None) -> FloatArray | None:
+    """``p`` in ``frame``, ``(2,)`` ENU; None when unknown or beyond the frame."""
     if p is None:
         return None
     try:
@@ -198,8 +200,8 @@ def _status(
     """``v``'s row for the planner, or, for a vehicle it does not plan with, its public line."""
     t = v.telemetry
     remaining = usable_remaining(t, v.model)
-    here = _enu(mission.frame, t.position)
-    home = _enu(mission.frame, v.home)
+    here = position_enu(mission.frame, t.position)
+    home = position_enu(mission.frame, v.home)
     airborne = t.in_air
     home = home if home is not None else (here if not airborne else None)
     here = here if here is not None else (home if not airborne else None)

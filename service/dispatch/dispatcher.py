@@ -62,6 +62,9 @@ LIVE_CACHE_S = 0.02
 #: Commands that start a flight go out only once the command log has their row; the others
 #: (hold, land, return, fence, speeds) make a vehicle safer and go out even when it cannot.
 NEEDS_RECORD = frozenset({"goto", "takeoff", "arm"})
+#: Modes the service's own landing and return leave a vehicle in (PX4's and ArduCopter's
+#: names alike): accepted, not taken for a takeover, until the vehicle is down.
+OWN_MODES = frozenset({"land", "rtl"})
 
 
 class Dispatcher:
@@ -193,7 +196,7 @@ class Dispatcher:
         accepted = self._accepted_mode.get(vehicle_id)
         # back under the service's own modes: the accepted one is over -- but the service's own
         # landing or return only once down (a HEARTBEAT from before it still shows GUIDED/Hold)
-        own = accepted in ("land", "rtl")
+        own = accepted in OWN_MODES
         over = t.flight_mode in modes and not (own and t.in_air)
         if accepted is not None and (over or (own and not t.in_air)):
             del self._accepted_mode[vehicle_id]
@@ -608,41 +611,42 @@ class Dispatcher:
         it climbs to the return altitude the mission set on it (one separation from every other
         vehicle's, above the layers) and lands at home. Its pilot stops; the mode is the
         service's own, not a takeover."""
-        pilot = self._pilots.get(vehicle_id)
-        if pilot is not None:
-            pilot.stop()
-        self._accepted_mode[vehicle_id] = "rtl"
-        outcome = await self.command(
-            None,
-            "return_to_launch",
-            {"reason": reason},
-            lambda f: f.return_to_launch(vehicle_id),
-            vehicle_id=vehicle_id,
-            mission_id=mission_id,
-        )
-        if not outcome.ok and self._accepted_mode.get(vehicle_id) == "rtl":
-            del self._accepted_mode[vehicle_id]
+        outcome = await self._in_own_mode(
+            vehicle_id, "rtl", "return_to_launch", lambda f: f.return_to_launch(vehicle_id),
+            mission_id=mission_id, reason=reason,
+        )  # fmt: skip
         self.airspace.release(vehicle_id)
         return outcome
 
     async def land(self, vehicle_id: str, *, mission_id: int, reason: str) -> CommandOutcome:
         """Land ``vehicle_id`` where it is (a relieved guard over its home): its pilot stops
         and its airspace is kept until it is down."""
+        return await self._in_own_mode(
+            vehicle_id, "land", "land", lambda f: f.land(vehicle_id),
+            mission_id=mission_id, reason=reason,
+        )  # fmt: skip
+
+    async def _in_own_mode(
+        self,
+        vehicle_id: str,
+        mode: str,
+        command: str,
+        send: Callable[[Fleet], Awaitable[CommandOutcome | dict[str, CommandOutcome]]],
+        *,
+        mission_id: int,
+        reason: str,
+    ) -> CommandOutcome:
+        """Stop the vehicle's pilot and send ``command``, which leaves it in ``mode`` (one of
+        :data:`OWN_MODES`): the service's own, not a takeover -- accepted before it is sent, as
+        the HEARTBEAT showing it can come before the ACK, and until the vehicle is down."""
         pilot = self._pilots.get(vehicle_id)
         if pilot is not None:
             pilot.stop()
-        # the service's own landing, not a takeover (PX4 and ArduCopter both call it land):
-        # accepted before it is sent, as the HEARTBEAT showing it can come before the ACK
-        self._accepted_mode[vehicle_id] = "land"
+        self._accepted_mode[vehicle_id] = mode
         outcome = await self.command(
-            None,
-            "land",
-            {"reason": reason},
-            lambda f: f.land(vehicle_id),
-            vehicle_id=vehicle_id,
-            mission_id=mission_id,
+            None, command, {"reason": reason}, send, vehicle_id=vehicle_id, mission_id=mission_id
         )
-        if not outcome.ok and self._accepted_mode.get(vehicle_id) == "land":
+        if not outcome.ok and self._accepted_mode.get(vehicle_id) == mode:
             del self._accepted_mode[vehicle_id]
         return outcome
 
