@@ -73,11 +73,17 @@ def battery_model(
     endurance = endurance_min if spec is None or spec.endurance_min is None else spec.endurance_min
     if spec is not None and spec.reserve_percent is not None:
         reserve = spec.reserve_percent
-    elif spec is not None and spec.autopilot is Autopilot.ARDUPILOT:
-        reserve = max(reserve_percent, ARDUPILOT_RESERVE_PERCENT)
     else:
-        reserve = reserve_percent
+        reserve = default_reserve_percent(None if spec is None else spec.autopilot, reserve_percent)
     return BatteryModel(endurance, reserve)
+
+
+def default_reserve_percent(autopilot: Autopilot | None, reserve_percent: float) -> float:
+    """The landing reserve of a vehicle whose fleet file gives none: ``reserve_percent``, at
+    least :data:`ARDUPILOT_RESERVE_PERCENT` for an ArduPilot vehicle."""
+    if autopilot is Autopilot.ARDUPILOT:
+        return max(reserve_percent, ARDUPILOT_RESERVE_PERCENT)
+    return reserve_percent
 
 
 @dataclass(frozen=True)

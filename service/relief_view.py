@@ -34,7 +34,7 @@ leave.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 
@@ -69,8 +69,10 @@ __all__ = [
     "TOUCHDOWN_S",
     "ReliefMission",
     "VehicleNow",
+    "leg_time_s",
     "position_enu",
     "relief_schedule",
+    "vertical_times_s",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -166,6 +168,35 @@ def position_enu(frame: LocalFrame, p: GeoPosition | None) -> FloatArray | None:
         return None  # beyond the mission's frame: no leg to plan from there
 
 
+def vertical_times_s(
+    altitude_m: float, transit_m: float | None, rates: Iterable[tuple[float, float]]
+) -> tuple[float, float]:
+    """A sortie's take-off and landing, seconds (module docstring), for the slowest of
+    ``rates`` (each vehicle's take-off climb and descent, m/s): what the live schedule and
+    ``paradeguard spares`` both count."""
+    # up to the transit layer and down onto the guard; home on the layer, then down from it
+    top = max(altitude_m, transit_m or 0.0)
+    above = top - altitude_m
+    pairs = list(rates)
+    up = max((top / climb + above / descent for climb, descent in pairs), default=0.0)
+    # the climb from the guard to the layer belongs to the flight home too
+    down = max((above / climb + top / descent for climb, descent in pairs), default=0.0)
+    return ARM_S + up, TOUCHDOWN_S + down
+
+
+def leg_time_s(distance_m: float, speed_m_s: float, accel_m_s2: float = math.inf) -> float:
+    """A straight ``distance_m``'s flight time as the live schedule counts it (:data:`DETOUR`)."""
+    return float(
+        flight_times_s(
+            np.zeros((1, 2)),
+            np.array([[distance_m, 0.0]]),
+            speed_m_s=speed_m_s,
+            accel_m_s2=accel_m_s2,
+            detour=DETOUR,
+        )[0, 0]
+    )
+
+
 def relief_times(
     mission: ReliefMission,
     vehicles: list[VehicleNow],
@@ -174,15 +205,12 @@ def relief_times(
     margin_s: float = 30.0,
 ) -> ReliefTimes:
     """The fleet-wide durations (module docstring): the slowest vehicle's climb and descent."""
-    # up to the transit layer and down onto the guard; home on the layer, then down from it
-    top = max(mission.altitude_m, mission.transit_m or 0.0)
-    above = top - mission.altitude_m
-    up = max((top / v.takeoff_m_s + above / v.descent_m_s for v in vehicles), default=0.0)
-    # the climb from the guard to the layer belongs to the flight home too
-    down = max((above / v.takeoff_m_s + top / v.descent_m_s for v in vehicles), default=0.0)
+    takeoff, landing = vertical_times_s(
+        mission.altitude_m, mission.transit_m, [(v.takeoff_m_s, v.descent_m_s) for v in vehicles]
+    )
     return ReliefTimes(
-        takeoff_s=ARM_S + up,
-        landing_s=TOUCHDOWN_S + down,
+        takeoff_s=takeoff,
+        landing_s=landing,
         swap_s=swap_s,
         overlap_s=overlap_s,
         margin_s=margin_s,

@@ -2,10 +2,15 @@
 
 The event is ``--event-min`` long, or a route of ``--route-km`` walked at ``--parade-speed``.
 A battery hovers ``--endurance-min`` from full, landing with ``--reserve-pct`` of it left (as
-the fleet file's ``endurance_min`` and ``reserve_percent``); a leg to a guard takes
-``--transit-min``, or ``--distance-m`` at ``--speed``. Prints the spares, the bound, the
-steady-state counts and the first hours of the relief schedule; ``--json`` prints it all as
-JSON. Bad options exit 2 with the option named.
+the fleet file's ``endurance_min`` and ``reserve_percent``; by default the service's, 30 % once
+an ArduPilot is in the fleet). The flights are timed as the live relief schedule times them
+(:mod:`service.relief_view`): a leg home-guard is ``--distance-m`` flown
+:data:`service.relief_view.DETOUR` times longer at ``--speed`` with the acceleration of the
+slowest ``--autopilot`` (or ``--transit-min`` as given), the take-off climbs to the transit
+layer (``--transit-m``) at its take-off speed and comes down onto the guard (``--altitude-m``),
+the landing climbs back to the layer and descends; ``--takeoff-s`` / ``--landing-s`` override
+those. Prints the spares, the bound, the steady-state counts and the first hours of the relief
+schedule; ``--json`` prints it all as JSON. Bad options exit 2 with the option named.
 """
 
 from __future__ import annotations
@@ -16,14 +21,24 @@ import math
 import sys
 from typing import Any
 
-from planner.endurance import SparesProblem, SparesResult, leg_s, spares_required
+from fleet.autopilots import flavour_for
+from fleet.types import Autopilot, Performance
+from planner.endurance import SparesProblem, SparesResult, spares_required
 from planner.errors import PlannerInputError
 from planner.relief import ReliefPlan
-from service.endurance_view import BatteryModel
+from service.dispatch.layers import TYPICAL_LAYERS
+from service.endurance_view import BatteryModel, default_reserve_percent
+from service.relief_view import leg_time_s, vertical_times_s
+from service.schemas import MissionBase
 from service.settings import Settings
 
 #: The landing reserve the service's relief view assumes where the fleet file gives none.
 DEFAULT_RESERVE_PCT: float = Settings.model_fields["relief_reserve_percent"].default
+#: The guard height above ground where none is given (the built-in scenarios' camera).
+DEFAULT_ALTITUDE_M = 30.0
+#: Transit layers are a separation apart (service.dispatch.layers), the mission's default.
+DEFAULT_SEPARATION_M: float = MissionBase.model_fields["min_separation_m"].default
+_AUTOPILOTS = {"px4": Autopilot.PX4, "ardupilot": Autopilot.ARDUPILOT}
 
 #: SparesProblem's fields -> the options they come from, to name the option at fault.
 _OPTION = {
@@ -51,16 +66,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--reserve-pct",
         type=float,
-        default=DEFAULT_RESERVE_PCT,
-        help=f"battery left on landing, %% ({DEFAULT_RESERVE_PCT:g}: the service's default)",
+        help=f"battery left on landing, %% (the service's default: {DEFAULT_RESERVE_PCT:g}, "
+        "30 with an ArduPilot)",
     )
     parser.add_argument("--swap-min", type=float, default=10.0, help="landed to ready (10)")
+    parser.add_argument(
+        "--autopilot",
+        action="append",
+        choices=sorted(_AUTOPILOTS),
+        help="the fleet's autopilots, repeatable (px4); times are the slowest one's defaults",
+    )
     leg = parser.add_mutually_exclusive_group()
     leg.add_argument("--transit-min", type=float, help="home to guard, minutes (default 2)")
-    leg.add_argument("--distance-m", type=float, help="home to guard, metres (with --speed)")
-    parser.add_argument("--speed", type=float, help="transit speed, m/s (with --distance-m)")
-    parser.add_argument("--takeoff-s", type=float, default=30.0, help="take-off, s (30)")
-    parser.add_argument("--landing-s", type=float, default=60.0, help="landing, s (60)")
+    leg.add_argument("--distance-m", type=float, help="home to guard, straight metres")
+    parser.add_argument(
+        "--speed", type=float, help="transit speed, m/s (the slowest autopilot's cruise)"
+    )
+    parser.add_argument(
+        "--altitude-m",
+        type=float,
+        default=DEFAULT_ALTITUDE_M,
+        help=f"guard height above ground, m ({DEFAULT_ALTITUDE_M:g})",
+    )
+    parser.add_argument(
+        "--transit-m",
+        type=float,
+        help=f"transit height above ground, m (the guard's + {TYPICAL_LAYERS} layers of "
+        f"{DEFAULT_SEPARATION_M:g} m)",
+    )
+    parser.add_argument("--takeoff-s", type=float, help="take-off, s (from the heights)")
+    parser.add_argument("--landing-s", type=float, help="landing, s (from the heights)")
     parser.add_argument("--overlap-s", type=float, default=30.0, help="handover overlap, s (30)")
     parser.add_argument("--margin-s", type=float, default=30.0, help="relief margin, s (30)")
     parser.add_argument(
@@ -80,6 +115,24 @@ def _positive(option: str, value: float | None) -> float:
     return value
 
 
+def _slowest(autopilots: list[Autopilot]) -> Performance:
+    """Each figure of the autopilots' default performances at its slowest."""
+    perfs = [flavour_for(a).default_performance for a in autopilots]
+    return Performance(
+        *(
+            min(getattr(p, f) for p in perfs)
+            for f in (
+                "cruise_m_s",
+                "climb_m_s",
+                "descent_m_s",
+                "accel_m_s2",
+                "accel_z_m_s2",
+                "takeoff_m_s",
+            )
+        )
+    )
+
+
 def _problem(args: argparse.Namespace) -> SparesProblem:
     if args.route_km is not None:
         if args.parade_speed is None:
@@ -88,26 +141,41 @@ def _problem(args: argparse.Namespace) -> SparesProblem:
         event_s = km * 1000.0 / _positive("--parade-speed", args.parade_speed)
     else:
         event_s = _positive("--event-min", args.event_min) * 60.0
+    autopilots = [_AUTOPILOTS[a] for a in (args.autopilot or ["px4"])]
+    perf = _slowest(autopilots)
     if args.distance_m is not None:
-        if args.speed is None:
-            raise _OptionError("--speed", "is required with --distance-m")
         distance = args.distance_m
         if not (math.isfinite(distance) and distance >= 0):
             raise _OptionError("--distance-m", f"must be a finite number >= 0, got {distance}")
-        out_s = leg_s(distance, _positive("--speed", args.speed))
+        speed = perf.cruise_m_s if args.speed is None else _positive("--speed", args.speed)
+        out_s = leg_time_s(distance, speed, perf.accel_m_s2)
     else:
+        if args.speed is not None:
+            raise _OptionError("--speed", "needs --distance-m")
         out_s = 2.0 * 60.0 if args.transit_min is None else args.transit_min * 60.0
-    if not (math.isfinite(args.reserve_pct) and 0 <= args.reserve_pct < 100):
-        raise _OptionError("--reserve-pct", f"must be in [0, 100), got {args.reserve_pct}")
+    altitude = _positive("--altitude-m", args.altitude_m)
+    transit = altitude + TYPICAL_LAYERS * DEFAULT_SEPARATION_M
+    if args.transit_m is not None:
+        transit = _positive("--transit-m", args.transit_m)
+        if transit < altitude:
+            raise _OptionError(
+                "--transit-m", f"must be >= --altitude-m {altitude:g}, got {transit}"
+            )
+    takeoff, landing = vertical_times_s(altitude, transit, [(perf.takeoff_m_s, perf.descent_m_s)])
+    reserve = args.reserve_pct
+    if reserve is None:
+        reserve = max(default_reserve_percent(a, DEFAULT_RESERVE_PCT) for a in autopilots)
+    if not (math.isfinite(reserve) and 0 <= reserve < 100):
+        raise _OptionError("--reserve-pct", f"must be in [0, 100), got {reserve}")
     endurance = _positive("--endurance-min", args.endurance_min)
     return SparesProblem(
         guards=args.guards,
         event_s=event_s,
-        endurance_s=BatteryModel(endurance, args.reserve_pct).fresh_s,
+        endurance_s=BatteryModel(endurance, reserve).fresh_s,
         swap_s=args.swap_min * 60.0,
         out_s=out_s,
-        takeoff_s=args.takeoff_s,
-        landing_s=args.landing_s,
+        takeoff_s=takeoff if args.takeoff_s is None else args.takeoff_s,
+        landing_s=landing if args.landing_s is None else args.landing_s,
         overlap_s=args.overlap_s,
         margin_s=args.margin_s,
     )

@@ -54,13 +54,48 @@ def test_the_text_agrees_with_the_json_and_a_route_gives_the_duration() -> None:
 
 
 def test_a_leg_from_distance_and_speed() -> None:
-    """1200 m at 10 m/s is a 2-minute leg: the same count and schedule as --transit-min 2."""
+    """960 straight metres at 10 m/s are flown as the live schedule counts them: 1.25 x the
+    distance, rest to rest at the PX4's 3 m/s^2: 1200 / 10 + 10 / 3 s; the same count and
+    schedule as a --transit-min of that."""
     at = HAND.index("--transit-min")
-    by_distance = spares(*HAND[:at], *HAND[at + 2 :], "--distance-m", "1200", "--speed", "10",
+    by_distance = spares(*HAND[:at], *HAND[at + 2 :], "--distance-m", "960", "--speed", "10",
                          "--json")  # fmt: skip
+    assert by_distance.returncode == 0, by_distance.stderr
     out = json.loads(by_distance.stdout)
-    assert out["transit_s"] == pytest.approx(120.0)
-    assert out == json.loads(spares(*HAND, "--json").stdout)
+    leg_s = 1200.0 / 10.0 + 10.0 / 3.0
+    assert out["transit_s"] == pytest.approx(leg_s)
+    same = json.loads(spares(*HAND[:at], "--transit-min", str(leg_s / 60.0), *HAND[at + 2 :],
+                             "--json").stdout)  # fmt: skip
+    assert (out["spares"], out["lower_bound"]) == (same["spares"], same["lower_bound"])
+    assert out["station_s"] == pytest.approx(same["station_s"])
+    launches = [o["launch_s"] for o in out["plan"]["orders"]]
+    assert launches == pytest.approx([o["launch_s"] for o in same["plan"]["orders"]])
+
+
+def test_take_off_and_landing_come_from_the_heights_and_the_slowest_autopilot() -> None:
+    """Without --takeoff-s / --landing-s: 5 s to arm + a climb to the 50 m transit layer at
+    the take-off speed + the 20 m down onto the 30 m guard; the landing the 20 m back up and
+    50 m down, + 5 s to touch down. PX4 (1.5 m/s up and down) is slower than ArduCopter
+    (2.5 up, 1.5 down): a mixed fleet counts PX4's, and ArduPilot's 30 % reserve."""
+    base = ("--event-min", "180", "--endurance-min", "25", "--distance-m", "400", "--json")
+    px4 = json.loads(spares(*base).stdout)
+    ardu = json.loads(spares(*base, "--autopilot", "ardupilot").stdout)
+    mixed = json.loads(spares(*base, "--autopilot", "px4", "--autopilot", "ardupilot").stdout)
+    up_px4, up_ardu = 5 + 50 / 1.5 + 20 / 1.5, 5 + 50 / 2.5 + 20 / 1.5
+    down_px4, down_ardu = 5 + 20 / 1.5 + 50 / 1.5, 5 + 20 / 2.5 + 50 / 1.5
+    usable = 25 * 60 * 0.8, 25 * 60 * 0.7  # 20 % reserve, ArduPilot's 30 %
+    leg_px4 = 1.25 * 400 / 5 + 5 / 3  # 5 m/s at 3 m/s^2
+    leg_ardu = 1.25 * 400 / 10 + 10 / 2.5  # 10 m/s at 2.5 m/s^2
+
+    def station(usable_s: float, up: float, leg: float, down: float) -> float:
+        return usable_s - up - 2 * leg - down
+
+    assert px4["station_s"] == pytest.approx(station(usable[0], up_px4, leg_px4, down_px4))
+    assert ardu["station_s"] == pytest.approx(station(usable[1], up_ardu, leg_ardu, down_ardu))
+    # the mixed fleet: each figure at its slowest (PX4's speeds, the lower acceleration)
+    leg_mixed = 1.25 * 400 / 5 + 5 / 2.5
+    assert mixed["station_s"] == pytest.approx(station(usable[1], up_px4, leg_mixed, down_px4))
+    assert mixed["spares"] >= max(px4["spares"], ardu["spares"])
 
 
 @pytest.mark.parametrize(
@@ -71,7 +106,9 @@ def test_a_leg_from_distance_and_speed() -> None:
         (("--route-km", "5"), "--parade-speed"),
         (("--event-min", "60", "--endurance-min", "4"), "--endurance-min"),
         (("--event-min", "60", "--reserve-pct", "100"), "--reserve-pct"),
-        (("--event-min", "60", "--distance-m", "300"), "--speed"),
+        (("--event-min", "60", "--speed", "5"), "--speed"),
+        (("--event-min", "60", "--altitude-m", "40", "--transit-m", "35"), "--transit-m"),
+        (("--event-min", "60", "--autopilot", "inav"), "--autopilot"),
         (("--event-min", "60", "--swap-min", "-1"), "--swap-min"),
         (
             (
