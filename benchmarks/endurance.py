@@ -9,11 +9,13 @@ coverage is lost (so the number is honest)."
 
 The spares
     The count comes from the service's own computation, the one ``paradeguard spares`` makes
-    (:mod:`service.spares`, its options' defaults: 30 s take-off, 60 s landing, 30 s overlap
-    and margin) with the :data:`RESERVE_PERCENT` reserve: :data:`GUARDS` guards, the event's
-    hours, 25-minute batteries, a 10-minute swap, and a leg of the longest straight distance
-    from a vehicle's home to a point of the route at the slowest vehicle's default cruise
-    speed (PX4's 5 m/s).
+    (:mod:`service.spares`: the live relief schedule's flight times -- legs 1.25 x the straight
+    distance with the acceleration, the take-off climb to the transit layer and the landing's
+    descent at the slowest autopilot's default rates -- and its 30 s overlap and margin) for
+    this fleet's autopilots (PX4 and ArduPilot) with the :data:`RESERVE_PERCENT` reserve:
+    :data:`GUARDS` guards, the event's hours, 25-minute batteries, a 10-minute swap, and a leg
+    of the longest straight distance from a vehicle's home to a point of the route at the
+    slowest vehicle's default cruise speed (PX4's 5 m/s).
 
 The event
     The report's city (:func:`planner.scenarios.report_city`); its 37 route steps spread
@@ -36,8 +38,13 @@ Scaled alike
     ``relief_horizon_min`` the event's length / X, ``relief_stagger_s`` the count's / X). So
     are two constants of the service that are seconds of life but no setting
     (:data:`SCALED_CONSTANTS`: the arming and touch-down allowances of
-    :mod:`service.relief_view`). They are patched for the run and restored after; the printout
-    says so.
+    :mod:`service.relief_view`, and how far a launch must move to be news). They are patched
+    for the run and restored after; the printout says so. The dispatcher's flight durations
+    (:data:`benchmarks.sim_service.FLIGHT_DURATIONS`: a motion's deadline margin and stall
+    time, the longest wait for airspace, the pause before a refused arming is tried again) are
+    its life defaults / X (:func:`benchmarks.sim_service.scaled_fleet_options`): before they
+    were, a flight home held up by a crossing relief waited 15 wall seconds -- 225 parade
+    seconds, 15 % of a battery -- before it fell back to RTL, and landed under its reserve.
 
 The ground crew
     A vehicle that landed and disarmed gets a fresh battery
@@ -96,15 +103,23 @@ import numpy as np
 import numpy.typing as npt
 
 import service.relief_flights
+import service.relief_monitor
 import service.relief_view
 import service.spares
 from benchmarks.common import table
-from benchmarks.sim_service import real_speed_configs, service_on_sims, wait
+from benchmarks.sim_service import (
+    FLIGHT_DURATIONS,
+    real_speed_configs,
+    scaled_fleet_options,
+    service_on_sims,
+    wait,
+)
 from fleet.sim import SimConfig, SimHandle
 from fleet.types import Autopilot, GeoPosition
 from planner.endurance import SparesResult, spares_required
 from planner.scenarios import ParadeScenario, report_city
 from service.demo import home_points_enu
+from service.dispatch import DispatchConfig
 from service.dispatch.dispatcher import Dispatcher
 from service.endurance_view import ARDUPILOT_RESERVE_PERCENT
 from service.errors import ServiceError
@@ -155,6 +170,7 @@ RESERVE_PERCENT: float = ARDUPILOT_RESERVE_PERCENT
 SCALED_CONSTANTS: tuple[tuple[Any, str], ...] = (
     (service.relief_view, "ARM_S"),
     (service.relief_view, "TOUCHDOWN_S"),
+    (service.relief_monitor, "MOVE_S"),
 )
 #: Plans asked for per page.
 PAGE = 100
@@ -198,6 +214,8 @@ def spares_for(hours: float, leg_m: float, speed_m_s: float) -> SparesResult:
             f"--reserve-pct={RESERVE_PERCENT}",
             f"--distance-m={leg_m}",
             f"--speed={speed_m_s}",
+            "--autopilot=px4",
+            "--autopilot=ardupilot",
         ]
     )
     # the private conversion is used on purpose: the CLI's count, not a re-implementation
@@ -456,7 +474,8 @@ async def fly_event(
     run = Run(vehicles=n, spares=spares, event_s=event_s)
     started = time.perf_counter()
     configs = real_speed_configs(homes, x)
-    async with service_on_sims(configs, relief_settings(x, event_s, stagger_s)) as (
+    options = scaled_fleet_options(x)
+    async with service_on_sims(configs, relief_settings(x, event_s, stagger_s), options) as (
         client,
         link,
         sims,
@@ -802,6 +821,7 @@ def measure(
             flush=True,
         )
     runs = []
+    options = scaled_fleet_options(speedup)
     with scaled_constants(speedup) as constants:
         for s in (spares, spares - 1):
             if s < 0:
@@ -843,7 +863,11 @@ def measure(
         "spares_lower_bound": result.lower_bound,
         "predicted_fewer": predicted_fewer,
         "settings": relief_settings(speedup, event_s, result.stagger_s),
-        "scaled_constants": {k: list(v) for k, v in constants.items()},
+        "scaled_constants": {k: list(v) for k, v in constants.items()}
+        | {
+            f"DispatchConfig.{n}": [getattr(DispatchConfig(), n), getattr(options.dispatch, n)]
+            for n in FLIGHT_DURATIONS
+        },
         "definitions": {
             "sample_s": SAMPLE_S,
             "on_station_m": ON_STATION_M,

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import tempfile
 import time
 from collections.abc import AsyncIterator, Callable, Mapping, Sequence
@@ -33,7 +34,13 @@ from service.dispatch import DispatchConfig
 from service.fleet_link import FleetLink, FleetOptions, link_of
 from service.settings import Settings
 
-__all__ = ["real_speed_configs", "scale_to_speedup", "service_on_sims", "wait"]
+__all__ = [
+    "real_speed_configs",
+    "scale_to_speedup",
+    "scaled_fleet_options",
+    "service_on_sims",
+    "wait",
+]
 
 OPERATOR = "bench-operator-7d1c2b9e8f4a6c3d"
 HEADERS = {"Authorization": f"Bearer {OPERATOR}"}
@@ -96,6 +103,23 @@ BENCH_OPTIONS = FleetOptions(
 )
 
 
+#: The dispatch durations that are seconds of flight (a vehicle's progress, another vehicle
+#: moving out of the way, an autopilot settling before a new arming): a run ``X`` times faster
+#: than life waits ``1/X`` of them.
+FLIGHT_DURATIONS = ("deadline_margin_s", "stall_s", "airspace_wait_s", "launch_retry_s")
+
+
+def scaled_fleet_options(speedup: float) -> FleetOptions:
+    """:data:`BENCH_OPTIONS` with the dispatcher's life defaults of :data:`FLIGHT_DURATIONS`
+    divided by ``speedup`` (the first-command wait and the polling are the service's, not the
+    flight's, and stay)."""
+    life = DispatchConfig()
+    scaled = {n: getattr(life, n) / speedup for n in FLIGHT_DURATIONS}
+    return dataclasses.replace(
+        BENCH_OPTIONS, dispatch=dataclasses.replace(BENCH_OPTIONS.dispatch, **scaled)
+    )
+
+
 def sims_settings(
     tmp: Path,
     sims: SimFleet,
@@ -131,15 +155,17 @@ def sims_ready(sims: SimFleet, fleet: Fleet) -> bool:
 async def service_on_sims(
     configs: Sequence[SimConfig],
     settings: Mapping[str, Any] | None = None,
+    options: FleetOptions | None = None,
 ) -> AsyncIterator[tuple[httpx.AsyncClient, FleetLink, SimFleet, dict[str, str]]]:
     """The app on ``configs``' simulated fleet (module docstring); ``settings`` overrides
-    :class:`Settings` fields (a benchmark's relief timings scaled to its speed-up)."""
+    :class:`Settings` fields (a benchmark's relief timings scaled to its speed-up), ``options``
+    the fleet options (:data:`BENCH_OPTIONS`)."""
     runner = SimFleetThread(configs)
     sims = runner.start()
     try:
         with tempfile.TemporaryDirectory(prefix="pg-bench-") as tmp:
             settings_ = sims_settings(Path(tmp), sims, f"{OPERATOR}:operator", overrides=settings)
-            app = build_app(settings_, fleet_options=BENCH_OPTIONS)
+            app = build_app(settings_, fleet_options=options or BENCH_OPTIONS)
             async with app.router.lifespan_context(app):
                 link = link_of(app)
                 fleet = link.fleet

@@ -58,11 +58,14 @@ def test_endurance_asks_the_spares_cli_and_restores_the_service_constants(
     import service.relief_view
     import service.spares
     from benchmarks import endurance
+    from benchmarks.sim_service import BENCH_OPTIONS, scaled_fleet_options
+    from service.dispatch import DispatchConfig
 
     parser = argparse.ArgumentParser()
     service.spares.add_arguments(parser)
     reserve = str(endurance.RESERVE_PERCENT)
-    argv = ["--event-min", "180", "--distance-m", "462", "--speed", "5", "--reserve-pct", reserve]
+    argv = ["--event-min", "180", "--distance-m", "462", "--speed", "5", "--reserve-pct", reserve,
+            "--autopilot", "px4", "--autopilot", "ardupilot"]  # fmt: skip
     assert service.spares.run(parser.parse_args([*argv, "--json"])) == 0
     cli = json.loads(capsys.readouterr().out)
     ours = endurance.spares_for(3.0, 462.0, 5.0)
@@ -73,3 +76,8 @@ def test_endurance_asks_the_spares_cli_and_restores_the_service_constants(
         assert scaled["service.relief_view.ARM_S"] == (life, life / 10.0)
     after = service.relief_view.ARM_S
     assert during == life / 10.0 and after == life
+    # the dispatcher's flight durations are life's / X too, the service's own waits are not
+    options = scaled_fleet_options(10.0)
+    assert options.dispatch.airspace_wait_s == DispatchConfig().airspace_wait_s / 10.0
+    assert options.dispatch.stall_s == DispatchConfig().stall_s / 10.0
+    assert options.dispatch.first_command_wait_s == BENCH_OPTIONS.dispatch.first_command_wait_s
