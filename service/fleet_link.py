@@ -56,6 +56,7 @@ from service.relief_flights import ReliefFlights
 from service.relief_monitor import MONITOR_ATTR as RELIEF_ATTR
 from service.relief_monitor import ReliefMonitor
 from service.relief_source import ReliefSource
+from service.relief_view import vertical_times_s
 from service.schemas import (
     DispatchPublic,
     MissionPublic,
@@ -126,6 +127,15 @@ class FleetDirectory:
             return None
         perf = self.fleet.performance(vehicle_id)
         return perf.cruise_m_s, perf.accel_m_s2
+
+    def takeoff_s(self, vehicle_id: str, altitude_m: float) -> float:
+        if vehicle_id not in self.fleet.specs:
+            return 0.0
+        if self.fleet.telemetry(vehicle_id)[vehicle_id].in_air:
+            return 0.0
+        perf = self.fleet.performance(vehicle_id)
+        # the relief schedule's take-off (one model): armed, then the climb to the guard
+        return vertical_times_s(altitude_m, None, [(perf.takeoff_m_s, perf.descent_m_s)])[0]
 
     def position_lonlat_amsl(self, vehicle_id: str) -> tuple[float, float, float] | None:
         if vehicle_id not in self.fleet.specs:

@@ -57,6 +57,24 @@ class VehicleDirectory(Protocol):
         """The vehicle's cruise speed (m/s) and acceleration (m/s²), or None when unknown."""
         ...
 
+    def takeoff_s(self, vehicle_id: str, altitude_m: float) -> float:
+        """Seconds before the vehicle can fly a leg at ``altitude_m`` above the ground: its
+        take-off when it is on the ground, 0 in the air (or unknown)."""
+        ...
+
+
+@dataclass(frozen=True)
+class FleetNow:
+    """A mission's available vehicles now: their ids (mission order), ``starts`` ``(V, 2)``
+    ENU, ``speeds`` ``(V, 2)`` cruise m/s and acceleration m/s² (None when the directory knows
+    none) and ``takeoff_s`` ``(V,)`` seconds before each can fly a leg (None with the
+    speeds)."""
+
+    vehicles: list[str]
+    starts: FloatArray
+    speeds: FloatArray | None
+    takeoff_s: FloatArray | None
+
 
 @dataclass
 class MissionRuntime:
@@ -135,12 +153,9 @@ class MissionRuntime:
             ground_amsl_m=self.spec.origin.ground_alt_amsl_m,
         )
 
-    def fleet_now(
-        self, directory: VehicleDirectory | None
-    ) -> tuple[list[str], FloatArray, FloatArray | None]:
-        """Available mission vehicles (mission order), their ENU positions and their
-        ``(cruise m/s, acceleration m/s²)`` (None when the directory knows none); without a
-        directory every mission vehicle, where its last guard was."""
+    def fleet_now(self, directory: VehicleDirectory | None) -> FleetNow:
+        """The available mission vehicles now (:class:`FleetNow`); without a directory every
+        mission vehicle, where its last guard was."""
         spec = self.spec
         frame: LocalFrame = self.state.frame
         if directory is None:
@@ -165,23 +180,23 @@ class MissionRuntime:
             if where is not None:
                 starts[i] = where
         known = [None if directory is None else directory.speeds(v) for v in vehicles]
-        speeds = None
-        if vehicles and all(k is not None for k in known):
+        speeds = takeoff = None
+        if directory is not None and vehicles and all(k is not None for k in known):
             speeds = np.array(known, dtype=np.float64)
-        return vehicles, starts, speeds
+            altitude = spec.camera.altitude_m
+            takeoff = np.array([directory.takeoff_s(v, altitude) for v in vehicles])
+        return FleetNow(vehicles, starts, speeds, takeoff)
 
     def plan(
         self,
         body: RouteUpdateIn,
         mission_id: int,
         trigger: str,
-        vehicles: list[str],
-        starts: FloatArray,
-        speeds: FloatArray | None,
+        fleet: FleetNow,
         ahead: Anticipation,
         time_limit_s: float,
     ) -> tuple[dict[str, Any], PlanPublic, PlanningState, Anticipation]:
-        """Plan for ``vehicles`` (at ``starts``, flying at ``speeds``) what ``ahead`` says the
+        """Plan for ``fleet``'s vehicles what ``ahead`` says the
         parade needs: the union ahead of it, or ``body``'s route as posted. Returns the plan as
         JSON-ready data (to store), as the validated model (revision 0), the planning state it
         was made with (this one's, or one with candidates appended for new ground) and the
@@ -192,11 +207,9 @@ class MissionRuntime:
         target = ahead.target(posted, wall)
         try:
             if target.mode == "ahead":
-                result, state = self._planned_ahead(
-                    target, vehicles, starts, speeds, time_limit_s, ahead.rate
-                )
+                result, state = self._planned_ahead(target, fleet, time_limit_s, ahead.rate)
             else:
-                result, state = self._planned(target.route, vehicles, starts, speeds, time_limit_s)
+                result, state = self._planned(target.route, fleet, time_limit_s)
         except FieldError as exc:
             if target.mode == "reactive":
                 raise
@@ -207,7 +220,7 @@ class MissionRuntime:
                 extra={"mission": mission_id},
             )
             target = Target.reactive(posted, target.from_t)
-            result, state = self._planned(posted, vehicles, starts, speeds, time_limit_s)
+            result, state = self._planned(posted, fleet, time_limit_s)
         data = plan_geojson(
             result,
             state.frame,
@@ -218,11 +231,13 @@ class MissionRuntime:
             planned_for=target.public(),
             on_station_at=target.on_station_at(result.arrival_s),
         )
+        speeds = fleet.speeds
         known = (
             {}
             if speeds is None
             else {
-                v: (float(row[0]), float(row[1])) for v, row in zip(vehicles, speeds, strict=True)
+                v: (float(row[0]), float(row[1]))
+                for v, row in zip(fleet.vehicles, speeds, strict=True)
             }
         )
         flights = flight_times_s(result.vehicles, result.flight_m, known)
@@ -231,48 +246,46 @@ class MissionRuntime:
     def _planned(
         self,
         route_enu: FloatArray,
-        vehicles: list[str],
-        starts: FloatArray,
-        speeds: FloatArray | None,
+        fleet: FleetNow,
         time_limit_s: float,
     ) -> tuple[PlanResult, PlanningState]:
         route, points = self.state.route_points(route_enu)
         state = self.state.extended(route, points) or self.state
-        robots = min(self.spec.robots, len(vehicles))
+        robots = min(self.spec.robots, len(fleet.vehicles))
         result = state.plan(
             route,
-            vehicles,
-            starts,
+            fleet.vehicles,
+            fleet.starts,
             robots,
             warm_start=self.selection,
             method=DEFAULT_METHOD,
             time_limit_s=time_limit_s,
-            speeds=speeds,
+            speeds=fleet.speeds,
+            takeoff_s=fleet.takeoff_s,
         )
         return result, state
 
     def _planned_ahead(
         self,
         target: Target,
-        vehicles: list[str],
-        starts: FloatArray,
-        speeds: FloatArray | None,
+        fleet: FleetNow,
         time_limit_s: float,
         rate: float,
     ) -> tuple[PlanResult, PlanningState]:
         route, points = self.state.route_points(target.route)
         state = self.state.extended(route, points) or self.state
-        robots = min(self.spec.robots, len(vehicles))
+        robots = min(self.spec.robots, len(fleet.vehicles))
         result = plan_ahead(
             state,
             route,
             target.offsets_s,
             target.spans_m,
-            vehicles,
-            starts,
+            fleet.vehicles,
+            fleet.starts,
             robots,
             current=self.targets,
-            speeds=speeds,
+            speeds=fleet.speeds,
+            takeoff_s=fleet.takeoff_s,
             rate=rate,
             warm_start=self.selection,
             method=DEFAULT_METHOD,

@@ -334,15 +334,12 @@ class MissionService:
         The directory is asked on the event loop (it reads the fleet's live state); the
         planning runs in a worker thread.
         """
-        vehicles, starts, speeds = runtime.fleet_now(self.vehicles)
         return await asyncio.to_thread(
             runtime.plan,
             body,
             mission_id,
             trigger,
-            vehicles,
-            starts,
-            speeds,
+            runtime.fleet_now(self.vehicles),
             ahead,
             self.settings.planner_timeout_s,
         )

@@ -238,6 +238,17 @@ class PlanResult:
 # -- the mission's planning state -----------------------------------------------------------
 
 
+def delays(takeoff_s: npt.ArrayLike | None, vehicles: int) -> FloatArray:
+    """``(vehicles, 1)`` seconds each vehicle needs before its leg (:meth:`PlanningState.plan`'s
+    ``takeoff_s``; zeros without it)."""
+    if takeoff_s is None:
+        return np.zeros((vehicles, 1))
+    d = np.asarray(takeoff_s, dtype=np.float64).reshape(-1, 1)
+    if len(d) != vehicles or not np.all(np.isfinite(d) & (d >= 0)):
+        raise ValueError(f"takeoff_s must be {vehicles} finite seconds >= 0")
+    return d
+
+
 class PlanningState:
     """What a mission reuses across route updates (see the module docstring).
 
@@ -538,6 +549,7 @@ class PlanningState:
         method: str = "l1+swap",
         time_limit_s: float = 10.0,
         speeds: npt.ArrayLike | None = None,
+        takeoff_s: npt.ArrayLike | None = None,
     ) -> PlanResult:
         """Plan one route update.
 
@@ -559,6 +571,13 @@ class PlanningState:
             ``(len(vehicles), 2)`` each vehicle's cruise speed (m/s) and acceleration (m/s²):
             the assignment then minimises the longest flight *time*, then the total time
             (:func:`planner.kinematics.travel_time_s`); ``None``: the longest path length.
+        takeoff_s
+            ``(len(vehicles),)`` seconds before each vehicle can fly its leg (its take-off when
+            it is on the ground, 0 airborne), added to its flight times (with ``speeds``
+            only): a guard goes to a vehicle already in the air unless a grounded one would
+            still be there first. Without it, a route update handed guards to spares on the
+            ground near their homes and left airborne guards hovering idle (the 3-hour
+            benchmark: a guard uncovered 193 s while a spare took off).
 
         Raises
         ------
@@ -629,7 +648,9 @@ class PlanningState:
             # flight times at each vehicle's own cruise speed and acceleration: in a mixed
             # fleet a 10 m/s ArduCopter takes the long legs, a 5 m/s PX4 the short ones
             sv = np.asarray(speeds, dtype=np.float64).reshape(-1, 2)
-            cost = travel_time_s(table.lengths, sv[:, :1], sv[:, 1:])
+            cost = travel_time_s(table.lengths, sv[:, :1], sv[:, 1:]) + delays(
+                takeoff_s, len(start)
+            )
         pick = bottleneck_assignment(cost.T)  # (S,) vehicle of each guard
         order = np.argsort(pick, kind="stable")  # guards in mission vehicle order
         fly = pick[order]

@@ -26,7 +26,7 @@ from planner.paths import PathTable
 from planner.relocation import Relocation, RelocationOptions, relocate
 from planner.separation import ConflictGraph
 from service.anticipation import FALLBACK_SPEED_M_S
-from service.planning import PlanningState, PlanResult
+from service.planning import PlanningState, PlanResult, delays
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -137,6 +137,7 @@ def horizon(
     speeds: FloatArray | None,
     rate: float,
     max_instances: int | None = None,
+    takeoff_s: FloatArray | None = None,
 ) -> Horizon | None:
     """The relocation's inputs for the horizon (:func:`plan_ahead`, whose arguments these
     are; ``fresh`` the horizon's fresh plan, a seed), or None when no point of the horizon is
@@ -165,8 +166,10 @@ def horizon(
         if speeds is None
         else np.asarray(speeds, dtype=np.float64).reshape(-1, 2)
     )
-    flight = travel_time_s(table.lengths, sv[:, :1], sv[:, 1:]) * rate
-    arrival = np.where(table.lengths > ON_STATION_M, flight + MOVE_OVERHEAD_S, 0.0)  # (V, P)
+    wait = delays(takeoff_s if speeds is not None else None, len(vehicles))  # (V, 1)
+    flight = (travel_time_s(table.lengths, sv[:, :1], sv[:, 1:]) + wait) * rate
+    moves = (table.lengths > ON_STATION_M) | (wait > 0)  # a take-off is a move
+    arrival = np.where(moves, flight + MOVE_OVERHEAD_S, 0.0)  # (V, P)
     at = {int(j): i for i, j in enumerate(pool)}
     local_cur = np.array([at[int(j)] if j >= 0 else -1 for j in cur], dtype=np.int64)
     fresh_cols = np.array([at[int(j)] for j in fresh.candidate_indices], dtype=np.int64)
@@ -209,11 +212,12 @@ def plan_ahead(
     method: str,
     time_limit_s: float,
     options: RelocationOptions | None = None,
+    takeoff_s: FloatArray | None = None,
 ) -> PlanResult:
     """Plan the horizon ``route_enu`` whose instances are ``spans_m`` at ``offsets_s`` parade
     seconds from now (module docstring). ``current``: the candidate each vehicle holds or
-    flies to; ``rate``: parade seconds per wall second (the drones' speeds are wall speeds).
-    Raises as :meth:`PlanningState.plan`."""
+    flies to; ``rate``: parade seconds per wall second (the drones' speeds are wall speeds);
+    ``takeoff_s``: as :meth:`PlanningState.plan`'s. Raises as :meth:`PlanningState.plan`."""
     fresh = state.plan(
         route_enu,
         vehicles,
@@ -223,6 +227,7 @@ def plan_ahead(
         method=method,
         time_limit_s=time_limit_s,
         speeds=speeds,
+        takeoff_s=takeoff_s,
     )
     if robots == 0:
         return fresh
@@ -238,6 +243,7 @@ def plan_ahead(
         current=current,
         speeds=speeds,
         rate=rate,
+        takeoff_s=takeoff_s,
     )
     if ahead is None:  # no point of the horizon in any instance: nothing to time
         return fresh

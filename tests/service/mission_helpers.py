@@ -29,6 +29,8 @@ class FakeDirectory:
     up: set[str] = field(default_factory=set)
     positions: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     cruise: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: take-off seconds of the vehicles on the ground
+    grounded: dict[str, float] = field(default_factory=dict)
 
     def available(self) -> set[str]:
         return set(self.up)
@@ -41,6 +43,9 @@ class FakeDirectory:
 
     def speeds(self, vehicle_id: str) -> tuple[float, float] | None:
         return self.cruise.get(vehicle_id)
+
+    def takeoff_s(self, vehicle_id: str, altitude_m: float) -> float:
+        return self.grounded.get(vehicle_id, 0.0)
 
 
 @dataclass

@@ -127,6 +127,28 @@ def test_assignment_minimises_the_longest_flight_time_with_vehicle_speeds() -> N
         assert timed.vehicles[int(np.argmax(timed.flight_m))] == fast
 
 
+def test_a_take_off_counts_in_the_flight_time() -> None:
+    """One guard; a vehicle on the ground right under it and one in the air 100 m away at
+    5 m/s: the grounded one flies while its take-off is shorter than the other's leg, the
+    airborne one once it is longer; a bad take-off time is refused."""
+    _, state = _report_state(n=256)
+    route = _instance(5)
+    guard = state.plan(route, ["a"], np.zeros((1, 2)), 1).positions[0]
+    starts = np.array([guard, guard + np.array([100.0, 0.0])])
+    path_m = state.flight_graph.table(starts[1:], guard[None, :]).lengths[0, 0]
+    speeds = np.array([[5.0, np.inf], [5.0, np.inf]])
+    leg_s = path_m / 5.0
+    quick = state.plan(route, ["ground", "air"], starts, 1, speeds=speeds,
+                       takeoff_s=np.array([leg_s - 5.0, 0.0]))  # fmt: skip
+    slow = state.plan(route, ["ground", "air"], starts, 1, speeds=speeds,
+                      takeoff_s=np.array([leg_s + 5.0, 0.0]))  # fmt: skip
+    assert quick.vehicles == ("ground",) and slow.vehicles == ("air",)
+    with pytest.raises(ValueError, match="takeoff_s"):
+        state.plan(
+            route, ["ground", "air"], starts, 1, speeds=speeds, takeoff_s=np.array([-1.0, 0])
+        )
+
+
 def test_zero_robots_is_an_empty_plan() -> None:
     """No vehicle available: no guards, every route point at coverage 0."""
     _, state = _report_state(n=64)

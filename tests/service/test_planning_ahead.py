@@ -11,7 +11,9 @@ import pytest
 from planner.scenarios import polyline_length, report_city, route_stretch
 from service.planning import PlanningState
 from service.planning_ahead import (
+    MOVE_OVERHEAD_S,
     POOL_PER_POINT,
+    horizon,
     instance_masks,
     plan_ahead,
     search_instances,
@@ -125,6 +127,32 @@ def test_a_plan_ahead_keeps_the_rules_and_moves_fewer_drones_than_a_fresh_one() 
     for path, v, goal in zip(ahead.paths, ahead.vehicles, ahead.positions, strict=True):
         assert np.allclose(path[0], starts[vehicles.index(v)])
         assert np.allclose(path[-1], goal)
+
+
+def test_a_grounded_vehicle_arrives_after_its_take_off() -> None:
+    """The horizon's arrival times: a vehicle on the ground (a 40 s take-off, at a rate of 2
+    parade seconds per second) arrives 80 parade s later than from the air, at every
+    candidate, even the one right above it; the others' times do not change."""
+    state = _state()
+    route = route_stretch(np.asarray(report_city().route), 100.0, 400.0)
+    vehicles = [f"d{i}" for i in range(6)]
+    fresh = state.plan(route, vehicles, np.zeros((6, 2)), 6, speeds=SPEEDS)
+    starts = fresh.positions[np.argsort([vehicles.index(v) for v in fresh.vehicles])]
+    current = {v: int(c) for v, c in zip(fresh.vehicles, fresh.candidate_indices, strict=True)}
+    offsets = np.arange(0.0, 31.0, 5.0)
+    spans = [(1.3 * o, 300.0 + 1.3 * o) for o in offsets]
+    kw: dict[str, Any] = {"current": current, "speeds": SPEEDS, "rate": 2.0}
+    air = horizon(state, route, offsets, spans, vehicles, starts, fresh, **kw)
+    takeoff = np.array([40.0, 0, 0, 0, 0, 0])
+    ground = horizon(state, route, offsets, spans, vehicles, starts, fresh, takeoff_s=takeoff, **kw)
+    assert air is not None and ground is not None
+    assert np.array_equal(air.pool, ground.pool)
+    above = ground.current[0]
+    assert above >= 0 and air.arrival_s[0, above] == 0.0
+    assert ground.arrival_s[0, above] == pytest.approx(80.0 + MOVE_OVERHEAD_S)
+    moved = air.arrival_s[0] > 0
+    assert np.allclose(ground.arrival_s[0, moved], air.arrival_s[0, moved] + 80.0)
+    assert np.array_equal(ground.arrival_s[1:], air.arrival_s[1:])
 
 
 def test_a_long_horizon_searches_a_spread_of_its_instances() -> None:
