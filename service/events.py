@@ -43,7 +43,8 @@ Event kinds (:class:`EventKind`) and their ``data``:
                        ``message`` when the fleet cannot keep the plan's guards
                        (:mod:`service.relief_monitor`)
 ``relief_flight``      a step of a relief being flown (``action``: launched, waiting,
-                       handed_over, home, landing, landed, ready, failed, cancelled; the
+                       handed_over, home, landing, returning, return_refused, landed,
+                       ready, failed, cancelled; the
                        vehicle, whom it relieves, ``note``) (:mod:`service.relief_flights`)
 =====================  ======================================================================
 """

@@ -63,7 +63,7 @@ from planner.relief import ReliefPlan
 from service.dispatch.dispatcher import Dispatcher
 from service.missions import MissionService
 from service.plan_geojson import guards_of
-from service.relief_view import ReliefMission, VehicleNow, position_enu
+from service.relief_view import ReliefMission, VehicleNow, leg_time_s, position_enu
 from service.schemas import CommandResultPublic, MissionPublic
 
 logger = logging.getLogger(__name__)
@@ -96,6 +96,10 @@ REPLAN_ROUNDS = 5
 LAUNCH_LEAD_SHARE = 1.0 / 3.0
 #: A vehicle this close (horizontally) to its home is over it: it may land.
 HOME_TOLERANCE_M = 5.0
+#: A flight home still short of home after this many times its flight time (plus a wait for
+#: airspace and the margin) is handed to the autopilot's return: in the 3-hour benchmark a
+#: relieved guard's flight home never ended and it hovered until its battery was empty.
+HOME_OVERDUE_FACTOR = 2.0
 #: A guard that moved more than this (a re-plan) moves its relief's waiting spot.
 SPOT_MOVE_M = 2.0
 
@@ -114,6 +118,8 @@ class Sortie:
     spot_en: tuple[float, float] | None = None
     first: asyncio.Future[CommandResultPublic] | None = None
     note: str | None = None
+    #: a flight home's deadline (epoch s): past it, still airborne, the autopilot returns it
+    due_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -295,6 +301,17 @@ class ReliefFlights:
                 and here_en is not None
                 and math.dist(home_en, here_en) <= HOME_TOLERANCE_M
             )
+            if s.due_s is not None and now_s > s.due_s and t.in_air and not over_home:
+                # whatever holds it up (a pilot waiting, an arrival short of home): the
+                # battery does not wait -- the autopilot's return, as for a failed flight
+                far = (
+                    "?"
+                    if home_en is None or here_en is None
+                    else f"{math.dist(home_en, here_en):.0f} m"
+                )
+                why = f"flight home overdue: pilot {v.dispatch}, {far} from home"
+                await self._return(s, now_s, why)
+                return
             if refused:
                 v = replace(v, dispatch="failed")  # its flight home never started
             if v.dispatch == "arrived" and not over_home:
@@ -311,12 +328,7 @@ class ReliefFlights:
                 # its flight home was refused or timed out (the airspace stayed busy): no second
                 # wait on a falling battery -- the autopilot's return, at the altitude the
                 # mission gave it alone
-                outcome = await self.dispatcher.return_home(
-                    s.vehicle, mission_id=s.mission, reason="flight home failed: return"
-                )
-                if outcome.ok:
-                    s.phase, s.since_s = "landing", now_s
-                    self._event(s.mission, s.vehicle, "returning", note="autopilot return")
+                await self._return(s, now_s, f"flight home {v.dispatch}")
         elif s.phase == "landing":
             if not t.in_air:
                 s.phase, s.since_s = "resting", now_s
@@ -480,6 +492,11 @@ class ReliefFlights:
         paths, _ = state.flight_graph.paths(start[None, :], home[None, :])
         yaw = v.telemetry.heading_deg if v.telemetry.heading_deg is not None else 0.0
         s.first = await self._fly(spec, mission, vehicle, paths[0], yaw)
+        path_m = float(np.linalg.norm(np.diff(paths[0], axis=0), axis=1).sum())
+        flight = leg_time_s(path_m, v.cruise_m_s, v.accel_m_s2)
+        # twice the flight, a wait for airspace and the margin: then it is overdue
+        wait = self.dispatcher.config.airspace_wait_s
+        s.due_s = now_s + HOME_OVERDUE_FACTOR * flight + wait + self.margin_s
         self._event(mission.mission, vehicle, "home", note=why,
                     battery_percent=v.telemetry.battery_percent)  # fmt: skip
 
@@ -497,6 +514,19 @@ class ReliefFlights:
         return await self.dispatcher.fly(
             spec, vehicle, path, yaw_deg, seq=mission.seq, revision=mission.revision
         )
+
+    async def _return(self, s: Sortie, now_s: float, why: str) -> None:
+        """The autopilot's return for a vehicle on its way home (``why`` in the event); tried
+        again next round when refused."""
+        outcome = await self.dispatcher.return_home(
+            s.vehicle, mission_id=s.mission, reason=f"{why}: return"
+        )
+        if outcome.ok:
+            s.phase, s.since_s = "landing", now_s
+            self._event(s.mission, s.vehicle, "returning", note=f"autopilot return: {why}")
+        elif s.note != why:  # once, not every round
+            s.note = why
+            self._event(s.mission, s.vehicle, "return_refused", note=outcome.error or why)
 
     def _fail(self, s: Sortie, now_s: float, why: str) -> None:
         s.phase, s.since_s, s.note = "failed", now_s, why

@@ -7,6 +7,7 @@ order to the next one."""
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ from typing import Any
 import httpx
 from pydantic import SecretStr
 
+from fleet.altitude import distance_m
 from fleet.sim import Faults
 from planner.scenarios import report_city
 from service.events import Event, EventKind, Subscription
@@ -21,6 +23,7 @@ from service.fleet_link import FleetLink
 from service.scenario_geojson import scenario_mission_body, scenario_route_bodies
 from service.settings import Settings
 from tests.service.fleet_support import (
+    FAST,
     Sampler,
     Sims,
     at_guards,
@@ -194,7 +197,8 @@ async def test_a_spare_that_cannot_take_off_passes_its_order_to_the_next(tmp_pat
             faults.refuse[ARM] = DENIED
             with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
                 sims.handle(victim).set_battery(24.0)
-                failed = await _next_event(events, "failed", chosen, timeout_s=30.0)
+                # launched as late as it may (about half a minute on), then 3 arming tries
+                failed = await _next_event(events, "failed", chosen, timeout_s=60.0)
                 assert failed.data["relieves"] == victim
                 launched = await _next_event(events, "launched", timeout_s=20.0)
                 assert launched.vehicle not in (chosen, *guards)
@@ -327,5 +331,48 @@ async def test_a_vehicle_not_ready_to_arm_is_armed_on_a_later_try(tmp_path: Path
             for vid in ("d1", "d2"):
                 mine = [result for v, result in arms if v == vid]
                 assert mine[0] == "refused" and "ok" in mine, arms
+    finally:
+        sims.stop()
+
+
+async def test_a_flight_home_that_falls_behind_is_handed_to_the_autopilots_return(
+    tmp_path: Path,
+) -> None:
+    """Two vehicles, two guards, no spare: the low guard flies home at its leave-by, then
+    crawls (a headwind: 0.3 m/s where its autopilot says 5) -- still making progress, so its
+    pilot never fails it. Past twice its flight time plus an airspace wait and the margin the
+    service hands it to the autopilot's return ("overdue", the pilot's state and the distance
+    in the event), and it lands at its home. (Seen in the 3-hour benchmark: a flight home
+    that never ended, and a vehicle hovering until its battery was empty.)"""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(2, home, autopilot="px4", spacing_m=15.0)
+    options = replace(FAST, dispatch=replace(FAST.dispatch, airspace_wait_s=3.0))
+    try:
+        async with running_app(_settings(tmp_path, sims), options) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            mission, _ = await _mission(client, fl, ["d1", "d2"])
+            victim = "d1"
+            config = sims.handle(victim).config
+            cruise = config.max_speed_m_s
+            with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+                sims.handle(victim).set_battery(24.0)
+                gone = await _next_event(events, "home", victim, timeout_s=60.0)
+                assert gone.data["note"] == "reserve: no relief"
+                config.max_speed_m_s = 0.3
+                back = await _next_event(events, "returning", victim, timeout_s=120.0)
+                assert "overdue" in back.data["note"] and "from home" in back.data["note"]
+                assert fl.fleet.telemetry(victim)[victim].in_air
+                config.max_speed_m_s = cruise
+                await _next_event(events, "landed", victim, timeout_s=120.0)
+            t = fl.fleet.telemetry(victim)[victim]
+            assert t.position is not None and t.home is not None
+            assert distance_m(t.position.lat, t.position.lon, t.home.lat, t.home.lon) < 5.0
+            log = await client.get(
+                f"/v1/missions/{mission}/commands", params={"vehicle": victim, "limit": 1000},
+                headers=OP,
+            )  # fmt: skip
+            sent = [c["command"] for c in log.json()["data"]]
+            assert "return_to_launch" in sent
     finally:
         sims.stop()
