@@ -275,6 +275,8 @@ class Gap:
     least_plan_guards: int
     unheld: set[str] = field(default_factory=set)
     where: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: each unheld vehicle's state as the gap began and as it ended (held_guards' notes)
+    states: dict[str, list[str]] = field(default_factory=dict)
 
     def as_json(self) -> dict[str, Any]:
         return {
@@ -284,6 +286,7 @@ class Gap:
             "least_plan_guards": self.least_plan_guards,
             "unheld": sorted(self.unheld),
             "where_en": {v: [round(c, 1) for c in p] for v, p in sorted(self.where.items())},
+            "states": dict(sorted(self.states.items())),
         }
 
 
@@ -377,9 +380,10 @@ def held_guards(
     reliefs: _Reliefs,
     frame: LocalFrame,
     starting: bool = False,
-) -> tuple[list[bool], list[bool]]:
-    """Per guard: held, and strictly on station (module docstring)."""
-    held, strict = [], []
+) -> tuple[list[bool], list[bool], list[str]]:
+    """Per guard: held, strictly on station (module docstring), and its vehicle's state --
+    ``air``/``ground``, its pilot's state, how far from the guard -- to tell a gap's cause."""
+    held, strict, notes = [], [], []
     for g in guards:
         t = truth.get(g.vehicle)
         airborne = t is not None and t.in_air
@@ -404,7 +408,10 @@ def held_guards(
             waiting = r is not None and r.in_air and math.dist(r.en, g.en) <= WAITING_M
         strict.append(on)
         held.append(on or moving or waiting or (starting and airborne))
-    return held, strict
+        far = "?" if t is None else f"{math.dist(t.en, g.en):.0f} m"
+        where = "air" if airborne else "ground"
+        notes.append(f"{where}, {dispatcher.state(g.vehicle)}, {far}")
+    return held, strict, notes
 
 
 @dataclass
@@ -415,6 +422,7 @@ class _Sample:
     strict: int
     unheld: tuple[str, ...]
     where: tuple[tuple[float, float], ...]
+    notes: tuple[str, ...] = ()
 
 
 async def _loop_lag(out: list[float], poll_s: float = 0.02) -> None:
@@ -588,7 +596,9 @@ async def fly_event(
                     guards = cache[1]
                     truth = _read(ordered, ids, frame)
                     starting = time.monotonic() - plan_seen < DISPATCH_GRACE_S
-                    held, strict = held_guards(guards, truth, dispatcher, reliefs, frame, starting)
+                    held, strict, notes = held_guards(
+                        guards, truth, dispatcher, reliefs, frame, starting
+                    )
                     samples.append(
                         _Sample(
                             t,
@@ -597,6 +607,7 @@ async def fly_event(
                             sum(strict),
                             tuple(g.vehicle for g, h in zip(guards, held, strict=True) if not h),
                             tuple(g.en for g, h in zip(guards, held, strict=True) if not h),
+                            tuple(n for n, h in zip(notes, held, strict=True) if not h),
                         )
                     )
                     for v, tr in truth.items():
@@ -690,6 +701,9 @@ def _summarize(run: Run, samples: list[_Sample], event_s: float) -> None:
             gap.unheld |= set(s.unheld)
             for v, p in zip(s.unheld, s.where, strict=True):
                 gap.where.setdefault(v, p)
+            for v, n in zip(s.unheld, s.notes, strict=True):
+                seen = gap.states.setdefault(v, [n])
+                seen[1:] = [n] if n != seen[0] else []
         elif gap is not None:
             run.gaps.append(gap)
             gap = None
@@ -945,6 +959,7 @@ def print_result(result: dict[str, Any]) -> None:
                 f"    gap at {g['start_min']:.1f} min, {g['duration_s']:.0f} s: held"
                 f" {g['least_held']} of a plan of {g['least_plan_guards']}, unheld"
                 f" {', '.join(g['unheld'])}"
+                + "".join(f"; {v}: {' -> '.join(n)}" for v, n in g.get("states", {}).items())
             )
         for s in r["shortfall_warnings"][:6]:
             print(f"    schedule short={s['short']} at {s['t_min']:.1f} min: {s['message']}")
