@@ -6,7 +6,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -36,6 +36,9 @@ FloatArray = npt.NDArray[np.float64]
 
 #: The solver method of every plan.
 DEFAULT_METHOD = "l1+swap"
+#: Re-plans for the guard count (a vehicle lost, back, taken over; a relief's guard given up
+#: or a spare back): the guards still there keep their places (PlanningState.plan's keep).
+KEEPING_TRIGGERS = frozenset({"vehicle_lost", "vehicle_back", "taken_over", "relief"})
 
 
 class VehicleDirectory(Protocol):
@@ -209,7 +212,8 @@ class MissionRuntime:
             if target.mode == "ahead":
                 result, state = self._planned_ahead(target, fleet, time_limit_s, ahead.rate)
             else:
-                result, state = self._planned(target.route, fleet, time_limit_s)
+                keep = self.targets if trigger in KEEPING_TRIGGERS else None
+                result, state = self._planned(target.route, fleet, time_limit_s, keep)
         except FieldError as exc:
             if target.mode == "reactive":
                 raise
@@ -248,6 +252,7 @@ class MissionRuntime:
         route_enu: FloatArray,
         fleet: FleetNow,
         time_limit_s: float,
+        keep: Mapping[str, int] | None = None,
     ) -> tuple[PlanResult, PlanningState]:
         route, points = self.state.route_points(route_enu)
         state = self.state.extended(route, points) or self.state
@@ -262,6 +267,7 @@ class MissionRuntime:
             time_limit_s=time_limit_s,
             speeds=fleet.speeds,
             takeoff_s=fleet.takeoff_s,
+            keep=keep,
         )
         return result, state
 

@@ -54,7 +54,7 @@ import itertools
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +68,7 @@ from planner.candidates import sample_candidates
 from planner.coverage import compute_coverage
 from planner.errors import PlannerInputError
 from planner.kinematics import travel_time_s
+from planner.local_search import greedy_fill
 from planner.paths import FlightGraph
 from planner.route import validate_route
 from planner.scene import Building, Scene
@@ -236,6 +237,12 @@ class PlanResult:
 
 
 # -- the mission's planning state -----------------------------------------------------------
+
+
+#: A re-plan for the guard count keeps the guards in place unless a fresh selection's least
+#: coverage is more than this share higher (a move costs coverage in transit, which the
+#: max-min cannot see).
+KEEP_GAIN = 0.25
 
 
 def delays(takeoff_s: npt.ArrayLike | None, vehicles: int) -> FloatArray:
@@ -550,6 +557,7 @@ class PlanningState:
         time_limit_s: float = 10.0,
         speeds: npt.ArrayLike | None = None,
         takeoff_s: npt.ArrayLike | None = None,
+        keep: Mapping[str, int] | None = None,
     ) -> PlanResult:
         """Plan one route update.
 
@@ -578,6 +586,14 @@ class PlanningState:
             still be there first. Without it, a route update handed guards to spares on the
             ground near their homes and left airborne guards hovering idle (the 3-hour
             benchmark: a guard uncovered 193 s while a spare took off).
+        keep
+            Vehicle -> the candidate it holds: a re-plan for the guard count (a guard given
+            up, a spare back) keeps those of them still available where they are and adds the
+            best separated candidates for the rest (:func:`planner.local_search.greedy_fill`),
+            unless the fresh selection's least coverage is more than :data:`KEEP_GAIN` higher.
+            Without it, dropping a guard moved the others (seen on PX4 SITL: with one guard
+            left every position has least coverage 0, and the re-plan flew it 172 m away and
+            the next one back).
 
         Raises
         ------
@@ -640,6 +656,21 @@ class PlanningState:
         chosen = allowed[sel.selected].astype(np.int64)
         point_coverage = np.asarray(sel.coverage, dtype=np.float64)
         min_coverage = float(sel.min_coverage)
+        # the vehicles keeping their guards: row -> candidate (allowed ones, at most robots)
+        column = {int(c): i for i, c in enumerate(allowed)}
+        held = [(vehicles.index(v), c) for v, c in (keep or {}).items() if v in vehicles]
+        held = [(r, int(c)) for r, c in held if int(c) in column][:robots]
+        if held:
+            local = greedy_fill(
+                cov.matrix[:, allowed], [column[c] for _, c in held],
+                self.conflicts.subgraph(allowed), robots,
+            )  # fmt: skip
+            kept = allowed[local].astype(np.int64)
+            kept_cov = cov.matrix[:, kept].sum(axis=1)
+            if len(kept) == robots and min_coverage <= (1.0 + KEEP_GAIN) * kept_cov.min() + 1e-9:
+                chosen, point_coverage, min_coverage = kept, kept_cov, float(kept_cov.min())
+            else:
+                held = []
         goals = self.candidates[chosen]
         # Guards choose vehicles (rows = guards), so extra vehicles simply stay out.
         table = self.flight_graph.table(start, goals)
@@ -651,6 +682,12 @@ class PlanningState:
             cost = travel_time_s(table.lengths, sv[:, :1], sv[:, 1:]) + delays(
                 takeoff_s, len(start)
             )
+        if held:  # a kept vehicle flies to its own guard only, and no other vehicle does
+            base, cost = cost, np.array(cost, dtype=np.float64)
+            for g, (r, _) in enumerate(held):  # greedy_fill puts the kept guards first
+                cost[r, :] = np.inf
+                cost[:, g] = np.inf
+                cost[r, g] = base[r, g]
         pick = bottleneck_assignment(cost.T)  # (S,) vehicle of each guard
         order = np.argsort(pick, kind="stable")  # guards in mission vehicle order
         fly = pick[order]

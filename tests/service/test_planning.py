@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 import shapely
 
+import service.planning
 from planner.camera import heading_to_yaw_deg
 from planner.scenarios import report_city
 from service.errors import FieldError
 from service.plan_geojson import guard_positions_enu, guards_of, plan_geojson, plan_public
-from service.planning import ROUTE_FIELD, PlanningState, anchored_points
+from service.planning import KEEP_GAIN, ROUTE_FIELD, PlanningState, PlanResult, anchored_points
 from service.scenario_geojson import scenario_frame, scenario_mission_body, scenario_route_bodies
 from service.schemas import GuardFeature, MissionCreate, RoutePointFeature, RouteUpdateIn
 
@@ -147,6 +148,61 @@ def test_a_take_off_counts_in_the_flight_time() -> None:
         state.plan(
             route, ["ground", "air"], starts, 1, speeds=speeds, takeoff_s=np.array([-1.0, 0])
         )
+
+
+def test_a_re_plan_for_the_guard_count_keeps_the_guards_in_place() -> None:
+    """Six guards; one vehicle gone (the one whose loss costs least): a fresh plan of five
+    moves some of the others, with ``keep`` the five stay on their candidates (no flight) and
+    the plan's coverage is theirs; the vehicle back fills a separated candidate beside them
+    without lowering the least coverage."""
+    _, state = _report_state(n=256)
+    route = _instance(3)
+    vehicles = [f"v{i}" for i in range(6)]
+    first = state.plan(route, vehicles, np.zeros((6, 2)), 6)
+    at = kept_of(first)
+    col = {v: list(first.candidate_indices).index(at[v]) for v in vehicles}
+
+    def least(pair: list[str]) -> float:
+        return float(first.guard_coverage[:, [col[v] for v in pair]].sum(axis=1).min())
+
+    gone = max(vehicles, key=lambda g: least([v for v in vehicles if v != g]))
+    left = [v for v in vehicles if v != gone]
+    starts = np.array([state.candidates[at[v]] for v in left])
+    fresh = state.plan(route, left, starts, 5)
+    assert np.any(fresh.flight_m > 1.0)  # the case: a fresh plan moves guards
+    assert fresh.min_coverage <= (1 + KEEP_GAIN) * least(left)
+    kept = state.plan(route, left, starts, 5, keep=at)
+    assert kept_of(kept) == {v: at[v] for v in left}
+    assert np.allclose(kept.flight_m, 0.0)
+    assert kept.min_coverage == pytest.approx(least(left))
+    assert np.allclose(kept.point_coverage, kept.guard_coverage.sum(axis=1))
+    # the sixth back, from far away: the five stay, it gets a separated candidate
+    back = state.plan(route, [*left, gone], np.vstack([starts, [[0.0, 0.0]]]), 6,
+                      keep=kept_of(kept))  # fmt: skip
+    got = kept_of(back)
+    assert {v: got[v] for v in left} == {v: at[v] for v in left}
+    assert got[gone] not in [at[v] for v in left]
+    assert state.conflicts.is_separated(back.candidate_indices)
+    assert back.min_coverage >= kept.min_coverage - 1e-9
+
+
+def test_keep_gives_way_to_a_much_better_fresh_selection(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Kept guards are dropped when the fresh selection's least coverage is more than
+    KEEP_GAIN higher: with a gain of -100 % every fresh selection is, and the plan is the
+    fresh one."""
+    _, state = _report_state(n=256)
+    route = _instance(12)
+    first = state.plan(route, ["a", "b"], np.zeros((2, 2)), 2)
+    fresh = state.plan(route, ["a", "b"], np.zeros((2, 2)), 2, warm_start=first.candidate_indices)
+    stale = {"a": int(np.flatnonzero(state.outside_standoff(state.route_points(route)[0]))[0])}
+    monkeypatch.setattr(service.planning, "KEEP_GAIN", -1.0)
+    plan = state.plan(route, ["a", "b"], np.zeros((2, 2)), 2, keep=stale,
+                      warm_start=first.candidate_indices)  # fmt: skip
+    assert plan.min_coverage == pytest.approx(fresh.min_coverage)
+
+
+def kept_of(plan: PlanResult) -> dict[str, int]:
+    return dict(zip(plan.vehicles, plan.candidate_indices.tolist(), strict=True))
 
 
 def test_zero_robots_is_an_empty_plan() -> None:
