@@ -3,9 +3,12 @@
 A relief cannot wait straight above the guard: the tired vehicle leaves by climbing to its
 transit layer, through that very point. It waits *beside* the guard instead, at the guard
 altitude, a little more than the separation away, on the side it comes from (it does not fly
-past the guard to get there). Seen from there the route looks almost the same as from the
-guard: the pair is one guard for the planner. Once the tired vehicle has climbed away, the
-relief moves the last few metres onto the guard.
+past the guard to get there) but, where it can, a separation clear of the tired vehicle's way
+home: reliefs and tired vehicles mostly share a home side, and a relief waiting on the line
+home had the tired one pass right over it, one layer up -- exactly the separation (9.94 m for
+10 m on PX4 SITL). Seen from there the route looks almost the same as from the guard: the
+pair is one guard for the planner. Once the tired vehicle has climbed away, the relief moves
+the last few metres onto the guard.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ def handover_spot(
     others_en: npt.ArrayLike,
     min_separation_m: float,
     free: BaseGeometry,
+    leaving_to: npt.ArrayLike | None = None,
 ) -> FloatArray:
     """The waiting point ``(2,)`` ENU of a relief for the guard at ``guard_en`` ``(2,)``.
 
@@ -51,6 +55,9 @@ def handover_spot(
     free
         Where a vehicle may hover at the guard altitude (outside the footprints grown by the
         clearance, inside the geofence: :func:`planner.visible_candidates.reachable_region`).
+    leaving_to
+        ``(2,)`` where the tired vehicle flies when it leaves (its home): spots a separation
+        from the straight line guard -> there come first; None: no preference.
 
     Raises
     ------
@@ -73,16 +80,22 @@ def handover_spot(
     steps = sorted(range(DIRECTIONS), key=lambda k: min(k, DIRECTIONS - k))
     angles = np.array([toward + 2.0 * math.pi * k / DIRECTIONS for k in steps])
     unit = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    for radius in RADII:
-        spots = g + unit * (radius * min_separation_m)
-        ok = shapely.contains_xy(free, spots[:, 0], spots[:, 1])
-        if len(others):
-            gap = np.linalg.norm(spots[:, None, :] - others[None, :, :], axis=2)
-            ok &= np.all(gap >= min_separation_m, axis=1)
-        hits = np.flatnonzero(ok)
-        if hits.size:
-            out: FloatArray = spots[int(hits[0])].copy()
-            return out
+    away = None if leaving_to is None else shapely.LineString([g, np.asarray(leaving_to, float)])
+    if away is not None and away.length < 1e-6:
+        away = None
+    for clear_of_way in [True, False] if away is not None else [False]:
+        for radius in RADII:
+            spots = g + unit * (radius * min_separation_m)
+            ok = shapely.contains_xy(free, spots[:, 0], spots[:, 1])
+            if len(others):
+                gap = np.linalg.norm(spots[:, None, :] - others[None, :, :], axis=2)
+                ok &= np.all(gap >= min_separation_m, axis=1)
+            if clear_of_way:
+                ok &= shapely.distance(away, shapely.points(spots)) >= min_separation_m
+            hits = np.flatnonzero(ok)
+            if hits.size:
+                out: FloatArray = spots[int(hits[0])].copy()
+                return out
     raise PlannerInputError(
         "guard_en",
         f"no free point {RADII[0]:g}-{RADII[-1]:g} separations ({min_separation_m:g} m) from the "

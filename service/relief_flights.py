@@ -457,8 +457,12 @@ class ReliefFlights:
         others = np.array(
             [(e, n) for vid, e, n in mission.guards if vid != s.relieves] + taken, dtype=float
         ).reshape(-1, 2)
+        tired = vehicles.get(s.relieves)
+        leaving_to = None if tired is None else position_enu(mission.frame, tired.home)
         try:
-            spot = handover_spot(guard, start, others, spec.min_separation_m, state.reachable)
+            spot = handover_spot(
+                guard, start, others, spec.min_separation_m, state.reachable, leaving_to
+            )
         except PlannerError as exc:
             self._fail(s, now_s, f"no waiting spot: {exc}")
             return

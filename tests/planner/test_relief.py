@@ -236,6 +236,24 @@ def test_a_relief_waits_on_the_side_it_comes_from() -> None:
     assert spot[0] > -1e-9  # still on the approach's half: it did not cross the guard
 
 
+def test_a_relief_waits_clear_of_the_tired_vehicles_way_home() -> None:
+    """Both homes east: without the tired vehicle's home the relief waits due east, on its
+    way home (the tired one would pass over it one layer up, exactly the separation); with
+    it, the nearest spot toward the approach a separation off the line guard -> home; and
+    where only the line is free, on it all the same."""
+    free = shapely.box(-500, -500, 500, 500)
+    none = np.zeros((0, 2))
+    on_way = handover_spot([0.0, 0.0], [300.0, 20.0], none, 10.0, free)
+    line = shapely.LineString([(0.0, 0.0), (300.0, 0.0)])
+    assert line.distance(shapely.Point(on_way)) < 10.0
+    spot = handover_spot([0.0, 0.0], [300.0, 20.0], none, 10.0, free, leaving_to=[300.0, 0.0])
+    assert line.distance(shapely.Point(spot)) >= 10.0
+    assert spot[0] > 0.0 and np.linalg.norm(spot) == pytest.approx(12.5)  # still its side
+    corridor = shapely.box(-500, -3.0, 500, 3.0).union(shapely.Point(0, 0).buffer(2.0))
+    forced = handover_spot([0.0, 0.0], [300.0, 0.0], none, 10.0, corridor, leaving_to=[300, 0])
+    assert corridor.contains(shapely.Point(forced))
+
+
 def test_no_room_for_a_handover_is_refused() -> None:
     """Walled in: no spot, and the error names the guard."""
     free = shapely.box(-5.0, -5.0, 5.0, 5.0)
