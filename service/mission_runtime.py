@@ -199,8 +199,9 @@ class MissionRuntime:
         ahead: Anticipation,
         time_limit_s: float,
     ) -> tuple[dict[str, Any], PlanPublic, PlanningState, Anticipation]:
-        """Plan for ``fleet``'s vehicles what ``ahead`` says the
-        parade needs: the union ahead of it, or ``body``'s route as posted. Returns the plan as
+        """Plan for ``fleet``'s vehicles what ``ahead`` says the parade needs: the union ahead
+        of it, or ``body``'s route as posted (a re-plan for the guard count,
+        :data:`KEEPING_TRIGGERS`, keeping the guards still there). Returns the plan as
         JSON-ready data (to store), as the validated model (revision 0), the planning state it
         was made with (this one's, or one with candidates appended for new ground) and the
         anticipation after it (its next lead); the caller keeps both once the plan is stored.

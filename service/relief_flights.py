@@ -528,8 +528,8 @@ class ReliefFlights:
         if outcome.ok:
             s.phase, s.since_s = "landing", now_s
             self._event(s.mission, s.vehicle, "returning", note=f"autopilot return: {why}")
-        elif s.note != why:  # once, not every round
-            s.note = why
+        elif s.note != (refused := f"return refused: {outcome.error}"):  # once, not each round
+            s.note = refused
             self._event(s.mission, s.vehicle, "return_refused", note=outcome.error or why)
 
     def _fail(self, s: Sortie, now_s: float, why: str) -> None:
