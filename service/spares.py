@@ -16,6 +16,7 @@ schedule; ``--json`` prints it all as JSON. Bad options exit 2 with the option n
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -118,19 +119,8 @@ def _positive(option: str, value: float | None) -> float:
 def _slowest(autopilots: list[Autopilot]) -> Performance:
     """Each figure of the autopilots' default performances at its slowest."""
     perfs = [flavour_for(a).default_performance for a in autopilots]
-    return Performance(
-        *(
-            min(getattr(p, f) for p in perfs)
-            for f in (
-                "cruise_m_s",
-                "climb_m_s",
-                "descent_m_s",
-                "accel_m_s2",
-                "accel_z_m_s2",
-                "takeoff_m_s",
-            )
-        )
-    )
+    figures = [f.name for f in dataclasses.fields(Performance) if f.name != "source"]
+    return Performance(**{f: min(getattr(p, f) for p in perfs) for f in figures})
 
 
 def _problem(args: argparse.Namespace) -> SparesProblem:
