@@ -40,11 +40,13 @@ Scaled alike
     (:data:`SCALED_CONSTANTS`: the arming and touch-down allowances of
     :mod:`service.relief_view`, and how far a launch must move to be news). They are patched
     for the run and restored after; the printout says so. The dispatcher's flight durations
-    (:data:`benchmarks.sim_service.FLIGHT_DURATIONS`: a motion's deadline margin and stall
-    time, the longest wait for airspace, the pause before a refused arming is tried again) are
-    its life defaults / X (:func:`benchmarks.sim_service.scaled_fleet_options`): before they
-    were, a flight home held up by a crossing relief waited 15 wall seconds -- 225 parade
-    seconds, 15 % of a battery -- before it fell back to RTL, and landed under its reserve.
+    (:data:`benchmarks.sim_service.FLIGHT_DURATIONS`: the longest wait for airspace, the pause
+    before a refused arming is tried again) are its life defaults / X
+    (:func:`benchmarks.sim_service.scaled_fleet_options`): before they were, a flight home
+    held up by a crossing relief waited 15 wall seconds -- 225 parade seconds, 15 % of a
+    battery -- before it fell back to RTL, and landed under its reserve. The motion deadline's
+    margin and the stall time stay the bench's: they allow for telemetry and the loop, which
+    run at wall-clock rates.
 
 The ground crew
     A vehicle that landed and disarmed gets a fresh battery
@@ -796,9 +798,15 @@ def run_json(run: Run) -> dict[str, Any]:
 
 
 def measure(
-    hours: float = EVENT_H, speedup: float = SPEEDUP, *, quick: bool = False, progress: bool = True
+    hours: float = EVENT_H,
+    speedup: float = SPEEDUP,
+    *,
+    quick: bool = False,
+    progress: bool = True,
+    fewer: bool = True,
 ) -> dict[str, Any]:
-    """The spares, then both fleets through the event, one after the other."""
+    """The spares, then both fleets through the event, one after the other (``fewer`` False:
+    only the fleet with the service's spares, to try a change in half the time)."""
     scenario = report_city()
     event_s = 3600.0 * hours
     # homes for the larger fleet; the smaller one uses its first
@@ -837,7 +845,7 @@ def measure(
     runs = []
     options = scaled_fleet_options(speedup)
     with scaled_constants(speedup) as constants:
-        for s in (spares, spares - 1):
+        for s in (spares, spares - 1) if fewer else (spares,):
             if s < 0:
                 continue
             if progress:
@@ -996,12 +1004,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--hours", type=float, default=None, help=f"event hours ({EVENT_H:g})")
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_HOURS:g} h")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument(
+        "--no-fewer", action="store_true", help="fly only the fleet with the service's spares"
+    )
     args = parser.parse_args(argv)
     hours = args.hours if args.hours is not None else (QUICK_HOURS if args.quick else EVENT_H)
     if not (args.speedup > 0 and hours > 0):
         parser.error("--speedup and --hours must be > 0")
     print(f"== {NAME}: {DESCRIPTION}")
-    result = measure(hours, args.speedup, quick=args.quick)
+    result = measure(hours, args.speedup, quick=args.quick, fewer=not args.no_fewer)
     print_result(result)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -103,10 +103,13 @@ BENCH_OPTIONS = FleetOptions(
 )
 
 
-#: The dispatch durations that are seconds of flight (a vehicle's progress, another vehicle
-#: moving out of the way, an autopilot settling before a new arming): a run ``X`` times faster
-#: than life waits ``1/X`` of them.
-FLIGHT_DURATIONS = ("deadline_margin_s", "stall_s", "airspace_wait_s", "launch_retry_s")
+#: The dispatch durations that are seconds of flight (another vehicle moving out of the way,
+#: an autopilot settling before a new arming): a run ``X`` times faster than life waits
+#: ``1/X`` of them. Not the motion deadline's margin and the stall time: they allow for
+#: telemetry and the loop, which keep their wall-clock rates at any speed-up (scaled to
+#: 0.7 s and 1.3 s at 15x, pilots failed vehicles hovering at their guards and flights home
+#: -- 12.9 min of the 3-hour event with a guard unheld, 7 landings under the reserve).
+FLIGHT_DURATIONS = ("airspace_wait_s", "launch_retry_s")
 
 
 def scaled_fleet_options(speedup: float) -> FleetOptions:

@@ -434,7 +434,7 @@ def relief_monitor(
         period_s=settings.relief_period_s,
         enabled=settings.relief_fly,
     )
-    link.directory.busy = flights.busy
+    link.directory.busy = link.dispatcher.busy = flights.busy
     source = ReliefSource(service, link.fleet, link.dispatcher, settings, flights)
 
     def publish(mission: int, data: dict[str, Any]) -> None:
@@ -485,7 +485,7 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
     finally:
         monitor.flush()
         await flights.close()
-        link.directory.busy = set
+        link.directory.busy = link.dispatcher.busy = set
         setattr(app.state, MONITOR_ATTR, None)
         setattr(app.state, RELIEF_ATTR, None)
         setattr(app.state, FLIGHTS_ATTR, None)

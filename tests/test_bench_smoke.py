@@ -76,8 +76,9 @@ def test_endurance_asks_the_spares_cli_and_restores_the_service_constants(
         assert scaled["service.relief_view.ARM_S"] == (life, life / 10.0)
     after = service.relief_view.ARM_S
     assert during == life / 10.0 and after == life
-    # the dispatcher's flight durations are life's / X too, the service's own waits are not
+    # the dispatcher's flight durations are life's / X too, its own waits and latencies not
     options = scaled_fleet_options(10.0)
     assert options.dispatch.airspace_wait_s == DispatchConfig().airspace_wait_s / 10.0
-    assert options.dispatch.stall_s == DispatchConfig().stall_s / 10.0
+    assert options.dispatch.launch_retry_s == DispatchConfig().launch_retry_s / 10.0
+    assert options.dispatch.stall_s == BENCH_OPTIONS.dispatch.stall_s  # telemetry's, not flight's
     assert options.dispatch.first_command_wait_s == BENCH_OPTIONS.dispatch.first_command_wait_s

@@ -116,6 +116,8 @@ class Dispatcher:
         self.taken_over: dict[str, Takeover] = {}
         #: called (on the loop) when a vehicle is taken over: the fleet link re-plans
         self.on_takeover: Callable[[Takeover], None] | None = None
+        #: vehicles a relief flight holds (service.relief_flights): no plan's order for them
+        self.busy: Callable[[], set[str]] = set
         self._accepted_mode: dict[str, str] = {}
         # when the service's last command to each vehicle was answered (monotonic s): a mode
         # in a HEARTBEAT older than that may predate the command's own mode change
@@ -407,6 +409,7 @@ class Dispatcher:
         loop = asyncio.get_running_loop()
         futures: dict[str, asyncio.Future[CommandResultPublic]] = {}
         orders: list[FlightOrder] = []
+        busy = self.busy()
         for feature in guards:
             vid = feature.properties.vehicle
             coords = feature.geometry.coordinates
@@ -416,6 +419,15 @@ class Dispatcher:
             future: asyncio.Future[CommandResultPublic] = loop.create_future()
             futures[vid] = future
             refusal = self._refusal(vid)
+            if refusal is None and vid in busy:
+                # a plan made before the vehicle's sortie began (a re-plan or route update
+                # racing the relief): it must not be sent back to a guard on its way home --
+                # seen in the 3-hour benchmark, a tired guard flown back 211 m from home
+                refusal = CommandResultPublic(
+                    vehicle=vid, command="goto", ok=False, error_type="ReliefSortie",
+                    error=f"{vid}: in a relief sortie (flying home, landing, resting or "
+                    "relieving a guard)",
+                )  # fmt: skip
             if refusal is not None:
                 future.set_result(refusal)
                 continue

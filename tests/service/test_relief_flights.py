@@ -376,3 +376,38 @@ async def test_a_flight_home_that_falls_behind_is_handed_to_the_autopilots_retur
             assert "return_to_launch" in sent
     finally:
         sims.stop()
+
+
+async def test_a_plan_made_before_a_sortie_began_does_not_fly_its_vehicle(tmp_path: Path) -> None:
+    """A plan that still gives a guard to a vehicle in a relief sortie (made while the
+    vehicle was still free: a route update racing the relief) does not send it there: its
+    dispatch result says ``ReliefSortie`` and the vehicle gets no order; the other vehicle
+    flies to its guard. (Seen in the 3-hour benchmark: a tired guard flown back to its
+    guard, 211 m from home, on its last battery.)"""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(2, home, autopilot="px4", spacing_m=15.0)
+    try:
+        async with running_app(_settings(tmp_path, sims)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            fl.dispatcher.busy = lambda: {"d2"}  # the plans still see it free
+            scenario = report_city()
+            body = scenario_mission_body(
+                scenario, vehicles=["d1", "d2"], robots=2, candidates=256, auto_dispatch=True
+            )
+            made = await client.post("/v1/missions", json=body, headers=OP)
+            mission = int(made.json()["id"])
+            route = scenario_route_bodies(scenario, steps=[0])[0]
+            with fl.bus.subscription(kinds={EventKind.DISPATCH}) as events:
+                plan = await client.post(f"/v1/missions/{mission}/route", json=route, headers=OP)
+                assert plan.status_code == 200, plan.text
+                assert set(_guards(plan.json())) == {"d1", "d2"}
+                answer = await asyncio.wait_for(events.get(), 30.0)
+            results = {r["vehicle"]: r for r in answer.data["results"]}
+            assert results["d2"]["ok"] is False and results["d2"]["error_type"] == "ReliefSortie"
+            guards = _guards(plan.json())
+            assert await wait_until(lambda: at_guards(fl, {"d1": guards["d1"]}), 60.0)
+            assert fl.dispatcher.state("d2") == "idle"
+            assert not fl.fleet.telemetry("d2")["d2"].armed
+    finally:
+        sims.stop()
