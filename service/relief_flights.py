@@ -100,6 +100,8 @@ HOME_TOLERANCE_M = 5.0
 #: airspace and the margin) is handed to the autopilot's return: in the 3-hour benchmark a
 #: relieved guard's flight home never ended and it hovered until its battery was empty.
 HOME_OVERDUE_FACTOR = 2.0
+#: Flights home the service orders before a failed one goes to the autopilot's return.
+HOME_TRIES = 2
 #: A guard that moved more than this (a re-plan) moves its relief's waiting spot.
 SPOT_MOVE_M = 2.0
 
@@ -120,6 +122,8 @@ class Sortie:
     note: str | None = None
     #: a flight home's deadline (epoch s): past it, still airborne, the autopilot returns it
     due_s: float | None = None
+    #: flights home ordered so far
+    home_tries: int = 0
 
 
 @dataclass(frozen=True)
@@ -324,10 +328,15 @@ class ReliefFlights:
                 if outcome.ok:
                     s.phase, s.since_s = "landing", now_s
                     self._event(s.mission, s.vehicle, "landing")
+            elif v.dispatch in ("failed", "idle") and t.in_air and s.home_tries < HOME_TRIES:
+                # its flight home was refused or timed out (the airspace stayed busy): once more
+                # from where it is -- a return climbs to the vehicle's own return altitude, up
+                # to the ceiling for the last of a large fleet (in the 3-hour benchmark every
+                # landing under the reserve came after one)
+                await self._send_home(r, s.vehicle, f"again: flight home {v.dispatch}")
             elif v.dispatch in ("failed", "idle") and t.in_air:
-                # its flight home was refused or timed out (the airspace stayed busy): no second
-                # wait on a falling battery -- the autopilot's return, at the altitude the
-                # mission gave it alone
+                # ... and again: no third wait on a falling battery -- the autopilot's return,
+                # at the altitude the mission gave it alone
                 await self._return(s, now_s, f"flight home {v.dispatch}")
         elif s.phase == "landing":
             if not t.in_air:
@@ -495,6 +504,7 @@ class ReliefFlights:
         state = await self.missions.planning_state(mission.mission)
         paths, _ = state.flight_graph.paths(start[None, :], home[None, :])
         yaw = v.telemetry.heading_deg if v.telemetry.heading_deg is not None else 0.0
+        s.home_tries += 1
         s.first = await self._fly(spec, mission, vehicle, paths[0], yaw)
         path_m = float(np.linalg.norm(np.diff(paths[0], axis=0), axis=1).sum())
         flight = leg_time_s(path_m, v.cruise_m_s, v.accel_m_s2)

@@ -40,8 +40,9 @@ OPERATOR = "op-5b2e9c1d7a4f8e3b6c0d2a9f"
 #: The landing reserve (the service's default); PX4 reports whole percents (rounded).
 RESERVE = 20.0
 OP = {"Authorization": f"Bearer {OPERATOR}"}
-#: MAV_CMD_COMPONENT_ARM_DISARM, and MAV_RESULT_DENIED / TEMPORARILY_REJECTED
-ARM, DENIED, TEMPORARILY_REJECTED = 400, 2, 1
+#: MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_REPOSITION (PX4's goto), and MAV_RESULT_DENIED /
+#: TEMPORARILY_REJECTED
+ARM, REPOSITION, DENIED, TEMPORARILY_REJECTED = 400, 192, 2, 1
 SEPARATION_M = 10.0
 
 
@@ -409,5 +410,43 @@ async def test_a_plan_made_before_a_sortie_began_does_not_fly_its_vehicle(tmp_pa
             assert await wait_until(lambda: at_guards(fl, {"d1": guards["d1"]}), 60.0)
             assert fl.dispatcher.state("d2") == "idle"
             assert not fl.fleet.telemetry("d2")["d2"].armed
+    finally:
+        sims.stop()
+
+
+async def test_a_flight_home_that_fails_is_ordered_once_more_before_a_return(
+    tmp_path: Path,
+) -> None:
+    """The low guard's first flight home fails (its autopilot refuses the goto): the service
+    orders it home once more from where it is instead of handing it at once to the
+    autopilot's return (which climbs to the vehicle's own return altitude: minutes of
+    battery); the second flight takes it home and it lands there, no return sent."""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(2, home, autopilot="px4", spacing_m=15.0)
+    try:
+        async with running_app(_settings(tmp_path, sims)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            mission, _ = await _mission(client, fl, ["d1", "d2"])
+            victim = "d1"
+            faults = sims.handle(victim).faults
+            with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+                faults.refuse[REPOSITION] = DENIED
+                sims.handle(victim).set_battery(24.0)
+                first = await _next_event(events, "home", victim, timeout_s=60.0)
+                assert first.data["note"] == "reserve: no relief"
+                again = await _next_event(events, "home", victim, timeout_s=60.0)
+                assert again.data["note"].startswith("again: flight home failed")
+                del faults.refuse[REPOSITION]
+                await _next_event(events, "landed", victim, timeout_s=120.0)
+            t = fl.fleet.telemetry(victim)[victim]
+            assert t.position is not None and t.home is not None
+            assert distance_m(t.position.lat, t.position.lon, t.home.lat, t.home.lon) < 5.0
+            log = await client.get(
+                f"/v1/missions/{mission}/commands", params={"vehicle": victim, "limit": 1000},
+                headers=OP,
+            )  # fmt: skip
+            sent = [c["command"] for c in log.json()["data"]]
+            assert "land" in sent and "return_to_launch" not in sent
     finally:
         sims.stop()
