@@ -329,15 +329,16 @@ class ReliefFlights:
                     s.phase, s.since_s = "landing", now_s
                     self._event(s.mission, s.vehicle, "landing")
             elif v.dispatch in ("failed", "idle") and t.in_air and s.home_tries < HOME_TRIES:
+                why = self._failure(s.vehicle, v.dispatch)
                 # its flight home was refused or timed out (the airspace stayed busy): once more
                 # from where it is -- a return climbs to the vehicle's own return altitude, up
                 # to the ceiling for the last of a large fleet (in the 3-hour benchmark every
                 # landing under the reserve came after one)
-                await self._send_home(r, s.vehicle, f"again: flight home {v.dispatch}")
+                await self._send_home(r, s.vehicle, f"again: {why}")
             elif v.dispatch in ("failed", "idle") and t.in_air:
                 # ... and again: no third wait on a falling battery -- the autopilot's return,
                 # at the altitude the mission gave it alone
-                await self._return(s, now_s, f"flight home {v.dispatch}")
+                await self._return(s, now_s, self._failure(s.vehicle, v.dispatch))
         elif s.phase == "landing":
             if not t.in_air:
                 s.phase, s.since_s = "resting", now_s
@@ -541,6 +542,11 @@ class ReliefFlights:
         elif s.note != (refused := f"return refused: {outcome.error}"):  # once, not each round
             s.note = refused
             self._event(s.mission, s.vehicle, "return_refused", note=outcome.error or why)
+
+    def _failure(self, vehicle: str, state: str) -> str:
+        """``flight home failed: <the pilot's reason>`` (or ``idle``: its order was dropped)."""
+        why = self.dispatcher.pilot(vehicle).failure if state == "failed" else None
+        return f"flight home {state}" + (f": {why}" if why else "")
 
     def _fail(self, s: Sortie, now_s: float, why: str) -> None:
         s.phase, s.since_s, s.note = "failed", now_s, why

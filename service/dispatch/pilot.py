@@ -193,6 +193,8 @@ class Pilot:
         self._wake = asyncio.Event()
         self.order: FlightOrder | None = None
         self.state = "idle"
+        #: why its last order failed (None until one does)
+        self.failure: str | None = None
         self._task = asyncio.get_running_loop().create_task(self._run(), name=f"pilot-{vehicle_id}")
 
     # -- control ------------------------------------------------------------------------
@@ -249,6 +251,7 @@ class Pilot:
                 continue
             except _OrderFailed as exc:
                 self.state = "failed"
+                self.failure = exc.result.error
                 if not order.first.done():
                     order.first.set_result(exc.result)
                 self.dispatcher.publish_vehicle(order, "failed", exc.result)
@@ -267,6 +270,7 @@ class Pilot:
                     error_type=type(exc).__name__,
                 )
                 self.state = "failed"
+                self.failure = result.error
                 if not order.first.done():
                     order.first.set_result(result)
                 self.dispatcher.publish_vehicle(order, "failed", result)
