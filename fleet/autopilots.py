@@ -85,6 +85,9 @@ COPTER_MODES: dict[int, str] = {
     21: "smart_rtl",
 }
 COPTER_MODE_NUMBERS: dict[str, int] = {name: number for number, name in COPTER_MODES.items()}
+#: ArduCopter modes that refuse arming ("Arm: BRAKE mode not armable": ArduCopter/mode.h
+#: ``allows_arming``; AUTO only with an AUTO_OPTIONS bit, not by default).
+COPTER_NOT_ARMABLE = frozenset({"auto", "rtl", "circle", "land", "brake", "smart_rtl"})
 
 
 def copter_mode_name(custom_mode: int) -> str:

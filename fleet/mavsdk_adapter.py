@@ -60,7 +60,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from fleet import autopilots
 from fleet.adapter import VehicleAdapter
-from fleet.autopilots import Flavour
+from fleet.autopilots import COPTER_MODE_NUMBERS, COPTER_NOT_ARMABLE, Flavour
 from fleet.endurance import ConsumptionEstimator
 from fleet.errors import (
     CommandError,
@@ -1110,9 +1110,30 @@ class MavsdkVehicle:
 
     async def arm(self) -> None:
         """Arm. ArduPilot refuses until its EKF uses GPS, and disarms itself ~10 s later if no
-        takeoff follows; call :meth:`takeoff` promptly."""
+        takeoff follows; call :meth:`takeoff` promptly.
+
+        An ArduCopter landed in LAND or RTL (the service's own landing, a return) is put in
+        GUIDED first: MAVSDK's ``arm()`` switches a vehicle in Mission, Return or Land to its
+        Hold -- BRAKE on ArduCopter, which refuses arming ("Arm: BRAKE mode not armable", seen
+        on ArduCopter SITL: no relieved vehicle ever flew again)."""
+        if (
+            self._flavour.autopilot is Autopilot.ARDUPILOT
+            and self.flight_mode in COPTER_NOT_ARMABLE
+        ):
+            await self._guided_on_ground()
         await self._action_call("arm", lambda a, cb: a.arm_async(cb), confirm=self._armed)
         self._arm_acked = (time.monotonic(), True)
+
+    async def _guided_on_ground(self) -> None:
+        """DO_SET_MODE GUIDED (ArduPilot), confirmed by the HEARTBEAT."""
+        loop = asyncio.get_running_loop()
+        end = loop.time() + self.command_timeout_s
+        guided = float(COPTER_MODE_NUMBERS["guided"])
+        await self._command_long("arm.guided", 176, [1.0, guided], end=end)
+        while self.flight_mode != "guided":
+            if loop.time() >= end:
+                raise CommandTimeout(self.vehicle_id, "arm.guided", self.command_timeout_s, 1)
+            await asyncio.sleep(0.05)
 
     async def disarm(self) -> None:
         await self._action_call(

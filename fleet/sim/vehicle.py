@@ -392,8 +392,10 @@ class SimVehicle:
             else:
                 if not self.ekf_uses_gps(now_s):
                     return Outcome(FAILED, "PreArm: Need Position Estimate")
-                if self.mode_name in ("land", "rtl", "auto"):
-                    return Outcome(FAILED, "Arm: Mode not armable")
+                if self.mode_name in ap.COPTER_NOT_ARMABLE:
+                    # MAVSDK's arm() moves a vehicle in AUTO, RTL or LAND to BRAKE first: refused
+                    # too, as ArduCopter does (its mode.h allows_arming)
+                    return Outcome(FAILED, f"Arm: {self.mode_name.upper()} mode not armable")
             if self.battery_percent <= self.config.battery_critical_percent:
                 return Outcome(FAILED if not self.is_px4 else DENIED, "PreArm: Battery low")
             if refusal := self.battery.arming_refusal():

@@ -439,6 +439,25 @@ async def test_land_and_return_to_launch(
     assert vehicles[1].telemetry().flight_mode == "land"  # ArduCopter stays in LAND
 
 
+async def test_a_landed_vehicle_arms_again_from_land_and_return(
+    make_sim_fleet: Any, connect_vehicles: Any, wait_until: Any
+) -> None:
+    """Landed in LAND (ArduCopter) or after a return (PX4), both arm and take off again: the
+    ArduCopter is put in GUIDED first (MAVSDK's arm() would move it to BRAKE, which
+    ArduCopter refuses to arm in -- seen on SITL: "Arm: BRAKE mode not armable"), and the
+    simulator refuses BRAKE as ArduCopter does."""
+    fleet = make_sim_fleet(2, "mixed", rtl_alt_m=15.0)
+    vehicles = await connect_vehicles(fleet)
+    px4, copter = vehicles
+    await fly_up(vehicles, fleet, wait_until)
+    await px4.return_to_launch()
+    await copter.land()
+    assert await wait_until(lambda: not any(v.telemetry().armed for v in vehicles), 30.0)
+    assert copter.telemetry().flight_mode == "land"
+    await fly_up(vehicles, fleet, wait_until)
+    assert copter.telemetry().flight_mode == "guided"
+
+
 async def test_low_battery_shows_in_telemetry_and_refuses_arming(
     make_sim_fleet: Any, connect_vehicles: Any, wait_until: Any
 ) -> None:

@@ -261,3 +261,19 @@ async def test_cruise_speed_is_set_within_the_limit_and_restored(
     assert await px4.set_cruise_speed(None) == 5.0
     assert await ardu.set_cruise_speed(None) == 10.0
     assert fleet[1].config.max_speed_m_s == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("mode", ["brake", "land", "rtl"])
+def test_arducopter_refuses_to_arm_in_brake_land_rtl_and_the_like(
+    sim_home: GeoPosition, mode: str
+) -> None:
+    """ArduCopter's modes that do not allow arming (ArduCopter/mode.h ``allows_arming``; the
+    ones the simulator can be set to) refuse it with its own text; GUIDED arms."""
+    v = SimVehicle(SimConfig(sysid=1, autopilot=Autopilot.ARDUPILOT, home=sim_home), boot_s=0.0)
+    now = 100.0  # past the EKF's start-up
+    assert v.cmd_set_mode(ap.COPTER_MODE_NUMBERS[mode], 0, now).result == 0
+    refused = v.cmd_arm(True, False, now)
+    assert refused.result == 4 and refused.text == f"Arm: {mode.upper()} mode not armable"
+    assert not v.armed
+    assert v.cmd_set_mode(ap.COPTER_MODE_NUMBERS["guided"], 0, now).result == 0
+    assert v.cmd_arm(True, False, now).result == 0 and v.armed
