@@ -93,6 +93,11 @@ GCS_SYSTEM_ID = 245  # MAVSDK's ground-station default
 HEARTBEAT_HZ = 4.0
 #: STATUSTEXTs kept per vehicle; characters in one STATUSTEXT message.
 STATUSTEXT_KEEP = 64
+#: MAV_SEVERITY_WARNING: a refusal's STATUSTEXT is this or worse (ArduPilot sends its PreArm
+#: and Arm failures as CRITICAL, PX4 its preflight failures as CRITICAL or WARNING).
+SEVERITY_WARNING = 4
+#: How long a refused command waits for the STATUSTEXT that says why (it may trail the ACK).
+REASON_WAIT_S = 0.3
 STATUSTEXT_CHUNK = 50
 #: PX4 sends HEARTBEAT at a fixed 1 Hz (it refuses another interval) but streams
 #: CURRENT_MODE on request: the adapter takes the mode from whichever came last.
@@ -758,6 +763,17 @@ class MavsdkVehicle:
             )
             del self._texts[:-STATUSTEXT_KEEP]
 
+    async def _reason_since(self, after: int, wait_s: float = REASON_WAIT_S) -> str:
+        """The autopilot's warnings (severity WARNING or worse) since text ``after``, as
+        ``"text; "``: ArduCopter says why it refused an arming only in a STATUSTEXT ("Arm:
+        BRAKE mode not armable"), which may come just after the ACK."""
+        end = time.monotonic() + wait_s
+        while True:
+            texts = [t.text for t in self.status_texts(after) if t.severity <= SEVERITY_WARNING]
+            if texts or time.monotonic() >= end:
+                return "".join(f"{t}; " for t in texts[-2:])
+            await asyncio.sleep(0.02)
+
     def status_texts(self, after: int = 0) -> list[StatusText]:
         """The STATUSTEXTs with ``seq > after``, oldest first (the last few dozen kept)."""
         with self._hub.lock:
@@ -1011,6 +1027,7 @@ class MavsdkVehicle:
             if remaining <= 0:
                 break
             attempts += 1
+            texts_before = self._text_seq
             fut: asyncio.Future[ActionResult] = loop.create_future()
             setter = _threadsafe_setter(loop, fut)
             action = self._action
@@ -1027,11 +1044,12 @@ class MavsdkVehicle:
             if result == ActionResult.SUCCESS or (confirm is not None and confirm()):
                 return
             if result not in _RETRYABLE:
+                why = await self._reason_since(texts_before)
                 raise CommandError(
                     self.vehicle_id,
                     command,
                     result.name,
-                    f"attempt {attempts}, flavour {self.autopilot.value}",
+                    f"{why}attempt {attempts}, flavour {self.autopilot.value}",
                 )
             log.info(
                 "%s: %s attempt %d: %s",

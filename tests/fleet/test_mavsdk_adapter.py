@@ -476,7 +476,8 @@ async def test_low_battery_shows_in_telemetry_and_refuses_arming(
         lambda: all(h.vehicle.ekf_uses_gps(time.monotonic()) for h in fleet.handles), 10.0
     )
     for vehicle in vehicles:
-        with pytest.raises(CommandError):
+        # the refusal says why, in the autopilot's own words (its STATUSTEXT)
+        with pytest.raises(CommandError, match="PreArm: Battery low"):
             await vehicle.arm()
 
 
