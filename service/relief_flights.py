@@ -427,8 +427,29 @@ class ReliefFlights:
         self,
         r: _Round,
     ) -> None:
-        """Fewer guards than the mission's robots and a spare free: re-plan with it."""
+        """Fewer guards than the mission's robots and a spare free, or a guard whose vehicle
+        is still on the ground after its take-off failed: re-plan (and so dispatch) again."""
         spec, mission, vehicles, now_s = r.spec, r.mission, r.vehicles, r.now_s
+        grounded = [
+            vid
+            for vid, _, _ in mission.guards
+            if vid in vehicles
+            and vehicles[vid].dispatch == "failed"
+            and not vehicles[vid].telemetry.in_air
+            and vehicles[vid].held is None
+        ]
+        for vid in grounded:
+            # its pilot tried the take-off already (DispatchConfig.launch_attempts): set it
+            # aside as a spare that failed is, and give its guard to another vehicle -- before,
+            # nothing tried again until the next route update (seen on ArduCopter SITL: two
+            # guards on the ground for 10 minutes after refused armings)
+            if vid in self.sorties:
+                continue
+            s = self.sorties[vid] = Sortie(vid, mission.mission, "failed", now_s)
+            self._fail(s, now_s, self.dispatcher.pilot(vid).failure or "its take-off failed")
+        if grounded:
+            self._replan(mission.mission, now_s, force=True)
+            return
         if len(mission.guards) >= spec.robots:
             return
         held = {vid for vid, _, _ in mission.guards}

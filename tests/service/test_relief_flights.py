@@ -450,3 +450,41 @@ async def test_a_flight_home_that_fails_is_ordered_once_more_before_a_return(
             assert "land" in sent and "return_to_launch" not in sent
     finally:
         sims.stop()
+
+
+async def test_a_guard_whose_vehicle_cannot_take_off_goes_to_another(tmp_path: Path) -> None:
+    """Three vehicles, two guards; the vehicle given the first guard refuses every arming:
+    after its pilot's tries it is set aside (``failed``, the refusal in the note) and a re-plan
+    gives its guard to the spare, which flies there. (On ArduCopter SITL the guards stayed on
+    the ground for 10 minutes after refused armings: nothing tried again before the next route
+    update.)"""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(3, home, autopilot="px4", spacing_m=15.0)
+    try:
+        async with running_app(_settings(tmp_path, sims)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            scenario = report_city()
+            body = scenario_mission_body(scenario, vehicles=["d1", "d2", "d3"], robots=2,
+                                         candidates=256, auto_dispatch=True)  # fmt: skip
+            mission = int((await client.post("/v1/missions", json=body, headers=OP)).json()["id"])
+            route = scenario_route_bodies(scenario, steps=[0])[0]
+            # every vehicle refuses until the plan says who has the first guard; then only it
+            for vid in ("d1", "d2", "d3"):
+                sims.handle(vid).faults.refuse[ARM] = DENIED
+            with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT, EventKind.PLAN}) as events:
+                plan = await client.post(f"/v1/missions/{mission}/route", json=route, headers=OP)
+                first = _guards(plan.json())
+                stuck = sorted(first)[0]
+                for vid in ("d1", "d2", "d3"):
+                    if vid != stuck:
+                        del sims.handle(vid).faults.refuse[ARM]
+                failed = await _next_event(events, "failed", stuck, timeout_s=60.0)
+                assert "arm" in failed.data["note"]
+                again = await _next_plan(events, lambda p: p["trigger"] == "relief", 30.0)
+            latest = await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)
+            guards = _guards(latest.json())
+            assert again["robots"] == 2 and stuck not in guards and len(guards) == 2
+            assert await wait_until(lambda: at_guards(fl, guards), 60.0)
+    finally:
+        sims.stop()
