@@ -427,8 +427,9 @@ class ReliefFlights:
         self,
         r: _Round,
     ) -> None:
-        """Fewer guards than the mission's robots and a spare free, or a guard whose vehicle
-        is still on the ground after its take-off failed: re-plan (and so dispatch) again."""
+        """Fewer guards than the mission's robots and a spare free, a guard whose vehicle is
+        still on the ground after its take-off failed (set aside), or one whose order failed
+        in the air: re-plan (and so dispatch) again."""
         spec, mission, vehicles, now_s = r.spec, r.mission, r.vehicles, r.now_s
         grounded = [
             vid
@@ -449,6 +450,21 @@ class ReliefFlights:
             self._fail(s, now_s, self.dispatcher.pilot(vid).failure or "its take-off failed")
         if grounded:
             self._replan(mission.mission, now_s, force=True)
+            return
+        stalled = [
+            vid
+            for vid, _, _ in mission.guards
+            if vid in vehicles
+            and vid not in self.sorties
+            and vehicles[vid].dispatch == "failed"
+            and vehicles[vid].telemetry.in_air
+            and vehicles[vid].held is None
+        ]
+        if stalled:
+            # a guard whose order failed in the air (the airspace stayed busy) holds where it
+            # is: the re-plan keeps the guards and its dispatch tries again -- before, nothing
+            # did until the next route update (the 3-hour benchmark: guards unheld 1-4 min)
+            self._replan(mission.mission, now_s)
             return
         if len(mission.guards) >= spec.robots:
             return

@@ -435,9 +435,12 @@ async def test_a_flight_home_that_fails_is_ordered_once_more_before_a_return(
                 sims.handle(victim).set_battery(24.0)
                 first = await _next_event(events, "home", victim, timeout_s=60.0)
                 assert first.data["note"] == "reserve: no relief"
+                # the first goto refused, the fault goes before the next round sends another
+                assert await wait_until(lambda: fl.dispatcher.state(victim) == "failed", 30.0, 0.01)
+                del faults.refuse[REPOSITION]
                 again = await _next_event(events, "home", victim, timeout_s=60.0)
                 assert again.data["note"].startswith("again: flight home failed")
-                del faults.refuse[REPOSITION]
+                assert "refused" in again.data["note"]  # the pilot's reason
                 await _next_event(events, "landed", victim, timeout_s=120.0)
             t = fl.fleet.telemetry(victim)[victim]
             assert t.position is not None and t.home is not None
@@ -486,5 +489,35 @@ async def test_a_guard_whose_vehicle_cannot_take_off_goes_to_another(tmp_path: P
             guards = _guards(latest.json())
             assert again["robots"] == 2 and stuck not in guards and len(guards) == 2
             assert await wait_until(lambda: at_guards(fl, guards), 60.0)
+    finally:
+        sims.stop()
+
+
+async def test_a_guard_whose_order_failed_in_the_air_is_dispatched_again(tmp_path: Path) -> None:
+    """Two guards on station; the route moves on and one vehicle's autopilot refuses its goto:
+    its order fails and it holds where it is. Once the refusal is over, the mission re-plans
+    (trigger ``relief``, the same guards) and its dispatch flies it to its guard -- without
+    waiting for the next route update."""
+    home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
+    sims = start_sims(2, home, autopilot="px4", spacing_m=15.0)
+    try:
+        async with running_app(_settings(tmp_path, sims)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            mission, _ = await _mission(client, fl, ["d1", "d2"])
+            faults = sims.handle("d1").faults
+            faults.refuse[REPOSITION] = DENIED
+            route = scenario_route_bodies(report_city(), steps=[20])[0]
+            route["properties"]["seq"] = 2
+            with fl.bus.subscription(kinds={EventKind.PLAN}) as events:
+                moved = await client.post(f"/v1/missions/{mission}/route", json=route, headers=OP)
+                assert moved.status_code == 200, moved.text
+                assert await wait_until(lambda: fl.dispatcher.state("d1") == "failed", 30.0)
+                assert fl.fleet.telemetry("d1")["d1"].in_air
+                del faults.refuse[REPOSITION]
+                again = await _next_plan(events, lambda p: p["trigger"] == "relief", 30.0)
+            assert again["seq"] == moved.json()["properties"]["seq"]
+            latest = await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)
+            assert await wait_until(lambda: at_guards(fl, _guards(latest.json())), 60.0)
     finally:
         sims.stop()
