@@ -431,40 +431,27 @@ class ReliefFlights:
         still on the ground after its take-off failed (set aside), or one whose order failed
         in the air: re-plan (and so dispatch) again."""
         spec, mission, vehicles, now_s = r.spec, r.mission, r.vehicles, r.now_s
-        grounded = [
-            vid
-            for vid, _, _ in mission.guards
-            if vid in vehicles
-            and vehicles[vid].dispatch == "failed"
-            and not vehicles[vid].telemetry.in_air
-            and vehicles[vid].held is None
-        ]
-        for vid in grounded:
-            # its pilot tried the take-off already (DispatchConfig.launch_attempts): set it
-            # aside as a spare that failed is, and give its guard to another vehicle -- before,
-            # nothing tried again until the next route update (seen on ArduCopter SITL: two
-            # guards on the ground for 10 minutes after refused armings)
-            if vid in self.sorties:
-                continue
-            s = self.sorties[vid] = Sortie(vid, mission.mission, "failed", now_s)
-            self._fail(s, now_s, self.dispatcher.pilot(vid).failure or "its take-off failed")
-        if grounded:
-            self._replan(mission.mission, now_s, force=True)
-            return
-        stalled = [
+        failed = [
             vid
             for vid, _, _ in mission.guards
             if vid in vehicles
             and vid not in self.sorties
             and vehicles[vid].dispatch == "failed"
-            and vehicles[vid].telemetry.in_air
             and vehicles[vid].held is None
         ]
-        if stalled:
-            # a guard whose order failed in the air (the airspace stayed busy) holds where it
-            # is: the re-plan keeps the guards and its dispatch tries again -- before, nothing
-            # did until the next route update (the 3-hour benchmark: guards unheld 1-4 min)
-            self._replan(mission.mission, now_s)
+        grounded = [vid for vid in failed if not vehicles[vid].telemetry.in_air]
+        for vid in grounded:
+            # its pilot tried the take-off already (DispatchConfig.launch_attempts): set it
+            # aside as a spare that failed is, and give its guard to another vehicle -- before,
+            # nothing tried again until the next route update (seen on ArduCopter SITL: two
+            # guards on the ground for 10 minutes after refused armings)
+            s = self.sorties[vid] = Sortie(vid, mission.mission, "failed", now_s)
+            self._fail(s, now_s, self.dispatcher.pilot(vid).failure or "its take-off failed")
+        if failed:
+            # one whose order failed in the air (the airspace stayed busy) holds where it is:
+            # the re-plan keeps the guards and its dispatch tries again -- before, nothing did
+            # until the next route update (the 3-hour benchmark: guards unheld 1-4 min)
+            self._replan(mission.mission, now_s, force=bool(grounded))
             return
         if len(mission.guards) >= spec.robots:
             return
