@@ -584,8 +584,8 @@ class PlanningState:
             it is on the ground, 0 airborne), added to its flight times (with ``speeds``
             only): a guard goes to a vehicle already in the air unless a grounded one would
             still be there first. Without it, a route update handed guards to spares on the
-            ground near their homes and left airborne guards hovering idle (the 3-hour
-            benchmark: a guard uncovered 193 s while a spare took off).
+            ground near their homes and left airborne guards hovering idle (in the 3-hour
+            benchmark the likely cause of a guard uncovered 193 s).
         keep
             Vehicle -> the candidate it holds: a re-plan for the guard count (a guard given
             up, a spare back) keeps those of them still available where they are and adds the
