@@ -45,8 +45,9 @@ Counts
   (:func:`vehicle_timeline`), is the proof. ``N`` equal to the bound is optimal; above it,
   optimal for this schedule. The plan with one spare fewer shows where coverage is lost.
 
-Assumptions: every guard is the same flight away (a typical leg, :func:`leg_s`); as many
-vehicles swap at once as land; nothing fails (a failure is the live schedule's business).
+Assumptions: every guard is the same flight away (a typical leg, timed by the caller: the
+service times it as its live schedule does); as many vehicles swap at once as land; nothing
+fails (a failure is the live schedule's business).
 """
 
 from __future__ import annotations
@@ -57,14 +58,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.errors import PlannerInputError
-from planner.kinematics import travel_time_s
 from planner.relief import FleetState, ReliefPlan, ReliefTimes, VehicleStatus, plan_reliefs
 
 __all__ = [
     "STAGGER_FRACTIONS",
     "SparesProblem",
     "SparesResult",
-    "leg_s",
     "simulate_event",
     "spares_lower_bound",
     "spares_required",
@@ -74,11 +73,6 @@ __all__ = [
 #: Staggers tried, as fractions of the steady spacing ``D / S``.
 STAGGER_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 _EPS = 1e-9
-
-
-def leg_s(distance_m: float, speed_m_s: float, accel_m_s2: float = math.inf) -> float:
-    """A typical transit leg's flight time (:func:`planner.kinematics.travel_time_s`)."""
-    return float(travel_time_s(distance_m, speed_m_s, accel_m_s2))
 
 
 @dataclass(frozen=True)

@@ -12,14 +12,12 @@ from hypothesis import strategies as st
 
 from planner.endurance import (
     SparesProblem,
-    leg_s,
     simulate_event,
     spares_lower_bound,
     spares_required,
     vehicle_timeline,
 )
 from planner.errors import PlannerInputError
-from planner.kinematics import travel_time_s
 from planner.relief import ReliefPlan
 
 MIN = 60.0
@@ -242,12 +240,6 @@ def test_a_short_event_needs_no_spare() -> None:
     result = spares_required(problem)
     assert result.spares == 0 and result.lower_bound == 0 and result.fewer is None
     assert result.plan.orders == ()
-
-
-def test_leg_time_is_the_kinematics_one() -> None:
-    """A typical leg is flown rest to rest (planner.kinematics)."""
-    assert leg_s(600.0, 8.0, 2.0) == pytest.approx(float(travel_time_s(600.0, 8.0, 2.0)))
-    assert leg_s(600.0, 8.0) == pytest.approx(75.0)
 
 
 @pytest.mark.parametrize(
