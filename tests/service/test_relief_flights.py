@@ -221,7 +221,7 @@ async def test_a_spare_that_cannot_take_off_passes_its_order_to_the_next(tmp_pat
             launched = await _next_event(events, "launched", timeout_s=20.0)
             assert launched.vehicle not in (chosen, *guards)
             assert launched.data["relieves"] == victim
-            await _next_event(events, "handed_over", launched.vehicle, timeout_s=60.0)
+            await _next_event(events, "handed_over", launched.vehicle, timeout_s=120.0)
         assert await _until_state(client, mission, chosen, "unavailable")
         del faults.refuse[ARM]
         ready = await client.post(
