@@ -60,6 +60,7 @@ from fleet.types import GeoPosition
 from planner.errors import PlannerError
 from planner.handover import handover_spot
 from planner.relief import ReliefPlan
+from planner.scenarios import polyline_length
 from service.dispatch.dispatcher import Dispatcher
 from service.missions import MissionService
 from service.plan_geojson import guards_of
@@ -531,8 +532,7 @@ class ReliefFlights:
         yaw = v.telemetry.heading_deg if v.telemetry.heading_deg is not None else 0.0
         s.home_tries += 1
         s.first = await self._fly(spec, mission, vehicle, paths[0], yaw)
-        path_m = float(np.linalg.norm(np.diff(paths[0], axis=0), axis=1).sum())
-        flight = leg_time_s(path_m, v.cruise_m_s, v.accel_m_s2)
+        flight = leg_time_s(polyline_length(paths[0]), v.cruise_m_s, v.accel_m_s2)
         # twice the flight, a wait for airspace and the margin: then it is overdue
         wait = self.dispatcher.config.airspace_wait_s
         s.due_s = now_s + HOME_OVERDUE_FACTOR * flight + wait + self.margin_s

@@ -30,13 +30,14 @@ from planner.relief import ReliefPlan
 from service.dispatch.layers import TYPICAL_LAYERS
 from service.endurance_view import BatteryModel, default_reserve_percent
 from service.relief_view import leg_time_s, vertical_times_s
+from service.scenario_geojson import SCENARIO_CAMERA
 from service.schemas import MissionBase
 from service.settings import Settings
 
 #: The landing reserve the service's relief view assumes where the fleet file gives none.
 DEFAULT_RESERVE_PCT: float = Settings.model_fields["relief_reserve_percent"].default
 #: The guard height above ground where none is given (the built-in scenarios' camera).
-DEFAULT_ALTITUDE_M = 30.0
+DEFAULT_ALTITUDE_M = SCENARIO_CAMERA["altitude_m"]
 #: Transit layers are a separation apart (service.dispatch.layers), the mission's default.
 DEFAULT_SEPARATION_M: float = MissionBase.model_fields["min_separation_m"].default
 _AUTOPILOTS = {"px4": Autopilot.PX4, "ardupilot": Autopilot.ARDUPILOT}
