@@ -36,8 +36,10 @@ cancelled) is a standby spare: it goes home at its own leave-by (less the margin
 A guard whose leave-by (less the schedule's margin) comes with no relief waiting is sent home
 all the same (its reserve is not traded for coverage) and the mission re-plans with the
 vehicles left (trigger ``relief``): fewer guards, said in a ``relief_flight`` event, by the
-plan's ``robots`` and on the dashboard's Relief card. When a spare is
-back and the latest plan has fewer guards than the mission's ``robots``, it re-plans again.
+plan's ``robots`` and on the dashboard's Relief card. With its relief still flying out, it
+is sent home too, but the relief takes the guard over when it is there (no re-plan; one if
+that relief fails). When a spare is back and the latest plan has fewer guards than the
+mission's ``robots``, it re-plans again.
 
 Every vehicle in a sortie except a ``handing`` relief is left out of the mission's plans
 (:meth:`busy`): a route update must not send a tired vehicle back to work, nor pull a relief
@@ -258,6 +260,10 @@ class ReliefFlights:
                 self._fail(s, now_s, why or "its order failed")
                 if t.in_air and v.held is None:  # not stranded in the air: home, and land
                     await self._send_home(r, s.vehicle, "failed")
+                if self._sortie_phase(s.relieves or "") in ("home", "landing"):
+                    # the tired vehicle left already (its reserve came first): its guard is
+                    # empty, the mission re-plans with the vehicles left
+                    self._replan(s.mission, now_s, force=True)
                 return
             assert s.relieves is not None
             guard = guards.get(s.relieves)
@@ -276,9 +282,10 @@ class ReliefFlights:
                 self._event(s.mission, s.vehicle, "waiting", relieves=s.relieves)
             if s.phase == "waiting":
                 tired = self.sorties.get(s.relieves)
-                due = now_s - s.since_s >= self.overlap_s
-                if due or (tired is not None and tired.phase == "home"):
-                    await self._send_home(r, s.relieves, "relieved")
+                gone = tired is not None and tired.phase in ("home", "landing")
+                if gone or now_s - s.since_s >= self.overlap_s:
+                    if not gone:  # (one on its way home already keeps its flight and tries)
+                        await self._send_home(r, s.relieves, "relieved")
                     s.phase, s.since_s = "handing", now_s
         elif s.phase == "handing":
             assert s.relieves is not None and s.spot_en is not None
@@ -373,6 +380,7 @@ class ReliefFlights:
         mission, vehicles, guards, now_s = r.mission, r.vehicles, r.guards, r.now_s
         leave_by = plan.leave_by_s
         waiting = {s.relieves for s in self.sorties.values() if s.phase in ("waiting", "handing")}
+        coming = {s.relieves for s in self.sorties.values() if s.phase == "out"}
         expired = [
             vid
             for vid in guards
@@ -384,8 +392,13 @@ class ReliefFlights:
             and vehicles[vid].telemetry.in_air
         ]
         for vid in expired:
-            await self._send_home(r, vid, "reserve: no relief")
-        if expired:
+            await self._send_home(
+                r, vid, "reserve: relief on its way" if vid in coming else "reserve: no relief"
+            )
+        # a relief on its way takes the guard over when it is there (its waiting turns to
+        # handing at once): a re-plan now would drop the guard and cancel it, and only the
+        # next one would fly it back (a loaded test run: the guard unheld for minutes)
+        if any(vid not in coming for vid in expired):
             self._replan(mission.mission, now_s, force=True)
         # airborne vehicles no plan or order uses (left out by a re-plan, a cancelled relief):
         # the dispatcher sends them nothing, so they would hover until empty

@@ -436,15 +436,14 @@ def test_realized_coverage_is_shown_beside_the_plan(env: Env) -> None:
     page, errors = env.page(OBSERVER)
     value = page.locator("#stat-realized")
 
-    def shown() -> float | None:
+    def shown() -> str | None:
         # the page may still switch to the newest mission (which shows "—" until its first
-        # coverage event): read one text, and retry until it is a number
+        # coverage event): keep the one text that was a number, never read the card twice
         text = value.inner_text()
-        return None if text == "—" else float(text)
+        return None if text == "—" else text
 
-    wait_for(lambda: shown() is not None, 10.0, "a realized value on the mission card")
-    realized = shown()
-    assert realized is not None and realized >= 0.0
+    realized = float(wait_for(shown, 10.0, "a realized value on the mission card"))
+    assert realized >= 0.0
     expect(page.locator("#realized-meta")).to_contain_text("of the plan")
     wait_for(
         lambda: int(page.eval_on_selector("#realized-plot", "c => c.dataset.points || '0'")) >= 3,

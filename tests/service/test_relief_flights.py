@@ -133,6 +133,7 @@ async def _next_event(
 ) -> Event:
     """The next ``relief_flight`` event with ``action`` (for ``vehicle``), others skipped."""
     end = asyncio.get_running_loop().time() + timeout_s
+    skipped: list[str] = []
     while (left := end - asyncio.get_running_loop().time()) > 0:
         try:
             event = await asyncio.wait_for(events.get(), left)
@@ -144,7 +145,14 @@ async def _next_event(
             and (vehicle is None or event.vehicle == vehicle)
         ):
             return event
-    raise AssertionError(f"no relief_flight {action!r} for {vehicle} in {timeout_s} s")
+        # a failure says what happened instead: every event skipped, in order
+        skipped.append(
+            f"{event.type.value} {event.vehicle} {event.data.get('action', '')} "
+            f"{event.data.get('note', '')}".strip()
+        )
+    raise AssertionError(
+        f"no relief_flight {action!r} for {vehicle} in {timeout_s} s; skipped: {skipped}"
+    )
 
 
 def _at(text: str) -> float:
@@ -213,7 +221,15 @@ async def test_a_spare_that_cannot_take_off_passes_its_order_to_the_next(tmp_pat
         chosen = (await _wait_order(client, mission, victim))["vehicle"]
         faults: Faults = sims.handle(chosen).faults
         faults.refuse[ARM] = DENIED
-        with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+        # the plans, dispatches and refusals only to say what happened if it goes wrong
+        kinds = {
+            EventKind.RELIEF_FLIGHT,
+            EventKind.PLAN,
+            EventKind.REPLAN,
+            EventKind.DISPATCH_VEHICLE,
+            EventKind.COMMAND_REFUSED,
+        }
+        with fl.bus.subscription(kinds=kinds) as events:
             sims.handle(victim).set_battery(24.0)
             # launched as late as it may (about half a minute on), then 3 arming tries
             failed = await _next_event(events, "failed", chosen, timeout_s=60.0)
@@ -233,6 +249,62 @@ async def test_a_spare_that_cannot_take_off_passes_its_order_to_the_next(tmp_pat
             f"/v1/fleet/{chosen}/commands", json={"command": "ready"}, headers=OP
         )
         assert again.json()["ok"] is False and "nothing to mark ready" in again.json()["error"]
+
+
+async def test_a_guard_whose_reserve_comes_while_its_relief_flies_out_is_taken_over_by_it(
+    tmp_path: Path,
+) -> None:
+    """The spare is on its way when the guard's battery drops to its leave-by: the guard goes
+    home at its reserve, and the relief still flying out takes the guard over when it is
+    there -- no plan with fewer guards in between (that one would cancel the relief, and only
+    a later re-plan would fly it back: a loaded test run saw the guard unheld for minutes)."""
+    async with _px4_fleet(tmp_path, 3) as (fl, client, sims):
+        mission, guards = await _mission(client, fl, ["d1", "d2", "d3"])
+        victim = sorted(guards)[0]
+        with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+            sims.handle(victim).set_battery(24.0)
+            launched = await _next_event(events, "launched", timeout_s=60.0)
+            relief = launched.vehicle
+            # still on the ground or climbing: the guard's leave-by comes now
+            sims.handle(victim).set_battery(21.0)
+            home = await _next_event(events, "home", victim, timeout_s=20.0)
+            assert home.data["note"] == "reserve: relief on its way"
+            assert home.data["battery_percent"] >= RESERVE
+            handed = await _next_event(events, "handed_over", relief, timeout_s=60.0)
+        plans = await client.get(f"/v1/missions/{mission}/plans", headers=OP)
+        assert plans.status_code == 200, plans.text
+        revisions = [p["properties"] for p in plans.json()["data"]]
+        assert all(p["robots"] == 2 for p in revisions), [p["robots"] for p in revisions]
+        assert revisions[-1]["revision"] == handed.data["revision"]
+        new_guards = _guards(plans.json()["data"][-1])
+        assert set(new_guards) == (set(guards) - {victim}) | {relief}
+        assert await wait_until(lambda: at_guards(fl, new_guards), 30.0)
+
+
+async def test_a_relief_that_fails_after_the_guard_left_for_its_reserve_re_plans_the_mission(
+    tmp_path: Path,
+) -> None:
+    """As above, but the relief's goto is refused once the guard has left: the guard is
+    empty, so the mission re-plans at once with the vehicles left (one guard), instead of
+    planning the tired vehicle's guard as held until the next route update."""
+    async with _px4_fleet(tmp_path, 3) as (fl, client, sims):
+        mission, guards = await _mission(client, fl, ["d1", "d2", "d3"])
+        victim = sorted(guards)[0]
+        kinds = {EventKind.RELIEF_FLIGHT, EventKind.PLAN}
+        with fl.bus.subscription(kinds=kinds) as events:
+            sims.handle(victim).set_battery(24.0)
+            launched = await _next_event(events, "launched", timeout_s=60.0)
+            relief = launched.vehicle
+            sims.handle(relief).faults.refuse[REPOSITION] = DENIED
+            sims.handle(victim).set_battery(21.0)
+            home = await _next_event(events, "home", victim, timeout_s=20.0)
+            assert home.data["note"] == "reserve: relief on its way"
+            failed = await _next_event(events, "failed", relief, timeout_s=60.0)
+            assert failed.data["relieves"] == victim
+            fewer = await _next_plan(events, lambda p: p["trigger"] == "relief", timeout_s=20.0)
+            assert fewer["robots"] == 1
+        plan = (await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)).json()
+        assert set(_guards(plan)) == set(guards) - {victim}
 
 
 async def _wait_order(client: httpx.AsyncClient, mission: int, victim: str) -> dict[str, Any]:
