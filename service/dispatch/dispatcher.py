@@ -247,11 +247,26 @@ class Dispatcher:
                     )
             if texts:
                 self._text_seq[vehicle_id] = texts[-1].seq
+            self._release_if_down(vehicle_id, t)
             if vehicle_id in self.manual:
                 continue
             mode = self.foreign_mode(vehicle_id, t)
             if mode is not None:
                 self.take_over(vehicle_id, mode)
+
+    def _release_if_down(self, vehicle_id: str, t: Telemetry) -> None:
+        """A vehicle on the ground that no pilot is flying frees what it reserved in the air:
+        a landing keeps its hover point until it is down, and nothing freed it after that --
+        in the 3-hour benchmark flights home waited for the point over a landed vehicle's home
+        until they failed, and a guard landed under its reserve."""
+        if t.in_air or self.airspace.reservation(vehicle_id) is None:
+            return
+        pilot = self._pilots.get(vehicle_id)
+        if pilot is not None and pilot.state == "flying":
+            return  # its take-off: reserved before the arming
+        if self.fleet.health(vehicle_id) is HealthState.LOST:
+            return  # its last telemetry: it may still be flying
+        self.airspace.release(vehicle_id)
 
     async def watch(self) -> None:
         """Check every vehicle each ``poll_s`` (runs until cancelled)."""
@@ -632,7 +647,7 @@ class Dispatcher:
 
     async def land(self, vehicle_id: str, *, mission_id: int, reason: str) -> CommandOutcome:
         """Land ``vehicle_id`` where it is (a relieved guard over its home): its pilot stops
-        and its airspace is kept until it is down."""
+        and its airspace is kept until it is down (then :meth:`watch` frees it)."""
         return await self._in_own_mode(
             vehicle_id, "land", "land", lambda f: f.land(vehicle_id),
             mission_id=mission_id, reason=reason,

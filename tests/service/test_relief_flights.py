@@ -187,6 +187,8 @@ async def test_a_guard_draining_fast_is_relieved_before_its_reserve_and_lands_ab
             handed = await _next_event(events, "handed_over", relief)
             landed = await _next_event(events, "landed", victim, timeout_s=90.0)
             assert landed.data["battery_percent"] >= RESERVE
+        # down: its hover point over home no longer blocks the flights of the others
+        assert await wait_until(lambda: fl.dispatcher.airspace.reservation(victim) is None, 5.0)
         plan = (await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)).json()
         assert plan["properties"]["trigger"] == "relief"
         assert plan["properties"]["revision"] == handed.data["revision"]
