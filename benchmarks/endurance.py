@@ -91,6 +91,7 @@ import asyncio
 import contextlib
 import itertools
 import json
+import logging
 import math
 import sys
 import time
@@ -322,6 +323,45 @@ class Run:
     update_late_max_s: float = 0.0
     updates_failed: int = 0
     dropped_events: int = 0
+    airspace_waits: list[dict[str, Any]] = field(default_factory=list)
+
+
+class _AirspaceWaits(logging.Handler):
+    """The pilots' waits for airspace (their INFO log lines: who waited, for what, why),
+    parade-timed: two vehicles each waiting for the other show as a pair naming each other."""
+
+    def __init__(self, rows: list[dict[str, Any]], clock: Any) -> None:
+        super().__init__(logging.INFO)
+        self.rows, self.clock = rows, clock
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.levelno >= logging.WARNING:  # printed as before (Python's last resort)
+            print(record.getMessage(), file=sys.stderr)
+            return
+        args = record.args
+        if "waits for airspace" not in str(record.msg) or not isinstance(args, tuple):
+            return
+        vehicle, command, _, why = (str(a) for a in args)
+        self.rows.append(
+            {"t_min": round(self.clock() / 60.0, 3), "vehicle": vehicle, "command": command,
+             "why": why}
+        )  # fmt: skip
+
+
+@contextlib.contextmanager
+def _capture_waits(rows: list[dict[str, Any]], clock: Any) -> Iterator[None]:
+    pilots = logging.getLogger("service.dispatch.pilot")
+    handler, level, propagate = _AirspaceWaits(rows, clock), pilots.level, pilots.propagate
+    pilots.addHandler(handler)
+    # INFO for this handler only (it prints the warnings itself)
+    pilots.setLevel(logging.INFO)
+    pilots.propagate = False
+    try:
+        yield
+    finally:
+        pilots.removeHandler(handler)
+        pilots.setLevel(level)
+        pilots.propagate = propagate
 
 
 def _guards(plan: PlanPublic | None, frame: LocalFrame, alt_amsl_m: float) -> list[Guard]:
@@ -515,9 +555,12 @@ async def fly_event(
         def parade_s() -> float:
             return (time.monotonic() - t0[0]) * x if t0 else 0.0
 
-        with link.bus.subscription(
-            maxsize=1_000_000, kinds={EventKind.RELIEF_FLIGHT, EventKind.RELIEF}
-        ) as sub:
+        with (
+            link.bus.subscription(
+                maxsize=1_000_000, kinds={EventKind.RELIEF_FLIGHT, EventKind.RELIEF}
+            ) as sub,
+            _capture_waits(run.airspace_waits, parade_s),
+        ):
 
             async def drain() -> None:
                 short = False
@@ -794,6 +837,7 @@ def run_json(run: Run) -> dict[str, Any]:
         "swap_log": run.swaps,
         "events": run.events,
         "plans": run.plans,
+        "airspace_waits": run.airspace_waits,
     }
 
 

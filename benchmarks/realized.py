@@ -15,7 +15,10 @@ The fleet and the clock
     half PX4 (5 m/s), half ArduCopter (10 m/s), each with its autopilot's accelerations, all
     X times faster than life (:data:`SPEEDUPS`: 8 in the report's city, 4 in Munich;
     :func:`benchmarks.sim_service.scale_to_speedup`: speeds x X, accelerations x X^2), so a
-    parade second is 1/X wall second. The parade's clock is
+    parade second is 1/X wall second; the dispatcher's waits that are seconds of flight (for
+    airspace, before a new arming) are 1/X of life's too
+    (:func:`benchmarks.sim_service.scaled_fleet_options`; before, a 15 s wall wait for airspace
+    was two parade minutes at 8x). The parade's clock is
     the timestamps' (default ``--stamps parade``): a synthetic epoch + parade seconds, the
     updates posted at wall = parade / X, the mission's ``anticipation`` durations in parade
     seconds (``hold_s`` 20, ``replan_s`` 10, ``lead_s`` from the flight times); the service
@@ -95,7 +98,12 @@ import numpy.typing as npt
 from scipy.optimize import linear_sum_assignment
 
 from benchmarks.common import table
-from benchmarks.sim_service import real_speed_configs, service_on_sims, wait
+from benchmarks.sim_service import (
+    real_speed_configs,
+    scaled_fleet_options,
+    service_on_sims,
+    wait,
+)
 from fleet.sim import SimHandle
 from fleet.types import GeoPosition
 from planner.realized import realized_coverage
@@ -362,7 +370,9 @@ async def fly(setup: Setup, mode: str, opts: Options) -> Flight:
     configs = real_speed_configs(homes, x)
     for config in configs:
         config.endurance_min = ENDURANCE_MIN
-    async with service_on_sims(configs) as (client, link, sims, headers):
+    # the waits for airspace and a new arming are seconds of flight: 1/X of them at X
+    options = scaled_fleet_options(x)
+    async with service_on_sims(configs, options=options) as (client, link, sims, headers):
         r = await client.post("/v1/missions", json=setup.body(mode, opts), headers=headers)
         r.raise_for_status()
         url = f"/v1/missions/{r.json()['id']}"
