@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from fleet.altitude import local_frame
 from fleet.types import GeoPosition
 
-__all__ = ["PREFIX_BISECTIONS", "XYZ", "Airspace", "Reservation"]
+__all__ = ["PREFIX_BISECTIONS", "XYZ", "Airspace", "Conflict", "Reservation"]
 
 XYZ = tuple[float, float, float]
 
@@ -82,6 +82,19 @@ def _remaining_start(res: Reservation, position: XYZ | None) -> XYZ:
 
 
 @dataclass(frozen=True)
+class Conflict:
+    """Why a motion is not clear: it comes ``distance_m`` from ``vehicle_id``'s ``what`` (its
+    reservation's kind, or ``position``)."""
+
+    vehicle_id: str
+    what: str
+    distance_m: float
+
+    def __str__(self) -> str:
+        return f"{self.distance_m:.1f} m from {self.vehicle_id}'s {self.what}"
+
+
+@dataclass(frozen=True)
 class Reservation:
     """The airspace one vehicle may occupy: segment ``start -> end`` (equal: a point)."""
 
@@ -137,7 +150,7 @@ class Airspace:
         end: XYZ,
         min_separation_m: float,
         live: dict[str, XYZ],
-    ) -> str | None:
+    ) -> Conflict | None:
         """Why segment ``start -> end`` of ``vehicle_id`` is not clear, or ``None``.
 
         ``live`` holds the positions of the other airborne vehicles; a vehicle with a
@@ -155,13 +168,13 @@ class Airspace:
             ahead = _remaining_start(res, live.get(other))
             dist = _approach(start, end, ahead, res.end, min_separation_m + res.margin_m)
             if dist is not None:
-                return f"{dist:.1f} m from {other}'s {res.what}"
+                return Conflict(other, res.what, dist)
         for other, pos in live.items():
             if other == vehicle_id:
                 continue
             dist = _approach(start, end, pos, pos, min_separation_m)
             if dist is not None:
-                return f"{dist:.1f} m from {other}'s position"
+                return Conflict(other, "position", dist)
         return None
 
     def clear_fraction(

@@ -156,6 +156,11 @@ class Dispatcher:
             return "idle"
         return pilot.state
 
+    def waiting_for(self, vehicle_id: str) -> str | None:
+        """The vehicle whose airspace ``vehicle_id``'s pilot is waiting for now, if any."""
+        pilot = self._pilots.get(vehicle_id)
+        return pilot.blocker if pilot is not None and pilot.state == "flying" else None
+
     def live_positions(self, exclude: str | None = None) -> dict[str, XYZ]:
         """Positions of the airborne vehicles (not ``exclude``) in the airspace frame.
 

@@ -182,6 +182,9 @@ class Controller(Protocol):
     async def hold_after_failure(self, order: FlightOrder, result: CommandResultPublic) -> None:
         """Hold the vehicle of a failed order where it is."""
 
+    def waiting_for(self, vehicle_id: str) -> str | None:
+        """The vehicle whose airspace ``vehicle_id``'s pilot is waiting for now, if any."""
+
 
 class Pilot:
     """One vehicle's flight of its latest order (a task per vehicle)."""
@@ -195,6 +198,8 @@ class Pilot:
         self.state = "idle"
         #: why its last order failed (None until one does)
         self.failure: str | None = None
+        #: the vehicle its last airspace check found in the way (None: clear)
+        self.blocker: str | None = None
         self._task = asyncio.get_running_loop().create_task(self._run(), name=f"pilot-{vehicle_id}")
 
     # -- control ------------------------------------------------------------------------
@@ -465,13 +470,51 @@ class Pilot:
         self, order: FlightOrder, a: GeoPosition, b: GeoPosition, margin_m: float = 0.0
     ) -> str | None:
         d = self.dispatcher
-        return d.airspace.conflict(
+        conflict = d.airspace.conflict(
             self.vehicle_id,
             d.airspace.xyz(a),
             d.airspace.xyz(b),
             order.min_separation_m + margin_m,
             d.live_positions(exclude=self.vehicle_id),
         )
+        self.blocker = None if conflict is None else conflict.vehicle_id
+        return None if conflict is None else str(conflict)
+
+    async def _give_way(self, order: FlightOrder, here: GeoPosition) -> bool:
+        """Two vehicles each waiting for the other -- one hovering on the other's way, waiting
+        for the part of that way the other reserved (a take-off column under a flight home
+        when the layers cannot keep them apart, the 3-hour benchmark's home area): neither
+        moves until one order fails. The one with more battery (the later id on a tie) climbs
+        one separation out of the other's way (or, under the ceiling, descends one, never below
+        the guard altitude); True when it did (its motions are then routed again from there),
+        False when it is not its turn or neither move is clear."""
+        other = self.blocker
+        if other is None or self.dispatcher.waiting_for(other) != self.vehicle_id:
+            return False
+        fleet = self.dispatcher.fleet
+        mine, theirs = (fleet.telemetry(v)[v].battery_percent for v in (self.vehicle_id, other))
+        if (mine if mine is not None else 100.0, self.vehicle_id) < (
+            theirs if theirs is not None else 100.0,
+            other,
+        ):
+            return False  # the other gives way
+        step = max(order.min_separation_m, 1.0)
+        tolerance = self.dispatcher.config.arrive_alt_tolerance_m
+        for alt in (here.alt_amsl_m + step, here.alt_amsl_m - step):
+            move = _vertical(here, alt)
+            if alt < order.guard_amsl_m - tolerance or order.gate.check(
+                self.vehicle_id, move.target
+            ):
+                continue  # under the guard altitude, over the ceiling, in a roof's keep-out
+            try:
+                await self._move(order, move, clear="all")
+            except _NotClear:
+                continue
+            logger.info("%s gave way to %s: %s %.0f m", self.vehicle_id, other, move.what,
+                        step, extra=self._extra)  # fmt: skip
+            return True
+        self.blocker = other
+        return False
 
     async def _wait_clear(
         self, order: FlightOrder, a: GeoPosition, b: GeoPosition, command: str
@@ -641,6 +684,8 @@ class Pilot:
                     why = outcome.error
             if goal is not motion.target:
                 self._note_wait(order, f"goto {motion.what}", why)
+                if clear is None and await self._give_way(order, here):
+                    raise _OffRoute  # route again from above the other's way
             await self._poll(
                 order,
                 "goto",

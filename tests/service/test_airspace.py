@@ -21,7 +21,7 @@ def test_a_leg_being_flown_frees_the_airspace_behind_the_vehicle() -> None:
     live = {"b": (60.0, 0.0, 50.0)}
     assert air.conflict("a", *behind, SEP, live) is None
     why = air.conflict("a", *ahead, SEP, live)
-    assert why is not None and "b's leg" in why
+    assert why is not None and "b's leg" in str(why) and why.vehicle_id == "b"
     assert air.conflict("a", *behind, SEP, {}) is not None
 
 
@@ -89,6 +89,6 @@ def test_restore_puts_back_the_move_a_refused_goto_did_not_replace() -> None:
     air.restore("b", flying)
     assert air.reservation("b") == flying
     why = air.conflict("a", *crossing, SEP, {})
-    assert why is not None and "b's leg" in why
+    assert why is not None and "b's leg" in str(why) and why.vehicle_id == "b"
     air.restore("b", None)
     assert air.reservation("b") is None

@@ -140,6 +140,9 @@ class StubController:
     def vertical_destination(self, vehicle_id: str, here: GeoPosition) -> float | None:
         return None
 
+    def waiting_for(self, vehicle_id: str) -> str | None:
+        return None  # one vehicle: nobody to wait for
+
     async def command(
         self,
         order: FlightOrder,

@@ -1,0 +1,98 @@
+"""Two vehicles each waiting for the other's airspace give way (MAVSDK over UDP loopback to
+simulated PX4s): the 3-hour benchmark's home area, where a take-off column stood on a flight
+home's way and each waited for the other until one order failed."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import pytest
+from pydantic import SecretStr
+
+from fleet.types import GeoPosition
+from service.missions import mission_public
+from service.settings import Settings
+from tests.service.fleet_support import (
+    FAST,
+    Sampler,
+    link,
+    running_app,
+    scenario_home,
+    start_sims,
+    wait_fleet_ready,
+    wait_until,
+    with_fleet,
+)
+from tests.service.test_dispatch import (
+    FRAME,
+    HEADERS,
+    MIN_SEP,
+    OPERATOR,
+    ORIGIN,
+    hand_plan,
+    mission_body,
+)
+
+#: One transit layer (guard altitude 30 m, separation 10 m): the layers cannot keep two
+#: crossing flights apart, as with many vehicles under a low ceiling.
+ONE_LAYER = dataclasses.replace(FAST, dispatch=dataclasses.replace(FAST.dispatch, max_alt_m=45.0))
+
+
+def _path(points: list[tuple[float, float]]) -> list[GeoPosition]:
+    lonlat = FRAME.to_lonlat([list(p) for p in points])
+    return [GeoPosition(float(lat), float(lon), ORIGIN[2]) for lon, lat in lonlat]
+
+
+async def test_two_vehicles_waiting_for_each_other_give_way_and_both_arrive(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """d2 takes off from its home to the only layer, bound west along y = 0; d1, low on
+    battery, flies east along the same line at that layer. d2's column stands on d1's way,
+    and d1's leg is what d2's way meets: each waits for the other. d2 (more battery) moves a
+    separation out of the way, d1 passes, and both arrive; no two airborne vehicles ever come
+    closer than the separation (the simulator's truth at 20 Hz)."""
+    caplog.set_level(logging.INFO, logger="service.dispatch.pilot")
+    sims = start_sims(2, scenario_home(ORIGIN, 0.0, 0.0), spacing_m=15.0)  # homes x = 0, 15
+    settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
+    try:
+        async with running_app(with_fleet(settings, tmp_path / "f.toml", sims), ONE_LAYER) as (
+            app,
+            client,
+        ):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
+            assert r.status_code == 201, r.text
+            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            # d1 up first, west of both homes
+            first = await fl.dispatcher.dispatch(
+                mission, hand_plan(mission.id, 1, {"d1": ([(0.0, 0.0), (-60.0, 0.0)], 90.0)})
+            )
+            assert first.accepted == 1, first
+            assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 60.0)
+            sims.handle("d1").set_battery(40.0)
+            sampler = Sampler(sims).start()
+            west = await fl.dispatcher.fly(
+                mission, "d2", _path([(15.0, 0.0), (-100.0, 0.0)]), 270.0, seq=2, revision=0
+            )
+            east = await fl.dispatcher.fly(
+                mission, "d1", _path([(-60.0, 0.0), (100.0, 0.0)]), 90.0, seq=2, revision=0
+            )
+
+            def both() -> bool:
+                return all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2"))
+
+            # without giving way one order fails after the airspace wait (15 s + the legs)
+            assert await wait_until(both, 90.0), {
+                v: (fl.dispatcher.state(v), fl.dispatcher.pilot(v).failure) for v in ("d1", "d2")
+            }
+            await sampler.stop()
+            assert (await west).ok and (await east).ok
+            gave = [r.getMessage() for r in caplog.records if "gave way" in r.getMessage()]
+            assert gave and all(m.startswith("d2 gave way to d1") for m in gave), gave
+            closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
+            assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"
+    finally:
+        sims.stop()
