@@ -397,7 +397,7 @@ class ReliefFlights:
             )
         # a relief on its way takes the guard over when it is there (its waiting turns to
         # handing at once): a re-plan now would drop the guard and cancel it, and only the
-        # next one would fly it back (a loaded test run: the guard unheld for minutes)
+        # next one would fly it back (the guard unheld for minutes)
         if any(vid not in coming for vid in expired):
             self._replan(mission.mission, now_s, force=True)
         # airborne vehicles no plan or order uses (left out by a re-plan, a cancelled relief):
