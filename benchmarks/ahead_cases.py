@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from benchmarks.realized import _SCENARIOS, CANDIDATES, UPDATE_S, Options, Parade, Setup
+from benchmarks.realized import CANDIDATES, SCENARIOS, UPDATE_S, Options, Parade, Setup
 from planner.relocation import RelocationOptions
 from planner.relocation import choice_score as choice_score_of
 from service.anticipation import Anticipation, Target, flight_times_s
@@ -127,7 +127,7 @@ def generate(
 ) -> Cases:
     """Every ahead plan of ``minutes`` of parade (module docstring); ``lead_s`` fixes the
     mission's lead (a longer horizon: more instances)."""
-    scenario = _SCENARIOS[city]()
+    scenario = SCENARIOS[city]()
     parade = Parade.of(scenario, minutes)
     homes = home_points_enu(scenario, VEHICLES)
     setup = Setup(city, scenario, parade, VEHICLES, homes)
@@ -319,7 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.ahead_cases")
     sub = parser.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate")
-    g.add_argument("--city", default="report", choices=sorted(_SCENARIOS))
+    g.add_argument("--city", default="report", choices=sorted(SCENARIOS))
     g.add_argument("--minutes", type=float, default=5.0)
     g.add_argument("--candidates", type=int, default=None)
     g.add_argument("--lead", type=float, default=None, help="fixed lead_s (default: measured)")

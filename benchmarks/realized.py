@@ -168,7 +168,7 @@ PAGE = 100
 #: A vehicle faster than this (life m/s) is moving, not on station.
 MOVING_M_S = 1.0
 
-_SCENARIOS: dict[str, Callable[[], ParadeScenario]] = {
+SCENARIOS: dict[str, Callable[[], ParadeScenario]] = {
     "report": report_city,
     "munich": munich_scenario,
 }
@@ -698,7 +698,7 @@ def measure(
     rows: list[dict[str, Any]] = []
     best_grids: dict[str, list[float]] = {}
     for city in cities:
-        scenario = _SCENARIOS[city]()
+        scenario = SCENARIOS[city]()
         parade = Parade.of(scenario, opts.minutes.get(city))
         city_opts = opts.for_city(city)
         for n in vehicle_counts:
@@ -901,7 +901,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         counts = [6] if args.quick else list(VEHICLES)
     modes = _csv(args.modes)
     bad_speed = args.speedup is not None and not args.speedup > 0
-    if set(cities) - set(_SCENARIOS) or not set(modes) <= set(MODES) or bad_speed:
+    if set(cities) - set(SCENARIOS) or not set(modes) <= set(MODES) or bad_speed:
         parser.error("cities: report, munich; modes: reactive, ahead; speedup > 0")
     minutes = dict(MINUTES)
     if args.quick:

@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from benchmarks.common import table
-from benchmarks.realized import _SCENARIOS, Parade, Setup, planning_state
+from benchmarks.realized import SCENARIOS, Parade, Setup, planning_state
 from planner.realized import realized_coverage
 from planner.scenarios import polyline_length, route_stretch
 from service.demo import home_points_enu
@@ -68,7 +68,7 @@ class _Bound:
 
     @classmethod
     def of(cls, city: str, vehicles: int) -> _Bound:
-        scenario = _SCENARIOS[city]()
+        scenario = SCENARIOS[city]()
         parade = Parade.of(scenario, None)
         setup = Setup(city, scenario, parade, vehicles, home_points_enu(scenario, vehicles))
         return cls(setup, planning_state(setup), Settings().planner_timeout_s, {})
@@ -156,8 +156,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
     args = parser.parse_args(argv)
     cities = [c for c in args.cities.split(",") if c]
-    if any(c not in _SCENARIOS for c in cities):
-        parser.error(f"cities: {', '.join(_SCENARIOS)}")
+    if any(c not in SCENARIOS for c in cities):
+        parser.error(f"cities: {', '.join(SCENARIOS)}")
     rows = [measure(c, int(n)) for c in cities for n in args.vehicles.split(",") if n]
     print("== realized bound: teleporting drones against best(t) (#13)")
     head = ["city", "veh", *(f"stale {d:g}s" for d in STALE_S)]
