@@ -15,8 +15,9 @@ A relief's phases:
     re-plan), the spot follows.
 ``waiting``
     At its spot. Both hold the guard (the schedule counts both on station). After the overlap
-    (``relief_overlap_s``), or at once when the tired vehicle's leave-by has come, the tired
-    vehicle is sent home and the relief, no longer reserved, is ``handing``.
+    (``relief_overlap_s``), or at once when the tired vehicle's leave-by less the margin has
+    come (a late relief shortens the overlap), the tired vehicle is sent home and the relief,
+    no longer reserved, is ``handing``.
 ``handing``
     Once the tired vehicle has climbed or flown the separation away from the guard, the
     latest plan is stored again with the relief holding that guard (a revision with trigger
@@ -139,6 +140,8 @@ class _Round:
     vehicles: Mapping[str, VehicleNow]
     guards: Mapping[str, tuple[float, float]]
     now_s: float
+    #: the schedule's leave-by per guard's vehicle (epoch s; empty without a schedule)
+    leave_by: Mapping[str, float]
 
 
 class ReliefFlights:
@@ -230,7 +233,7 @@ class ReliefFlights:
         if not spec.auto_dispatch:
             return
         guards = {vid: (e, n) for vid, e, n in mission.guards}
-        r = _Round(spec, mission, vehicles, guards, now_s)
+        r = _Round(spec, mission, vehicles, guards, now_s, {} if plan is None else plan.leave_by_s)
         for s in [s for s in self.sorties.values() if s.mission == mission.mission]:
             v = vehicles.get(s.vehicle)
             if v is not None:
@@ -283,9 +286,15 @@ class ReliefFlights:
             if s.phase == "waiting":
                 tired = self.sorties.get(s.relieves)
                 gone = tired is not None and tired.phase in ("home", "landing")
-                if gone or now_s - s.since_s >= self.overlap_s:
+                # a relief that came late shortens the overlap, never the tired vehicle's
+                # reserve: in the 3-hour benchmark one waited out the whole overlap past its
+                # guard's leave-by, and the guard landed under its reserve
+                due = r.leave_by.get(s.relieves)
+                late = due is not None and now_s >= due - self.margin_s
+                if gone or late or now_s - s.since_s >= self.overlap_s:
                     if not gone:  # (one on its way home already keeps its flight and tries)
-                        await self._send_home(r, s.relieves, "relieved")
+                        why = "relieved: reserve" if late else "relieved"
+                        await self._send_home(r, s.relieves, why)
                     s.phase, s.since_s = "handing", now_s
         elif s.phase == "handing":
             assert s.relieves is not None and s.spot_en is not None

@@ -36,6 +36,11 @@ from tests.service.fleet_support import (
 OPERATOR = "op-5b2e9c1d7a4f8e3b6c0d2a9f"
 #: The landing reserve (the service's default); PX4 reports whole percents (rounded).
 RESERVE = 20.0
+#: A low guard's battery against that reserve: its relief is launched some 15 s on (the
+#: simulated PX4s drain about 1 % in 15 s).
+LOW = 23.0
+#: Past a guard's leave-by (a flight home and a landing to go): it leaves at once.
+LEAVE_NOW = 21.0
 OP = {"Authorization": f"Bearer {OPERATOR}"}
 #: MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_REPOSITION (PX4's goto), and MAV_RESULT_DENIED /
 #: TEMPORARILY_REJECTED
@@ -43,27 +48,28 @@ ARM, REPOSITION, DENIED, TEMPORARILY_REJECTED = 400, 192, 2, 1
 SEPARATION_M = 10.0
 
 
-def relief_settings(tmp_path: Path, sims: Sims) -> Settings:
+def relief_settings(tmp_path: Path, sims: Sims, overlap_s: float = 2.0) -> Settings:
     return Settings(
         db_path=tmp_path / "r.db",
         tokens=SecretStr(f"{OPERATOR}:operator"),
         fleet_file=write_fleet_file(tmp_path / "fleet.toml", sims),
         relief_period_s=0.5,
-        relief_overlap_s=2.0,
+        relief_overlap_s=overlap_s,
         relief_margin_s=5.0,
     )
 
 
 @asynccontextmanager
 async def px4_fleet(
-    tmp_path: Path, count: int, options: FleetOptions = FAST
+    tmp_path: Path, count: int, options: FleetOptions = FAST, *, overlap_s: float = 2.0
 ) -> AsyncIterator[tuple[FleetLink, httpx.AsyncClient, Sims]]:
     """``count`` simulated PX4s 15 m apart near the report city's start, and the running app
-    on them once every vehicle is ready."""
+    on them (a relief waits ``overlap_s`` beside its guard) once every vehicle is ready."""
     home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
     sims = start_sims(count, home, autopilot="px4", spacing_m=15.0)
     try:
-        async with running_app(relief_settings(tmp_path, sims), options) as (app, client):
+        settings = relief_settings(tmp_path, sims, overlap_s)
+        async with running_app(settings, options) as (app, client):
             fl = link(app)
             await wait_fleet_ready(fl, sims)
             yield fl, client, sims

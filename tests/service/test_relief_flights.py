@@ -23,6 +23,8 @@ from tests.service.fleet_support import (
 from tests.service.relief_support import (
     ARM,
     DENIED,
+    LEAVE_NOW,
+    LOW,
     OP,
     REPOSITION,
     RESERVE,
@@ -115,7 +117,7 @@ async def test_a_spare_that_cannot_take_off_passes_its_order_to_the_next(tmp_pat
             EventKind.COMMAND_REFUSED,
         }
         with fl.bus.subscription(kinds=kinds) as events:
-            sims.handle(victim).set_battery(24.0)
+            sims.handle(victim).set_battery(LOW)
             # launched as late as it may (about half a minute on), then 3 arming tries
             failed = await next_event(events, "failed", chosen, timeout_s=60.0)
             assert failed.data["relieves"] == victim
@@ -147,11 +149,11 @@ async def test_a_guard_whose_reserve_comes_while_its_relief_flies_out_is_taken_o
         mission, guards = await two_guard_mission(client, fl, ["d1", "d2", "d3"])
         victim = sorted(guards)[0]
         with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
-            sims.handle(victim).set_battery(24.0)
+            sims.handle(victim).set_battery(LOW)
             launched = await next_event(events, "launched", timeout_s=60.0)
             relief = launched.vehicle
             # still on the ground or climbing: the guard's leave-by comes now
-            sims.handle(victim).set_battery(21.0)
+            sims.handle(victim).set_battery(LEAVE_NOW)
             home = await next_event(events, "home", victim, timeout_s=20.0)
             assert home.data["note"] == "reserve: relief on its way"
             assert home.data["battery_percent"] >= RESERVE
@@ -166,6 +168,35 @@ async def test_a_guard_whose_reserve_comes_while_its_relief_flies_out_is_taken_o
         assert await wait_until(lambda: at_guards(fl, new_guards), 30.0)
 
 
+async def test_a_relief_that_came_late_shortens_the_overlap_not_the_guards_reserve(
+    tmp_path: Path,
+) -> None:
+    """The relief waits beside the guard for a long overlap when the guard's battery drops
+    past its leave-by: the guard leaves at once ("relieved: reserve", above its reserve), not
+    when the overlap is over, and the relief takes the guard over. (Seen in the 3-hour
+    benchmark: a relief that came late waited out the whole overlap, and its guard landed
+    under its reserve.)"""
+    async with px4_fleet(tmp_path, 3, overlap_s=600.0) as (fl, client, sims):
+        mission, guards = await two_guard_mission(client, fl, ["d1", "d2", "d3"])
+        victim = sorted(guards)[0]
+        with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+            # a leave-by two minutes on is already too near for a ten-minute overlap: the
+            # relief is launched at once
+            sims.handle(victim).set_battery(30.0)
+            launched = await next_event(events, "launched", timeout_s=30.0)
+            relief = launched.vehicle
+            waiting = await next_event(events, "waiting", relief, timeout_s=60.0)
+            sims.handle(victim).set_battery(LEAVE_NOW)
+            home = await next_event(events, "home", victim, timeout_s=20.0)
+            assert home.data["note"] == "relieved: reserve"
+            assert home.data["battery_percent"] >= RESERVE
+            assert (home.at - waiting.at).total_seconds() < 300.0
+            handed = await next_event(events, "handed_over", relief, timeout_s=60.0)
+        plan = (await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)).json()
+        assert plan["properties"]["revision"] == handed.data["revision"]
+        assert set(plan_guards(plan)) == (set(guards) - {victim}) | {relief}
+
+
 async def test_a_relief_that_fails_after_the_guard_left_for_its_reserve_re_plans_the_mission(
     tmp_path: Path,
 ) -> None:
@@ -177,11 +208,11 @@ async def test_a_relief_that_fails_after_the_guard_left_for_its_reserve_re_plans
         victim = sorted(guards)[0]
         kinds = {EventKind.RELIEF_FLIGHT, EventKind.PLAN}
         with fl.bus.subscription(kinds=kinds) as events:
-            sims.handle(victim).set_battery(24.0)
+            sims.handle(victim).set_battery(LOW)
             launched = await next_event(events, "launched", timeout_s=60.0)
             relief = launched.vehicle
             sims.handle(relief).faults.refuse[REPOSITION] = DENIED
-            sims.handle(victim).set_battery(21.0)
+            sims.handle(victim).set_battery(LEAVE_NOW)
             home = await next_event(events, "home", victim, timeout_s=20.0)
             assert home.data["note"] == "reserve: relief on its way"
             failed = await next_event(events, "failed", relief, timeout_s=60.0)
@@ -205,7 +236,7 @@ async def test_with_no_spare_left_the_guard_goes_home_at_its_reserve_and_the_pla
         victim = sorted(guards)[0]
         sims.handle(spare).faults.refuse[ARM] = DENIED
         with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT, EventKind.PLAN}) as events:
-            sims.handle(victim).set_battery(24.0)
+            sims.handle(victim).set_battery(LOW)
             await next_event(events, "failed", spare, timeout_s=60.0)
             gone = await next_event(events, "home", victim, timeout_s=60.0)
             assert gone.data["note"] == "reserve: no relief"

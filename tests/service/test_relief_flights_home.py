@@ -21,6 +21,7 @@ from tests.service.fleet_support import (
 from tests.service.relief_support import (
     ARM,
     DENIED,
+    LEAVE_NOW,
     OP,
     REPOSITION,
     commands_of,
@@ -49,7 +50,7 @@ async def test_a_flight_home_that_falls_behind_is_handed_to_the_autopilots_retur
         config = sims.handle(victim).config
         cruise = config.max_speed_m_s
         with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
-            sims.handle(victim).set_battery(24.0)
+            sims.handle(victim).set_battery(LEAVE_NOW)
             gone = await next_event(events, "home", victim, timeout_s=60.0)
             assert gone.data["note"] == "reserve: no relief"
             config.max_speed_m_s = 0.3
@@ -104,7 +105,7 @@ async def test_a_flight_home_that_fails_is_ordered_once_more_before_a_return(
         faults = sims.handle(victim).faults
         with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
             faults.refuse[REPOSITION] = DENIED
-            sims.handle(victim).set_battery(24.0)
+            sims.handle(victim).set_battery(LEAVE_NOW)
             first = await next_event(events, "home", victim, timeout_s=60.0)
             assert first.data["note"] == "reserve: no relief"
             # the first goto refused, the fault goes before the next round sends another
