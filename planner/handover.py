@@ -22,14 +22,29 @@ from shapely.geometry.base import BaseGeometry
 
 from planner.errors import PlannerInputError
 
-__all__ = ["DIRECTIONS", "RADII", "handover_spot"]
+__all__ = ["DIRECTIONS", "RADII", "clear_of", "handover_spot"]
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 #: Directions tried around the guard.
 DIRECTIONS = 24
 #: Distances from the guard tried, as multiples of the separation (nearest first).
 RADII = (1.25, 1.6, 2.0, 2.5)
+
+
+def clear_of(
+    spots_en: npt.ArrayLike, others_en: npt.ArrayLike, min_separation_m: float
+) -> BoolArray:
+    """Which of the spots ``(n, 2)`` keep ``min_separation_m`` from every one of ``others_en``
+    ``(k, 2)``: ``(n,)`` (all true when there are no others)."""
+    spots = np.asarray(spots_en, dtype=np.float64).reshape(-1, 2)
+    others = np.asarray(others_en, dtype=np.float64).reshape(-1, 2)
+    if not len(others):
+        return np.ones(len(spots), dtype=bool)
+    gap = np.linalg.norm(spots[:, None, :] - others[None, :, :], axis=2)
+    out: BoolArray = np.all(gap >= min_separation_m, axis=1)
+    return out
 
 
 def handover_spot(
@@ -87,9 +102,7 @@ def handover_spot(
         for radius in RADII:
             spots = g + unit * (radius * min_separation_m)
             ok = shapely.contains_xy(free, spots[:, 0], spots[:, 1])
-            if len(others):
-                gap = np.linalg.norm(spots[:, None, :] - others[None, :, :], axis=2)
-                ok &= np.all(gap >= min_separation_m, axis=1)
+            ok &= clear_of(spots, others, min_separation_m)
             if clear_of_way:
                 ok &= shapely.distance(away, shapely.points(spots)) >= min_separation_m
             hits = np.flatnonzero(ok)

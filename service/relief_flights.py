@@ -12,7 +12,8 @@ A relief's phases:
     The schedule's order is due (its launch time a third of the margin away): the spare
     flies (taking off if on the ground) to its waiting spot beside the tired vehicle's guard,
     at the guard altitude (:func:`planner.handover.handover_spot`). If the guard moves (a
-    re-plan), the spot follows.
+    re-plan), the spot follows; if a re-plan puts another guard within the separation of the
+    spot, the relief moves to another.
 ``waiting``
     At its spot. Both hold the guard (the schedule counts both on station). After the overlap
     (``relief_overlap_s``), or at once when the tired vehicle's leave-by less the margin has
@@ -61,7 +62,7 @@ import numpy.typing as npt
 
 from fleet.types import GeoPosition
 from planner.errors import PlannerError
-from planner.handover import handover_spot
+from planner.handover import clear_of, handover_spot
 from planner.relief import ReliefPlan
 from planner.scenarios import polyline_length
 from service.dispatch.dispatcher import Dispatcher
@@ -277,7 +278,11 @@ class ReliefFlights:
                 self._event(s.mission, s.vehicle, "cancelled", relieves=s.relieves,
                             note=f"{s.relieves} holds no guard any more")  # fmt: skip
                 return
-            if s.guard_en is None or math.dist(guard, s.guard_en) > SPOT_MOVE_M:
+            if (
+                s.guard_en is None
+                or math.dist(guard, s.guard_en) > SPOT_MOVE_M
+                or not self._spot_clear(r, s)
+            ):
                 await self._fly_out(r, s, guard)
                 return
             if s.phase == "out" and v.dispatch == "arrived":
@@ -363,6 +368,16 @@ class ReliefFlights:
         elif s.phase == "resting" and not t.in_air and (t.battery_percent or 0) >= READY_PERCENT:
             del self.sorties[s.vehicle]
             self._event(s.mission, s.vehicle, "ready", battery_percent=t.battery_percent)
+
+    def _spot_clear(self, r: _Round, s: Sortie) -> bool:
+        """Whether the relief's waiting spot still keeps the separation from the plan's other
+        guards: a re-plan can put a neighbour's guard beside it (seen in the 3-hour benchmark:
+        that neighbour, 4.9 m from the spot, and the relief, then handed over, were each
+        refused by the safety gate for the other's target for two minutes)."""
+        if s.spot_en is None:
+            return True
+        others = [g for vid, g in r.guards.items() if vid not in (s.relieves, s.vehicle)]
+        return bool(clear_of([s.spot_en], others, r.spec.min_separation_m)[0])
 
     def _clear_of(
         self,

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from fastapi import FastAPI
 from pydantic import SecretStr
 
 from fleet.altitude import distance_m
@@ -60,9 +61,9 @@ def relief_settings(tmp_path: Path, sims: Sims, overlap_s: float = 2.0) -> Setti
 
 
 @asynccontextmanager
-async def px4_fleet(
+async def px4_app(
     tmp_path: Path, count: int, options: FleetOptions = FAST, *, overlap_s: float = 2.0
-) -> AsyncIterator[tuple[FleetLink, httpx.AsyncClient, Sims]]:
+) -> AsyncIterator[tuple[FastAPI, httpx.AsyncClient, Sims]]:
     """``count`` simulated PX4s 15 m apart near the report city's start, and the running app
     on them (a relief waits ``overlap_s`` beside its guard) once every vehicle is ready."""
     home = scenario_home(report_city().geodetic_origin, 30.0, 15.0)
@@ -70,11 +71,19 @@ async def px4_fleet(
     try:
         settings = relief_settings(tmp_path, sims, overlap_s)
         async with running_app(settings, options) as (app, client):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
-            yield fl, client, sims
+            await wait_fleet_ready(link(app), sims)
+            yield app, client, sims
     finally:
         sims.stop()
+
+
+@asynccontextmanager
+async def px4_fleet(
+    tmp_path: Path, count: int, options: FleetOptions = FAST, *, overlap_s: float = 2.0
+) -> AsyncIterator[tuple[FleetLink, httpx.AsyncClient, Sims]]:
+    """:func:`px4_app` with the app's fleet link instead of the app."""
+    async with px4_app(tmp_path, count, options, overlap_s=overlap_s) as (app, client, sims):
+        yield link(app), client, sims
 
 
 async def commands_of(client: httpx.AsyncClient, mission: int, vehicle: str) -> list[str]:

@@ -10,14 +10,21 @@ guards; a vehicle not ready to arm is armed on a later try. Flights home:
 from __future__ import annotations
 
 import asyncio
+import math
+from dataclasses import replace
 from pathlib import Path
 
 from fleet.sim import Faults
 from planner.scenarios import report_city
 from service.events import EventKind
+from service.relief_flights import ATTR as FLIGHTS_ATTR
+from service.relief_flights import ReliefFlights
+from service.relief_monitor import MONITOR_ATTR as RELIEF_ATTR
+from service.relief_monitor import ReliefMonitor
 from tests.service.fleet_support import (
     Sampler,
     at_guards,
+    link,
     wait_until,
 )
 from tests.service.relief_support import (
@@ -35,6 +42,7 @@ from tests.service.relief_support import (
     next_plan,
     parse_at,
     plan_guards,
+    px4_app,
     px4_fleet,
     reliefs_of,
     two_guard_mission,
@@ -195,6 +203,44 @@ async def test_a_relief_that_came_late_shortens_the_overlap_not_the_guards_reser
         plan = (await client.get(f"/v1/missions/{mission}/plans/latest", headers=OP)).json()
         assert plan["properties"]["revision"] == handed.data["revision"]
         assert set(plan_guards(plan)) == (set(guards) - {victim}) | {relief}
+
+
+async def test_a_relief_moves_its_waiting_spot_when_a_re_plan_puts_a_guard_beside_it(
+    tmp_path: Path,
+) -> None:
+    """The relief waits beside the low guard when the mission's next view brings the other
+    guard within the separation of its spot (given to the relief flights as the schedule's
+    round gives it): the relief flies to another spot, clear of that guard and of the one it
+    relieves. (Seen in the 3-hour benchmark: a re-planned neighbour 4.9 m from a relief's spot,
+    and the two refused by the safety gate for each other's target for two minutes.)"""
+    async with px4_app(tmp_path, 3, overlap_s=600.0) as (app, client, sims):
+        fl = link(app)
+        mission, guards = await two_guard_mission(client, fl, ["d1", "d2", "d3"])
+        victim = sorted(guards)[0]
+        other = next(v for v in guards if v != victim)
+        flights: ReliefFlights = getattr(app.state, FLIGHTS_ATTR)
+        monitor: ReliefMonitor = getattr(app.state, RELIEF_ATTR)
+        with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
+            sims.handle(victim).set_battery(30.0)  # relief at once, for a ten-minute overlap
+            relief = (await next_event(events, "launched", timeout_s=30.0)).vehicle
+            await next_event(events, "waiting", relief, timeout_s=60.0)
+            sortie = flights.sortie(relief)
+            assert sortie is not None and sortie.spot_en is not None
+            spot = sortie.spot_en
+            view = next(m for m in monitor.missions() if m.mission == mission)
+            near = (spot[0] + 3.0, spot[1] - 2.0)
+            moved = replace(
+                view,
+                guards=tuple((v, *near) if v == other else (v, e, n) for v, e, n in view.guards),
+            )
+            await flights.step(moved, None, dict(monitor.vehicles(view)), monitor.clock())
+            sortie = flights.sortie(relief)
+            assert sortie is not None and sortie.spot_en is not None
+            new_spot = sortie.spot_en
+            await next_event(events, "launched", relief, timeout_s=5.0)
+        assert math.dist(new_spot, near) >= SEPARATION_M, (spot, new_spot, near)
+        tired = next((e, n) for v, e, n in view.guards if v == victim)
+        assert math.dist(new_spot, tired) >= SEPARATION_M, (new_spot, tired)
 
 
 async def test_a_relief_that_fails_after_the_guard_left_for_its_reserve_re_plans_the_mission(
