@@ -122,6 +122,11 @@ class Dispatcher:
         # when the service's last command to each vehicle was answered (monotonic s): a mode
         # in a HEARTBEAT older than that may predate the command's own mode change
         self._answered_s: dict[str, float] = {}
+        # vehicles with one of the service's commands in flight: their mode is not judged
+        # until it is answered (a take-off from the LAND a landing left showed LAND with the
+        # vehicle already in the air, its ACK not yet handled: the 3-hour benchmark took a
+        # relief for taken over, and it hovered until its battery failsafe)
+        self._sending: set[str] = set()
         self._text_seq: dict[str, int] = {}
         # the return altitude, fence and ceiling set on each vehicle (only changes are sent)
         self._limits: dict[
@@ -194,10 +199,12 @@ class Dispatcher:
     # -- someone else flies it -----------------------------------------------------------
 
     def foreign_mode(self, vehicle_id: str, telemetry: Telemetry | None = None) -> str | None:
-        """The mode someone else put ``vehicle_id`` in (:func:`takeover.foreign_mode`)."""
+        """The mode someone else put ``vehicle_id`` in (:func:`takeover.foreign_mode`);
+        ``None`` while one of the service's commands to it is in flight, or from a HEARTBEAT
+        heard before the last one was answered."""
         t = telemetry if telemetry is not None else self.fleet.telemetry(vehicle_id)[vehicle_id]
         heard_s = time.monotonic() - t.heartbeat_age_s
-        if heard_s <= self._answered_s.get(vehicle_id, -math.inf):
+        if vehicle_id in self._sending or heard_s <= self._answered_s.get(vehicle_id, -math.inf):
             return None  # that HEARTBEAT came before the last command took effect
         modes = self.fleet.client_modes(vehicle_id)
         accepted = self._accepted_mode.get(vehicle_id)
@@ -354,6 +361,7 @@ class Dispatcher:
                 order.record.first_sent_s.setdefault(vid, time.monotonic())
             if gate is not None:
                 self.fleet.safety = gate
+            self._sending.add(vid)
             try:
                 sent = await send(self.fleet)
                 outcome = sent[vid] if isinstance(sent, dict) else sent
@@ -361,7 +369,9 @@ class Dispatcher:
                 outcome = CommandOutcome(
                     vid, command, ok=False, error=str(exc), error_type=type(exc).__name__
                 )
-            self._answered_s[vid] = time.monotonic()
+            finally:
+                self._answered_s[vid] = time.monotonic()
+                self._sending.discard(vid)
         word = _result_word(outcome)
         if record is not None:
             try:

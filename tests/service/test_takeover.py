@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import time
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -9,11 +10,13 @@ from pathlib import Path
 import pytest
 from pydantic import SecretStr
 
+from fleet.sim import Faults
 from fleet.types import StatusText, Telemetry
 from service.dispatch.takeover import foreign_mode, reason_of
+from service.fleet_link import FleetLink
 from service.missions import mission_public
 from service.settings import Settings
-from tests.service.fleet_support import fleet_app, scenario_home, start_sims, wait_until
+from tests.service.fleet_support import FAST_SIM, fleet_app, scenario_home, start_sims, wait_until
 from tests.service.test_dispatch import HEADERS, OPERATOR, ORIGIN, hand_plan, mission_body
 
 PX4_MODES = frozenset({"hold", "takeoff"})
@@ -224,5 +227,71 @@ async def test_the_mission_fence_goes_to_each_vehicle_and_comes_off_at_shutdown(
         assert sims.handle("d2").config.max_speed_m_s == pytest.approx(40.0)
         # ... and their own return altitudes (FAST: 30 m; the mission had set 40 and 50)
         assert [sims.handle(v).config.rtl_alt_m for v in orders] == pytest.approx([30.0, 30.0])
+    finally:
+        sims.stop()
+
+
+#: MAV_CMD_NAV_TAKEOFF, MAV_RESULT_TEMPORARILY_REJECTED
+TAKEOFF, TEMPORARILY_REJECTED = 22, 1
+
+
+def _up(t: Telemetry) -> bool:
+    return t.armed or t.in_air
+
+
+def _refused_takeoffs(fl: FleetLink) -> int:
+    rows = fl.dispatcher.store.commands(vehicle="d1")
+    return sum(1 for c in rows if c.command == "takeoff" and c.result == "refused")
+
+
+async def _refuse_one_takeoff(fl: FleetLink, faults: Faults) -> None:
+    """The next take-off is refused (not ready yet), then accepted."""
+    before = _refused_takeoffs(fl)
+    faults.refuse[TAKEOFF] = TEMPORARILY_REJECTED
+    assert await wait_until(lambda: _refused_takeoffs(fl) > before, 20.0)
+    del faults.refuse[TAKEOFF]
+
+
+async def test_a_take_off_from_the_land_a_landing_left_is_not_a_takeover(
+    tmp_path: Path, settings: Settings
+) -> None:
+    """A PX4 landed by the service stays in LAND. Its next take-off is refused once (not
+    ready yet), so the vehicle waits armed in LAND, HEARTBEATs saying so after the refusal's
+    ACK; the take-off sent again flies at once while its ACK is late (1.5 s) and the next
+    HEARTBEAT a second away: in the air, "LAND" in the last HEARTBEAT, no answer yet. That is
+    the service's own command at work, not a takeover: the vehicle flies on to its guard.
+    (The 3-hour benchmark took such a relief for taken over; nobody flew it, and
+    it hovered until its battery failsafe.)"""
+    overrides = {**FAST_SIM, "heartbeat_hz": 1.0}
+    sims = start_sims(1, scenario_home(ORIGIN, 0.0, 0.0), autopilot="px4", overrides=overrides)
+    try:
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+            r = await client.post("/v1/missions", json=mission_body(["d1"]), headers=HEADERS)
+            assert r.status_code == 201, r.text
+            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            faults = sims.handle("d1").faults
+            for seq in (1, 2):
+                refusal = None
+                if seq > 1:
+                    faults.ack_delay_s = 1.5
+                    refusal = asyncio.get_running_loop().create_task(
+                        _refuse_one_takeoff(fl, faults)
+                    )
+                order = {"d1": ([(0.0, 0.0), (-30.0, 10.0 * seq)], 0.0)}
+                answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, seq, order))
+                assert answer.accepted == 1, answer
+                if refusal is not None:
+                    await refusal
+                assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 40.0), (
+                    seq,
+                    fl.dispatcher.state("d1"),
+                    fl.dispatcher.taken_over.get("d1"),
+                )
+                assert "d1" not in fl.dispatcher.taken_over
+                faults.ack_delay_s = 0.0
+                landed = await fl.dispatcher.land("d1", mission_id=mission.id, reason="test")
+                assert landed.ok, landed
+                assert await wait_until(lambda: not _up(fl.fleet.telemetry("d1")["d1"]), 30.0)
+                assert sims.handle("d1").vehicle.mode_name == "land"
     finally:
         sims.stop()
