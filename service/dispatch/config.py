@@ -43,6 +43,11 @@ class DispatchConfig:
     fence_margin_m
         Without a mission geofence, the gate's fence is the bounding box of the buildings, the
         plan and the vehicles, grown by this.
+    stop_margin_m
+        A goal short of a motion's target (the rest is not clear yet) keeps this much more than
+        the separation from what it waits for: a vehicle stopping there overshoots it (on
+        SITL, stopped at exactly the separation from a take-off's column: PX4 1.0-1.2 m,
+        ArduCopter 0.5 m; the pair came 8.9-9.9 m apart for 3 s).
     launch_attempts, launch_retry_s
         An arming or take-off the vehicle refuses is tried this many times in all, this long
         apart: ArduCopter refuses its first arming until its EKF and pre-arm checks settle
@@ -57,6 +62,7 @@ class DispatchConfig:
     stall_s: float = 20.0
     progress_m: float = 1.0
     corner_lookahead_max_m: float = 20.0
+    stop_margin_m: float = 2.0
     airspace_wait_s: float = 30.0
     first_command_wait_s: float = 10.0
     poll_s: float = 0.05
@@ -85,6 +91,8 @@ class DispatchConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0, got {value}")
+        if not (math.isfinite(self.stop_margin_m) and self.stop_margin_m >= 0):
+            raise ValueError(f"stop_margin_m must be >= 0, got {self.stop_margin_m}")
         if not (math.isfinite(self.corner_lookahead_max_m) and self.corner_lookahead_max_m >= 0):
             raise ValueError(
                 f"corner_lookahead_max_m must be >= 0, got {self.corner_lookahead_max_m}"

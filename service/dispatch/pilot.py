@@ -763,8 +763,9 @@ class Pilot:
     def _clear_goal(
         self, order: FlightOrder, here: GeoPosition, target: GeoPosition, margin_m: float = 0.0
     ) -> tuple[GeoPosition | None, str | None]:
-        """``(target, None)`` when ``here -> target`` is clear; else the farthest clear point
-        of it (``None`` if none) and why the rest is not clear."""
+        """``(target, None)`` when ``here -> target`` is clear; else the farthest point of it
+        clear by the stop margin too (:attr:`DispatchConfig.stop_margin_m`; ``None`` if none)
+        and why the rest is not clear."""
         d = self.dispatcher
         why = self._clear(order, here, target, margin_m)
         f = 1.0
@@ -773,7 +774,7 @@ class Pilot:
                 self.vehicle_id,
                 d.airspace.xyz(here),
                 d.airspace.xyz(target),
-                order.min_separation_m + margin_m,
+                order.min_separation_m + margin_m + d.config.stop_margin_m,
                 d.live_positions(exclude=self.vehicle_id),
             )
         if not f:
@@ -783,11 +784,24 @@ class Pilot:
         length = _distance3(here, target)
         step = d.config.min_step_m / max(length, 1e-9)
         claims = d.fleet.current_targets()
-        while f > 0.0:
-            goal = target if f >= 1.0 else _along(here, target, f)
-            refusal = order.gate.check_batch(
+
+        def refused(goal: GeoPosition) -> SafetyViolation | None:
+            return order.gate.check_batch(
                 {self.vehicle_id: GotoTarget(goal, order.yaw_deg)}, current_targets=claims
             ).get(self.vehicle_id)
+
+        backed_off = False
+        while f > 0.0:
+            goal = target if f >= 1.0 else _along(here, target, f)
+            refusal = refused(goal)
+            if refusal is None and backed_off:
+                # the gate stopped it at the separation from another target: the stop margin
+                # too, as for the airspace above
+                f -= d.config.stop_margin_m / max(length, 1e-9)
+                if f <= 0.0:
+                    return None, why
+                short = _along(here, target, f)
+                return (short, why) if refused(short) is None else (goal, why)
             if refusal is None:
                 return goal, why
             if refusal.rule != SafetyRule.SEPARATION and goal is target:
@@ -795,6 +809,7 @@ class Pilot:
             # a part of the motion the gate refuses (another vehicle's target, or a keep-out
             # the segment crosses): never sent, back off to a point it accepts
             why = str(refusal)
+            backed_off = True
             f -= step
         return None, why
 
