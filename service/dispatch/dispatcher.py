@@ -476,21 +476,7 @@ class Dispatcher:
         # vehicles flying on a layer re-plan first: they are moving, the others can wait
         for order in sorted(orders, key=lambda o: o.vehicle_id not in on_layer):
             self.pilot(order.vehicle_id).assign(order)
-        returns = return_altitudes(mission, self.config)
-        fence = vehicle_fence(gate.config.geofence, max(mission.min_separation_m, 5.0))
-        ceiling = mission.origin.ground_alt_amsl_m + self.config.max_alt_m + layers.spacing_m
-        for order in orders:
-            limits = (
-                returns.get(order.vehicle_id),
-                tuple(fence),
-                ceiling,
-                mission.cruise_speed_m_s,
-            )
-            if self._limits.get(order.vehicle_id) != limits:
-                self._limits[order.vehicle_id] = limits
-                task = loop.create_task(self._set_limits(order, *limits))
-                self._background.add(task)
-                task.add_done_callback(self._background.discard)
+        self._send_limits(mission, orders, gate, layers)
         self.history.append(record)
         del self.history[:-100]
         if wait and futures:
@@ -646,7 +632,35 @@ class Dispatcher:
                             future, None, seq=seq, revision=revision)  # fmt: skip
         self._plan_layers([order], layers)
         self.pilot(vehicle_id).assign(order)
+        # a relief taking off for its waiting spot has the mission's fence and return
+        # altitude before it is handed the guard (SITL: a spare flew 90 s without them)
+        self._send_limits(mission, [order], gate, layers)
         return future
+
+    def _send_limits(
+        self,
+        mission: MissionPublic,
+        orders: Sequence[FlightOrder],
+        gate: SafetyGate,
+        layers: Layers,
+    ) -> None:
+        """Set the mission's limits (:meth:`_set_limits`) on each order's vehicle where they
+        are not set yet, in the background."""
+        returns = return_altitudes(mission, self.config)
+        fence = vehicle_fence(gate.config.geofence, max(mission.min_separation_m, 5.0))
+        ceiling = mission.origin.ground_alt_amsl_m + self.config.max_alt_m + layers.spacing_m
+        for order in orders:
+            limits = (
+                returns.get(order.vehicle_id),
+                tuple(fence),
+                ceiling,
+                mission.cruise_speed_m_s,
+            )
+            if self._limits.get(order.vehicle_id) != limits:
+                self._limits[order.vehicle_id] = limits
+                task = asyncio.get_running_loop().create_task(self._set_limits(order, *limits))
+                self._background.add(task)
+                task.add_done_callback(self._background.discard)
 
     async def return_home(self, vehicle_id: str, *, mission_id: int, reason: str) -> CommandOutcome:
         """The autopilot's own return (RTL) for a vehicle whose flight home by the pilot failed:

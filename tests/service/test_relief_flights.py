@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+from datetime import datetime
 from dataclasses import replace
 from pathlib import Path
 
@@ -104,6 +105,17 @@ async def test_a_guard_draining_fast_is_relieved_before_its_reserve_and_lands_ab
         assert await until_state(client, mission, victim, "ready")
         commands = await commands_of(client, mission, victim)
         assert "land" in commands and commands.index("land") > commands.index("goto")
+        # the relief had the mission's return altitude and fence on board before it was
+        # handed the guard, not only once a plan gave it one
+        log = await client.get(
+            f"/v1/missions/{mission}/commands", params={"vehicle": relief}, headers=OP
+        )
+        limits = [
+            datetime.fromisoformat(c["sent_at"])
+            for c in log.json()["data"]
+            if c["command"] in ("set_return_altitude", "set_fence") and c["result"] == "ok"
+        ]
+        assert limits and min(limits) < handed.at, (limits, handed.at)
 
 
 async def test_a_spare_that_cannot_take_off_passes_its_order_to_the_next(tmp_path: Path) -> None:
