@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import math
-from datetime import datetime
 from dataclasses import replace
+from datetime import datetime
 from pathlib import Path
 
 from fleet.sim import Faults

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -16,7 +17,18 @@ from service.dispatch.takeover import foreign_mode, reason_of
 from service.fleet_link import FleetLink
 from service.missions import mission_public
 from service.settings import Settings
-from tests.service.fleet_support import FAST_SIM, fleet_app, scenario_home, start_sims, wait_until
+from tests.service.fleet_support import (
+    FAST,
+    FAST_SIM,
+    fleet_app,
+    link,
+    running_app,
+    scenario_home,
+    start_sims,
+    wait_fleet_ready,
+    wait_until,
+    with_fleet,
+)
 from tests.service.test_dispatch import HEADERS, OPERATOR, ORIGIN, hand_plan, mission_body
 
 PX4_MODES = frozenset({"hold", "takeoff"})
@@ -264,8 +276,13 @@ async def test_a_take_off_from_the_land_a_landing_left_is_not_a_takeover(
     it hovered until its battery failsafe.)"""
     overrides = {**FAST_SIM, "heartbeat_hz": 1.0}
     sims = start_sims(1, scenario_home(ORIGIN, 0.0, 0.0), autopilot="px4", overrides=overrides)
+    # PX4's own 1 Hz: a loaded machine must not make one late HEARTBEAT a lost vehicle
+    health = replace(FAST.health, heartbeat_timeout_s=5.0, heartbeat_late_s=3.0)
     try:
-        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+        fleet_settings = with_fleet(settings, tmp_path / "f.toml", sims)
+        async with running_app(fleet_settings, replace(FAST, health=health)) as (app, client):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
             r = await client.post("/v1/missions", json=mission_body(["d1"]), headers=HEADERS)
             assert r.status_code == 201, r.text
             mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
