@@ -144,6 +144,11 @@ class _Round:
     #: the schedule's leave-by per guard's vehicle (epoch s; empty without a schedule)
     leave_by: Mapping[str, float]
 
+    def must_leave(self, vehicle: str, margin_s: float) -> bool:
+        """Whether ``vehicle``'s leave-by less ``margin_s`` has come."""
+        due = self.leave_by.get(vehicle)
+        return due is not None and self.now_s >= due - margin_s
+
 
 class ReliefFlights:
     """Flies the reliefs of every mission (module docstring).
@@ -294,8 +299,7 @@ class ReliefFlights:
                 # a relief that came late shortens the overlap, never the tired vehicle's
                 # reserve: in the 3-hour benchmark one waited out the whole overlap past its
                 # guard's leave-by, and the guard landed under its reserve
-                due = r.leave_by.get(s.relieves)
-                late = due is not None and now_s >= due - self.margin_s
+                late = r.must_leave(s.relieves, self.margin_s)
                 if gone or late or now_s - s.since_s >= self.overlap_s:
                     if not gone:  # (one on its way home already keeps its flight and tries)
                         why = "relieved: reserve" if late else "relieved"
@@ -402,14 +406,12 @@ class ReliefFlights:
         """Guards at their leave-by with no relief waiting go home (the mission re-plans), and
         airborne spares no order uses at theirs."""
         mission, vehicles, guards, now_s = r.mission, r.vehicles, r.guards, r.now_s
-        leave_by = plan.leave_by_s
         waiting = {s.relieves for s in self.sorties.values() if s.phase in ("waiting", "handing")}
         coming = {s.relieves for s in self.sorties.values() if s.phase == "out"}
         expired = [
             vid
             for vid in guards
-            if vid in leave_by
-            and now_s >= leave_by[vid] - self.margin_s
+            if r.must_leave(vid, self.margin_s)
             and vid not in waiting
             and self._sortie_phase(vid) not in ("home", "landing")
             and vid in vehicles
