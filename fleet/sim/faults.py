@@ -22,6 +22,10 @@ class Faults:
         Probability in [0, 1] that a datagram is dropped, applied in each direction.
     ack_delay_s
         COMMAND_ACKs are sent this much later than the command is executed.
+    command_delay_s
+        COMMAND_LONG / COMMAND_INT are executed (and answered) this much after they arrive: a
+        slow link or a busy autopilot. What the vehicle does meanwhile (a failsafe, a pilot's
+        switch) comes first, and the command then acts on it.
     drop_acks
         Command ids (MAV_CMD) whose ACK is never sent; the command still takes effect.
     drop_next_ack
@@ -36,6 +40,7 @@ class Faults:
     link_cut: bool = False
     packet_loss: float = 0.0
     ack_delay_s: float = 0.0
+    command_delay_s: float = 0.0
     drop_acks: set[int] = field(default_factory=set)
     drop_next_ack: set[int] = field(default_factory=set)
     refuse: dict[int, int] = field(default_factory=dict)
@@ -46,8 +51,9 @@ class Faults:
     def __post_init__(self) -> None:
         if not 0.0 <= self.packet_loss <= 1.0:
             raise ValueError(f"packet_loss must be in [0, 1], got {self.packet_loss}")
-        if self.ack_delay_s < 0.0:
-            raise ValueError(f"ack_delay_s must be >= 0, got {self.ack_delay_s}")
+        for name in ("ack_delay_s", "command_delay_s"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         self._rng = random.Random(self.seed)
 
     def drops(self) -> bool:
@@ -62,6 +68,7 @@ class Faults:
         self.link_cut = False
         self.packet_loss = 0.0
         self.ack_delay_s = 0.0
+        self.command_delay_s = 0.0
         self.drop_acks = set()
         self.drop_next_ack = set()
         self.refuse = {}

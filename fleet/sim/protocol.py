@@ -347,6 +347,17 @@ class VehicleLink(asyncio.DatagramProtocol):
         self._send(self.mav.mission_ack_encode(*peer, 0, MISSION_TYPE_FENCE))
 
     def _command(self, msg: Any, now: float, via_int: bool) -> None:
+        delay = self.faults.command_delay_s
+        if delay > 0.0:
+            asyncio.get_running_loop().call_later(delay, self._late_command, msg, via_int)
+            return
+        self._run_command(msg, now, via_int)
+
+    def _late_command(self, msg: Any, via_int: bool) -> None:
+        with self.lock:
+            self._run_command(msg, self.clock(), via_int)
+
+    def _run_command(self, msg: Any, now: float, via_int: bool) -> None:
         cmd = int(msg.command)
         if cmd in self.faults.refuse:
             self._ack(msg, cmd, self.faults.refuse[cmd])

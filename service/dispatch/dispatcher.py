@@ -23,7 +23,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Coroutine, Sequence
 from typing import Any
 
 import numpy as np
@@ -40,7 +40,13 @@ from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints, mission_gate, vehicle_fence
 from service.dispatch.layers import Layers, mission_layers, return_altitudes
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
-from service.dispatch.takeover import Takeover, foreign_mode, reason_of
+from service.dispatch.takeover import (
+    Sending,
+    Takeover,
+    foreign_mode,
+    give_back_command,
+    reason_of,
+)
 from service.errors import UnavailableError
 from service.events import EventBus, EventKind
 from service.metrics import Metrics
@@ -65,6 +71,9 @@ NEEDS_RECORD = frozenset({"goto", "takeoff", "arm"})
 #: Modes the service's own landing and return leave a vehicle in (PX4's and ArduCopter's
 #: names alike): accepted, not taken for a takeover, until the vehicle is down.
 OWN_MODES = frozenset({"land", "rtl"})
+#: How long a mode given back waits for the command that undid it to be answered and a
+#: HEARTBEAT after that (a 1 Hz HEARTBEAT, a slow ACK).
+GIVE_BACK_WAIT_S = 10.0
 
 
 class Dispatcher:
@@ -119,14 +128,11 @@ class Dispatcher:
         #: vehicles a relief flight holds (service.relief_flights): no plan's order for them
         self.busy: Callable[[], set[str]] = set
         self._accepted_mode: dict[str, str] = {}
-        # when the service's last command to each vehicle was answered (monotonic s): a mode
-        # in a HEARTBEAT older than that may predate the command's own mode change
-        self._answered_s: dict[str, float] = {}
-        # vehicles with one of the service's commands in flight: their mode is not judged
-        # until it is answered (a take-off from the LAND a landing left showed LAND with the
-        # vehicle already in the air, its ACK not yet handled: the 3-hour benchmark took a
+        # the service's last command to each vehicle: a HEARTBEAT heard before its answer that
+        # still shows the mode from before it is not judged (a take-off from the LAND a landing
+        # left showed LAND with the vehicle already in the air: the 3-hour benchmark took a
         # relief for taken over, and it hovered until its battery failsafe)
-        self._sending: set[str] = set()
+        self._last_sent: dict[str, Sending] = {}
         self._text_seq: dict[str, int] = {}
         # the return altitude, fence and ceiling set on each vehicle (only changes are sent)
         self._limits: dict[
@@ -200,12 +206,13 @@ class Dispatcher:
 
     def foreign_mode(self, vehicle_id: str, telemetry: Telemetry | None = None) -> str | None:
         """The mode someone else put ``vehicle_id`` in (:func:`takeover.foreign_mode`);
-        ``None`` while one of the service's commands to it is in flight, or from a HEARTBEAT
-        heard before the last one was answered."""
+        ``None`` from a HEARTBEAT heard before the service's last command was answered that
+        still shows the mode from before it (:meth:`takeover.Sending.stale`)."""
         t = telemetry if telemetry is not None else self.fleet.telemetry(vehicle_id)[vehicle_id]
+        sending = self._last_sent.get(vehicle_id)
         heard_s = time.monotonic() - t.heartbeat_age_s
-        if vehicle_id in self._sending or heard_s <= self._answered_s.get(vehicle_id, -math.inf):
-            return None  # that HEARTBEAT came before the last command took effect
+        if sending is not None and sending.stale(heard_s, t.flight_mode):
+            return None
         modes = self.fleet.client_modes(vehicle_id)
         accepted = self._accepted_mode.get(vehicle_id)
         # back under the service's own modes: the accepted one is over -- but the service's own
@@ -228,6 +235,10 @@ class Dispatcher:
         event = Takeover(vehicle_id, mode, reason_of(mode, texts, now), now)
         self.taken_over[vehicle_id] = event
         self.release(vehicle_id)
+        sending = self._last_sent.get(vehicle_id)
+        heard_s = now - self.fleet.telemetry(vehicle_id)[vehicle_id].heartbeat_age_s
+        if sending is not None and sending.may_have_undone(heard_s):
+            self._in_background(self._give_back(event, sending))
         logger.warning(
             "%s taken over: %s; the service sends it nothing until resumed",
             vehicle_id,
@@ -245,6 +256,38 @@ class Dispatcher:
         if self.on_takeover is not None:
             self.on_takeover(event)
         return event
+
+    async def _give_back(self, taken: Takeover, sending: Sending) -> None:
+        """``sending`` was on its way when ``taken`` was seen: once it is answered and a later
+        HEARTBEAT is in, a vehicle it switched back to the client's mode is put back in the
+        taken mode (:func:`takeover.give_back_command`) -- the failsafe's RTL wins over a goto
+        that crossed it. Nothing when the vehicle was resumed meanwhile, or is down."""
+        vid = taken.vehicle_id
+        end = time.monotonic() + GIVE_BACK_WAIT_S
+        while True:
+            t = self.fleet.telemetry(vid)[vid]
+            heard_s = time.monotonic() - t.heartbeat_age_s
+            if sending.answered_s is not None and heard_s > sending.answered_s:
+                break
+            if time.monotonic() > end:
+                return  # no HEARTBEAT since: nothing to tell the mode from
+            await asyncio.sleep(self.config.poll_s)
+        if self.taken_over.get(vid) is not taken or not t.in_air:
+            return
+        if t.flight_mode not in self.fleet.client_modes(vid):
+            return  # the taken mode (or another one not the service's) stands
+        command = give_back_command(taken.mode)
+        reason = (
+            f"give back {taken.mode}: the {sending.command} on its way when {vid} was taken "
+            f"over switched it to {t.flight_mode}"
+        )
+        logger.warning("%s: %s", vid, reason, extra={"vehicle_id": vid})
+        sends: dict[str, Callable[[Fleet], Awaitable[dict[str, CommandOutcome]]]] = {
+            "return_to_launch": lambda f: f.return_to_launch(vid),
+            "land": lambda f: f.land(vid),
+            "hold": lambda f: f.hold(vid),
+        }
+        await self.command(None, command, {"reason": reason}, sends[command], vehicle_id=vid)
 
     def check_vehicles(self) -> None:
         """One pass of :meth:`watch`: publish new STATUSTEXTs, notice takeovers."""
@@ -361,7 +404,8 @@ class Dispatcher:
                 order.record.first_sent_s.setdefault(vid, time.monotonic())
             if gate is not None:
                 self.fleet.safety = gate
-            self._sending.add(vid)
+            sending = Sending(command, time.monotonic(), self.fleet.telemetry(vid)[vid].flight_mode)
+            self._last_sent[vid] = sending
             try:
                 sent = await send(self.fleet)
                 outcome = sent[vid] if isinstance(sent, dict) else sent
@@ -370,8 +414,7 @@ class Dispatcher:
                     vid, command, ok=False, error=str(exc), error_type=type(exc).__name__
                 )
             finally:
-                self._answered_s[vid] = time.monotonic()
-                self._sending.discard(vid)
+                sending.answered_s = time.monotonic()
         word = _result_word(outcome)
         if record is not None:
             try:
@@ -658,9 +701,12 @@ class Dispatcher:
             )
             if self._limits.get(order.vehicle_id) != limits:
                 self._limits[order.vehicle_id] = limits
-                task = asyncio.get_running_loop().create_task(self._set_limits(order, *limits))
-                self._background.add(task)
-                task.add_done_callback(self._background.discard)
+                self._in_background(self._set_limits(order, *limits))
+
+    def _in_background(self, work: Coroutine[Any, Any, None]) -> None:
+        task = asyncio.get_running_loop().create_task(work)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
 
     async def return_home(self, vehicle_id: str, *, mission_id: int, reason: str) -> CommandOutcome:
         """The autopilot's own return (RTL) for a vehicle whose flight home by the pilot failed:

@@ -10,16 +10,32 @@ operator's ``resume``; the reason is the vehicle's own STATUSTEXTs around the ch
 
 A mode the vehicle is in when an operator resumes it is accepted until it first shows a client
 mode (the service's next goto switches it back), so ``resume`` from LOITER works.
+
+A failsafe (or a pilot) can also strike while one of the service's commands is on its way: the
+goto's DO_REPOSITION then switches the vehicle back to Hold / GUIDED (both autopilots leave any
+mode for it) and the failsafe's RTL is undone. The mode seen in a HEARTBEAT heard before that
+command was answered is judged all the same when it changed since the command went out
+(:meth:`Sending.stale`), and the mode the command undid is given back
+(:func:`give_back_command`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Literal
 
 from fleet.types import StatusText, Telemetry
 
-__all__ = ["REASON_WINDOW_S", "Takeover", "foreign_mode", "reason_of"]
+__all__ = [
+    "REASON_WINDOW_S",
+    "UNDOES_MODE",
+    "Sending",
+    "Takeover",
+    "foreign_mode",
+    "give_back_command",
+    "reason_of",
+]
 
 #: STATUSTEXTs this many seconds before a takeover was seen count as its reason.
 REASON_WINDOW_S = 5.0
@@ -33,6 +49,50 @@ class Takeover:
     mode: str
     reason: str
     at_s: float
+
+
+#: The service's commands that switch a flying vehicle's mode to one of the client's: one on its
+#: way when someone else switched the mode may have switched it back.
+UNDOES_MODE = frozenset({"goto", "takeoff", "hold"})
+
+
+@dataclass
+class Sending:
+    """The service's last command to a vehicle: what, when it went out (monotonic s), the
+    vehicle's mode then, and when it was answered (``None`` while on its way)."""
+
+    command: str
+    start_s: float
+    mode: str
+    answered_s: float | None = None
+
+    def before_answer(self, heard_s: float) -> bool:
+        """Whether a HEARTBEAT heard at ``heard_s`` came before this command was answered."""
+        return self.answered_s is None or heard_s <= self.answered_s
+
+    def stale(self, heard_s: float, mode: str) -> bool:
+        """A HEARTBEAT from before the answer that still shows the mode from before the
+        command: it says nothing about the command's effect (a PX4 taking off from the LAND a
+        landing left is in the air while it still shows LAND)."""
+        return self.before_answer(heard_s) and mode == self.mode
+
+    def may_have_undone(self, heard_s: float) -> bool:
+        """Whether this command may have switched the vehicle out of a mode someone else set,
+        seen in a HEARTBEAT heard at ``heard_s``: a mode-switching command not yet answered
+        then (the autopilot runs a command before it answers)."""
+        return self.command in UNDOES_MODE and self.before_answer(heard_s)
+
+
+def give_back_command(mode: str) -> Literal["return_to_launch", "land", "hold"]:
+    """The command that puts a vehicle back in ``mode``, someone else's, after the service's
+    own command undid it: a return or a landing as such (a failsafe's, most likely); any other
+    mode (a pilot's Position or LOITER, which MAVSDK's Action cannot set) a hold, which stops
+    the vehicle where it is for the pilot to take."""
+    if mode in ("rtl", "smart_rtl"):
+        return "return_to_launch"
+    if mode == "land":
+        return "land"
+    return "hold"
 
 
 def foreign_mode(

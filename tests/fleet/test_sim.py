@@ -293,6 +293,22 @@ def test_faults_link_cut_refusal_delay_and_reboot(make_sim_fleet: Any, mavlink_c
     ack = client.command_long(handle.sysid, MAV_CMD_ARM, 1)
     assert ack is not None and ack.result == ACCEPTED and time.monotonic() - start >= 0.55
     handle.faults.ack_delay_s = 0.0
+    # a late command: not executed on arrival, executed (and answered) after the delay
+    client.command_long(handle.sysid, MAV_CMD_ARM, 0)
+    assert not handle.vehicle.armed
+    handle.faults.command_delay_s = 0.6
+    start = time.monotonic()
+    arm = client.mav.command_long_encode(handle.sysid, 1, MAV_CMD_ARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    client.send(arm)
+    time.sleep(0.3)
+    assert not handle.vehicle.armed
+    ack = client.wait_for("COMMAND_ACK", 2.0, lambda m: m.command == MAV_CMD_ARM)
+    assert ack is not None and ack.result == ACCEPTED and time.monotonic() - start >= 0.55
+    assert handle.vehicle.armed
+    handle.faults.clear()
+    assert handle.faults.command_delay_s == 0.0
+    with pytest.raises(ValueError, match="command_delay_s"):
+        Faults(command_delay_s=-1.0)
 
     client.command_long(handle.sysid, MAV_CMD_SET_MESSAGE_INTERVAL, 33, 200_000)
     assert handle.link.rates_hz

@@ -13,7 +13,7 @@ from pydantic import SecretStr
 
 from fleet.sim import Faults
 from fleet.types import StatusText, Telemetry
-from service.dispatch.takeover import foreign_mode, reason_of
+from service.dispatch.takeover import Sending, foreign_mode, give_back_command, reason_of
 from service.fleet_link import FleetLink
 from service.missions import mission_public
 from service.settings import Settings
@@ -62,6 +62,25 @@ def test_reason_is_the_recent_statustexts() -> None:
     assert "no STATUSTEXT" in reason_of("loiter", texts[:1], 100.0)
 
 
+def test_a_heartbeat_before_the_answer_is_judged_only_when_the_mode_changed() -> None:
+    """Before a command's answer: the mode it went out in says nothing (a take-off from LAND
+    still shows LAND); another mode is news, and a mode-switching command may have undone it."""
+    goto = Sending("goto", start_s=10.0, mode="guided")
+    assert goto.stale(11.0, "guided") and not goto.stale(11.0, "rtl")
+    assert goto.may_have_undone(11.0)
+    goto.answered_s = 12.0
+    assert goto.stale(11.5, "guided") and not goto.stale(12.5, "guided")
+    assert goto.may_have_undone(11.5) and not goto.may_have_undone(12.5)
+    assert not Sending("set_fence", 10.0, "guided").may_have_undone(11.0)
+    assert [give_back_command(m) for m in ("rtl", "smart_rtl", "land", "posctl", "loiter")] == [
+        "return_to_launch",
+        "return_to_launch",
+        "land",
+        "hold",
+        "hold",
+    ]
+
+
 @pytest.fixture
 def settings(tmp_path: Path) -> Settings:
     return Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
@@ -88,8 +107,12 @@ async def test_pilot_and_failsafe_take_vehicles_until_resumed(
             assert answer.accepted == 2, answer
 
             def flying_leg(vid: str) -> bool:
+                # answered: a goto still on its way would undo the mode (the next test)
                 cmds = fl.dispatcher.store.commands(mission_id=mission.id, vehicle=vid)
-                return any(c.command == "goto" and '"leg"' in c.payload for c in cmds)
+                gotos = [c for c in cmds if c.command == "goto"]
+                return any('"leg"' in c.payload for c in gotos) and all(
+                    c.finished_at is not None for c in gotos
+                )
 
             assert await wait_until(lambda: flying_leg("d1") and flying_leg("d2"), 30.0)
             t0 = datetime.now(UTC)
@@ -127,6 +150,77 @@ async def test_pilot_and_failsafe_take_vehicles_until_resumed(
             assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 30.0)
             assert sims.handle("d1").vehicle.mode_name == "hold"
             assert "d1" not in fl.dispatcher.taken_over and "d2" in fl.dispatcher.taken_over
+    finally:
+        sims.stop()
+
+
+async def test_a_mode_a_goto_on_its_way_undid_is_given_back(
+    tmp_path: Path, settings: Settings
+) -> None:
+    """A pilot's sticks (PX4) and a battery failsafe (ArduCopter) strike while the service's
+    gotos are on their way; each goto runs 0.8 s late (a slow link), after the new mode, and
+    its DO_REPOSITION switches the vehicle back to Hold / GUIDED. The HEARTBEATs in between
+    tell the takeovers (they came before the answers but show a mode the vehicles were not in
+    when the gotos went out), and the service gives each its mode back: RTL to the failsafe's
+    vehicle, a hold (stop for the pilot) to the pilot's, logged with the reason. (Ignoring
+    every HEARTBEAT before an answer, the failsafe's RTL was lost and the vehicle flew on.)"""
+    home = scenario_home(ORIGIN, 0.0, 0.0)
+    sims = start_sims(2, home, spacing_m=15.0)  # d1 PX4, d2 ArduPilot
+    try:
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
+            assert r.status_code == 201, r.text
+            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            first = {
+                "d1": ([(0.0, 0.0), (-40.0, 20.0)], 0.0),
+                "d2": ([(15.0, 0.0), (60.0, 20.0)], 0.0),
+            }
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
+            assert answer.accepted == 2, answer
+            assert await wait_until(
+                lambda: all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2")), 40.0
+            )
+            store = fl.dispatcher.store
+            before = {v: len(store.commands(vehicle=v)) for v in ("d1", "d2")}
+            for vid in ("d1", "d2"):
+                sims.handle(vid).faults.command_delay_s = 0.8
+            second = {
+                "d1": ([(-40.0, 20.0), (-40.0, 80.0)], 0.0),
+                "d2": ([(60.0, 20.0), (60.0, 80.0)], 0.0),
+            }
+            dispatch = asyncio.get_running_loop().create_task(
+                fl.dispatcher.dispatch(mission, hand_plan(mission.id, 2, second))
+            )
+
+            def goto_on_its_way(vid: str) -> bool:
+                new = store.commands(vehicle=vid)[before[vid] :]
+                return any(c.command == "goto" and c.finished_at is None for c in new)
+
+            assert await wait_until(lambda: goto_on_its_way("d1") and goto_on_its_way("d2"), 10.0)
+            sims.handle("d1").rc_override()
+            sims.handle("d2").failsafe("battery")
+            assert await wait_until(lambda: len(fl.dispatcher.taken_over) == 2, 3.0)
+            d1, d2 = fl.dispatcher.taken_over["d1"], fl.dispatcher.taken_over["d2"]
+            assert (d1.mode, d2.mode) == ("posctl", "rtl")
+            assert "Battery Failsafe - RTL" in d2.reason
+            await dispatch
+
+            def given_back(vid: str, command: str) -> list[str]:
+                rows = store.commands(vehicle=vid)[before[vid] :]
+                return [c.payload for c in rows if c.command == command and c.result == "ok"]
+
+            assert await wait_until(
+                lambda: bool(given_back("d1", "hold") and given_back("d2", "return_to_launch")),
+                10.0,
+            ), store.commands(vehicle="d2")[before["d2"] :]
+            assert "give back posctl" in given_back("d1", "hold")[0]
+            assert "give back rtl" in given_back("d2", "return_to_launch")[0]
+            for vid in ("d1", "d2"):
+                sims.handle(vid).faults.command_delay_s = 0.0
+            # the failsafe's RTL stands (and nothing else goes to either vehicle)
+            assert await wait_until(lambda: sims.handle("d2").vehicle.mode_name == "rtl", 5.0)
+            assert sims.handle("d1").vehicle.mode_name == "hold"
+            assert set(fl.dispatcher.taken_over) == {"d1", "d2"}
     finally:
         sims.stop()
 
