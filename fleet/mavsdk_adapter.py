@@ -71,6 +71,7 @@ from fleet.errors import (
 )
 from fleet.mavsdk_callbacks import FiredCallbacks, newest_callback
 from fleet.mavsdk_log import route_mavsdk_log
+from fleet.native_calls import NativeCalls
 from fleet.types import (
     Autopilot,
     GeoPosition,
@@ -333,6 +334,11 @@ class MavsdkHub:
         """A (not yet connected) adapter for one fleet-file entry."""
         return MavsdkVehicle(self, spec, **options)
 
+    def keep(self, native: Any) -> None:
+        """Keep ``native`` (a plugin or system a blocking call may still use) from ever being
+        destroyed: its ``__del__`` would destroy it under the call."""
+        self._retired.append(native)
+
     def retire(self, plugin: Any) -> None:
         """Keep ``plugin``'s callback trampolines alive past its ``destroy()``."""
         for name in ("_subscriptions", "_callbacks"):
@@ -476,6 +482,7 @@ class MavsdkVehicle:
         self._text_seq = 0
         self._chunks: dict[int, list[str]] = {}
         self._tasks: set[asyncio.Task[None]] = set()
+        self._calls = NativeCalls()  # blocking parameter / geofence calls still running
         self._extra = {"vehicle_id": spec.vehicle_id}
         # the window's first sixth gives no estimate: a rate needs some fall to measure
         self._consumption = ConsumptionEstimator(
@@ -688,7 +695,7 @@ class MavsdkVehicle:
                 break
             try:
                 raw = await asyncio.wait_for(
-                    _in_daemon_thread(param.get_param_float, param_name), remaining
+                    self._calls.run(param.get_param_float, param_name), remaining
                 )
             except (ParamError, TimeoutError) as exc:
                 log.info(
@@ -858,17 +865,37 @@ class MavsdkVehicle:
     async def _detach(self) -> None:
         for task in list(self._tasks):
             task.cancel()
-        for plugin in (self._geofence, self._param, self._direct, self._telemetry, self._action):
-            if plugin is not None:
-                self._hub.retire(plugin)
-                with contextlib.suppress(Exception):
-                    plugin.destroy()
+        plugins = (self._geofence, self._param, self._direct, self._telemetry, self._action)
         self._direct = self._telemetry = self._action = None
         self._param = self._geofence = None
-        if self._system is not None:
-            with contextlib.suppress(Exception):
-                self._system.destroy()
-            self._system = None
+        system, self._system = self._system, None
+        # a blocking call past its caller's timeout still runs in the plugin: destroying it
+        # under the call is a segmentation fault; kept alive instead, should it never return
+        settle_s = 3.0 * self.command_timeout_s
+        settled = await self._calls.settle(settle_s)
+        if not settled:
+            log.warning(
+                "%s: %d blocking MAVSDK call(s) still running %.0f s after close: its plugins "
+                "are kept, not destroyed",
+                self.vehicle_id,
+                self._calls.running,
+                settle_s,
+                extra=self._extra,
+            )
+        for plugin in plugins:
+            if plugin is not None:
+                self._hub.retire(plugin)
+                if settled:
+                    with contextlib.suppress(Exception):
+                        plugin.destroy()
+                else:
+                    self._hub.keep(plugin)
+        if system is not None:
+            if settled:
+                with contextlib.suppress(Exception):
+                    system.destroy()
+            else:
+                self._hub.keep(system)
         if self._connection is not None:
             connection, self._connection = self._connection, None
             with contextlib.suppress(Exception):
@@ -1427,7 +1454,7 @@ class MavsdkVehicle:
         """A blocking MAVSDK parameter / geofence call on a daemon thread, within
         ``timeout_s``: its plugin error becomes :class:`CommandError` (the result's name)."""
         try:
-            return await asyncio.wait_for(_in_daemon_thread(fn), timeout_s)
+            return await asyncio.wait_for(self._calls.run(fn), timeout_s)
         except (GeofenceError, ParamError) as exc:
             raise CommandError(self.vehicle_id, command, str(exc.result)) from exc
         except TimeoutError as exc:
@@ -1442,33 +1469,6 @@ if TYPE_CHECKING:
 
     def _conforms(vehicle: MavsdkVehicle) -> VehicleAdapter:
         return vehicle  # mypy checks MavsdkVehicle against the protocol here
-
-
-async def _in_daemon_thread(fn: Callable[..., T], *args: Any) -> T:
-    """``fn(*args)`` on a daemon thread of its own: MAVSDK's blocking parameter read can
-    stay blocked on a vehicle that never answers, and a pool thread stuck there would keep
-    the interpreter from exiting (the pool's threads are joined at exit)."""
-    loop = asyncio.get_running_loop()
-    fut: asyncio.Future[T] = loop.create_future()
-
-    done = _threadsafe_setter(loop, fut)
-
-    def run() -> None:
-        try:
-            value = fn(*args)
-        except BaseException as exc:  # handed to the awaiting task
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(_fail, fut, exc)
-        else:
-            done(value)
-
-    threading.Thread(target=run, name="mavsdk-param", daemon=True).start()
-    return await fut
-
-
-def _fail(fut: asyncio.Future[Any], exc: BaseException) -> None:
-    if not fut.done():
-        fut.set_exception(exc)
 
 
 def _distance_m(a: GeoPosition, b: GeoPosition) -> float:
