@@ -98,6 +98,7 @@ import time
 from collections import Counter
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -131,6 +132,7 @@ from service.frames import LocalFrame
 from service.plan_geojson import guards_of
 from service.scenario_geojson import route_feature, scenario_frame, scenario_mission_body
 from service.schemas import PlanPublic
+from service.store import CommandRecord
 
 NAME = "endurance"
 DESCRIPTION = "a 3-hour event on 25-minute batteries: the service's spares, and one fewer (#14)"
@@ -324,6 +326,7 @@ class Run:
     updates_failed: int = 0
     dropped_events: int = 0
     airspace_waits: list[dict[str, Any]] = field(default_factory=list)
+    flights_home: list[dict[str, Any]] = field(default_factory=list)
 
 
 class _AirspaceWaits(logging.Handler):
@@ -573,7 +576,15 @@ async def fly_event(
                     t = parade_s() if t0 else -1.0
                     if ev.type is EventKind.RELIEF_FLIGHT and ev.vehicle is not None:
                         reliefs.on(ev.vehicle, ev.data)
-                        keep = ("relieves", "battery_percent", "note", "revision", "airborne")
+                        keep = (
+                            "relieves",
+                            "battery_percent",
+                            "note",
+                            "revision",
+                            "airborne",
+                            "path_m",
+                            "straight_m",
+                        )
                         run.events.append(
                             {
                                 "t_min": round(t / 60.0, 3),
@@ -711,6 +722,10 @@ async def fly_event(
             run.failsafes = {
                 v: h.battery_failsafes for v, h in handles.items() if h.battery_failsafes
             }
+            t0_wall = datetime.now(UTC) - timedelta(seconds=time.monotonic() - t0[0])
+            run.flights_home = flights_home(
+                run.events, dispatcher.store.commands(mission_id=mission), t0_wall, x, guard_alt
+            )
             drainer.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await drainer
@@ -770,6 +785,49 @@ def _summarize(run: Run, samples: list[_Sample], event_s: float) -> None:
         run.held_by_10min.append(
             round(float(w[inside & (held >= GUARDS)].sum()) / total, 4) if total > 0 else 1.0
         )
+
+
+def flights_home(
+    events: list[dict[str, Any]],
+    commands: list[CommandRecord],
+    t0_wall: datetime,
+    speedup: float,
+    guard_amsl_m: float,
+) -> list[dict[str, Any]]:
+    """Each flight home (a ``home`` event to the vehicle's next ``landing``, ``returning`` or
+    ``landed``): parade seconds, battery used, the path and straight distances, and the
+    highest goto above the guard altitude (its transit layer) -- what the schedule's landing
+    time has to count."""
+    out: list[dict[str, Any]] = []
+    open_: dict[str, dict[str, Any]] = {}
+    for e in events:
+        vid = e["vehicle"]
+        if e["action"] == "home" and vid not in open_:
+            open_[vid] = e
+        elif e["action"] in ("landing", "returning", "landed") and vid in open_:
+            start = open_.pop(vid)
+            a = t0_wall + timedelta(seconds=60.0 * start["t_min"] / speedup)
+            b = t0_wall + timedelta(seconds=60.0 * e["t_min"] / speedup)
+            alts = [
+                json.loads(c.payload).get("alt_amsl_m")
+                for c in commands
+                if c.vehicle == vid and c.command == "goto" and a <= c.sent_at <= b
+            ]
+            alts = [float(z) for z in alts if z is not None]
+            out.append(
+                {
+                    "t_min": start["t_min"],
+                    "vehicle": vid,
+                    "end": e["action"],
+                    "flight_s": round(60.0 * (e["t_min"] - start["t_min"]), 1),
+                    "battery_percent": start.get("battery_percent"),
+                    "path_m": start.get("path_m"),
+                    "straight_m": start.get("straight_m"),
+                    "top_above_guard_m": round(max(alts) - guard_amsl_m, 1) if alts else None,
+                    "gotos": len(alts),
+                }
+            )
+    return out
 
 
 def _transits(events: list[dict[str, Any]]) -> list[float]:
@@ -838,6 +896,7 @@ def run_json(run: Run) -> dict[str, Any]:
         "events": run.events,
         "plans": run.plans,
         "airspace_waits": run.airspace_waits,
+        "flights_home": run.flights_home,
     }
 
 

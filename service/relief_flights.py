@@ -571,12 +571,14 @@ class ReliefFlights:
         yaw = v.telemetry.heading_deg if v.telemetry.heading_deg is not None else 0.0
         s.home_tries += 1
         s.first = await self._fly(spec, mission, vehicle, paths[0], yaw)
-        flight = leg_time_s(polyline_length(paths[0]), v.cruise_m_s, v.accel_m_s2)
+        path_m = polyline_length(paths[0])
+        flight = leg_time_s(path_m, v.cruise_m_s, v.accel_m_s2)
         # twice the flight, a wait for airspace and the margin: then it is overdue
         wait = self.dispatcher.config.airspace_wait_s
         s.due_s = now_s + HOME_OVERDUE_FACTOR * flight + wait + self.margin_s
         self._event(mission.mission, vehicle, "home", note=why,
-                    battery_percent=v.telemetry.battery_percent)  # fmt: skip
+                    battery_percent=v.telemetry.battery_percent, path_m=round(path_m, 1),
+                    straight_m=round(math.dist(start, home), 1))  # fmt: skip
 
     async def _fly(
         self,
