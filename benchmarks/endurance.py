@@ -724,7 +724,7 @@ async def fly_event(
             }
             t0_wall = datetime.now(UTC) - timedelta(seconds=time.monotonic() - t0[0])
             run.flights_home = flights_home(
-                run.events, dispatcher.store.commands(mission_id=mission), t0_wall, x, guard_alt
+                run.events, _all_commands(dispatcher, mission), t0_wall, x, guard_alt
             )
             drainer.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -785,6 +785,16 @@ def _summarize(run: Run, samples: list[_Sample], event_s: float) -> None:
         run.held_by_10min.append(
             round(float(w[inside & (held >= GUARDS)].sum()) / total, 4) if total > 0 else 1.0
         )
+
+
+def _all_commands(dispatcher: Dispatcher, mission: int) -> list[CommandRecord]:
+    """The mission's whole command log (the store pages it)."""
+    out: list[CommandRecord] = []
+    while page := dispatcher.store.commands(
+        mission_id=mission, after_id=out[-1].id if out else None
+    ):
+        out.extend(page)
+    return out
 
 
 def flights_home(

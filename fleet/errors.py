@@ -65,13 +65,17 @@ class VehicleLost(FleetError):
 
 
 class SafetyViolation(FleetError):
-    """The safety gate refused a goto; ``rule`` names the limit, ``reason`` says by how much."""
+    """The safety gate refused a goto; ``rule`` names the limit, ``reason`` says by how much,
+    ``other`` the vehicle a separation refusal keeps it from (``None`` for other rules)."""
 
-    def __init__(self, vehicle_id: str, rule: str, reason: str) -> None:
+    def __init__(
+        self, vehicle_id: str, rule: str, reason: str, *, other: str | None = None
+    ) -> None:
         super().__init__(f"{vehicle_id}: goto refused by safety gate ({rule}): {reason}")
         self.vehicle_id = vehicle_id
         self.rule = rule
         self.reason = reason
+        self.other = other
 
 
 class FleetFileError(FleetError):

@@ -654,6 +654,7 @@ def _failure(
         error=str(error),
         error_type=type(error).__name__,
         seconds=seconds,
+        other_vehicle=getattr(error, "other", None),
     )
 
 

@@ -323,4 +323,5 @@ class SafetyGate:
             SafetyRule.SEPARATION,
             f"target is {dist:.1f} m (horizontal) from {other_id}'s {what}, "
             f"{min_sep - dist:.1f} m short of the minimum separation of {min_sep:.1f} m",
+            other=other_id,
         )

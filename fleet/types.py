@@ -169,3 +169,5 @@ class CommandOutcome:
     error: str | None = None
     error_type: str | None = None
     seconds: float = 0.0
+    #: a goto the safety gate refused for separation: the vehicle it would come too close to
+    other_vehicle: str | None = None

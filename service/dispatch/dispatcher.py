@@ -168,7 +168,8 @@ class Dispatcher:
         return pilot.state
 
     def waiting_for(self, vehicle_id: str) -> str | None:
-        """The vehicle whose airspace ``vehicle_id``'s pilot is waiting for now, if any."""
+        """The vehicle whose airspace (or, refused by the safety gate, whose target)
+        ``vehicle_id``'s pilot is waiting for now, if any."""
         pilot = self._pilots.get(vehicle_id)
         return pilot.blocker if pilot is not None and pilot.state == "flying" else None
 

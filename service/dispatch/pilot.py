@@ -483,11 +483,15 @@ class Pilot:
     async def _give_way(self, order: FlightOrder, here: GeoPosition) -> bool:
         """Two vehicles each waiting for the other -- one hovering on the other's way, waiting
         for the part of that way the other reserved (a take-off column under a flight home
-        when the layers cannot keep them apart, the 3-hour benchmark's home area): neither
-        moves until one order fails. The one with more battery (the later id on a tie) climbs
-        one separation out of the other's way (or, under the ceiling, descends one, never below
-        the guard altitude); True when it did (its motions are then routed again from there),
-        False when it is not its turn or neither move is clear."""
+        when the layers cannot keep them apart, the 3-hour benchmark's home area), or refused
+        by the safety gate for a target within the separation of the other's (a flight home's
+        descent beside a climb that waits for that descent): neither moves until one order
+        fails. The one with more battery (the later id on a tie) climbs one separation out of
+        the other's way (or, under the ceiling, descends one, never below the guard altitude),
+        or else hops level straight away from the other to the separation plus the stop margin
+        (out of a column beside it, where no vertical move helps); True when it did (its
+        motions are then routed again from there), False when it is not its turn or no move
+        is clear."""
         other = self.blocker
         if other is None or self.dispatcher.waiting_for(other) != self.vehicle_id:
             return False
@@ -500,21 +504,41 @@ class Pilot:
             return False  # the other gives way
         step = max(order.min_separation_m, 1.0)
         tolerance = self.dispatcher.config.arrive_alt_tolerance_m
+        moves: list[tuple[_Motion, float]] = []
         for alt in (here.alt_amsl_m + step, here.alt_amsl_m - step):
-            move = _vertical(here, alt)
-            if alt < order.guard_amsl_m - tolerance or order.gate.check(
-                self.vehicle_id, move.target
-            ):
-                continue  # under the guard altitude, over the ceiling, in a roof's keep-out
+            if alt >= order.guard_amsl_m - tolerance:  # never under the guard altitude
+                moves.append((_vertical(here, alt), step))
+        away = self._step_away(order, here, other)
+        if away is not None:
+            # a vertical move is no way out of a column (a descent, a climb) beside it
+            moves.append(away)
+        for move, metres in moves:
+            if order.gate.check(self.vehicle_id, move.target):
+                continue  # over the ceiling, in a roof's keep-out, out of the fence
             try:
                 await self._move(order, move, clear="all")
             except _NotClear:
                 continue
             logger.info("%s gave way to %s: %s %.0f m", self.vehicle_id, other, move.what,
-                        step, extra=self._extra)  # fmt: skip
+                        metres, extra=self._extra)  # fmt: skip
             return True
         self.blocker = other
         return False
+
+    def _step_away(
+        self, order: FlightOrder, here: GeoPosition, other: str
+    ) -> tuple[_Motion, float] | None:
+        """The level hop straight away from ``other`` (where it is) to the separation plus
+        the stop margin from it; ``None`` when already that far or its position is unknown."""
+        there = self.dispatcher.fleet.telemetry(other)[other].position
+        if there is None:
+            return None
+        apart = horizontal_m(here, there)
+        wanted = order.min_separation_m + self.dispatcher.config.stop_margin_m
+        if apart >= wanted or apart < 0.1:
+            return None  # (right above or below it: no direction to tell)
+        level = GeoPosition(there.lat, there.lon, here.alt_amsl_m)
+        return _Motion(_along(level, here, wanted / apart), "hop"), wanted - apart
 
     async def _wait_clear(
         self, order: FlightOrder, a: GeoPosition, b: GeoPosition, command: str
@@ -638,6 +662,7 @@ class Pilot:
             if commanded is None and self._drifted_off(order, motion, here):
                 raise _OffRoute
             goal, why = self._clear_goal(order, here, motion.target, motion.margin_m)
+            refused = False
             if motion.corner is not None and commanded is None and goal is not motion.target:
                 # the cut corner is not clear with its margin: finish the corner instead (the
                 # vehicle is still flying to it) and fly this leg plainly from there
@@ -680,9 +705,11 @@ class Pilot:
                         raise _NotClear
                     if not separation:
                         raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
-                    # the gate keeps that spot for another vehicle's target: retry
-                    why = outcome.error
-            if goal is not motion.target:
+                    # the gate keeps that spot for another vehicle's target: retry -- and if
+                    # that vehicle waits for this one's airspace, one of the two gives way
+                    why, refused = outcome.error, True
+                    self.blocker = outcome.other_vehicle
+            if goal is not motion.target or refused:
                 self._note_wait(order, f"goto {motion.what}", why)
                 if clear is None and await self._give_way(order, here):
                     raise _OffRoute  # route again from above the other's way

@@ -231,6 +231,7 @@ async def test_a_timed_out_and_a_refused_goto_are_values_in_the_batch(
         again = await fleet.goto_many({"d1": near_old})
         assert again["d1"].error_type == "SafetyViolation"
         assert "from d3's possible current target" in (again["d1"].error or "")
+        assert again["d1"].other_vehicle == "d3"
 
         # A batch checked while another batch's goto is still in flight sees its target.
         sim_fleet[0].faults.ack_delay_s = 1.0

@@ -132,6 +132,7 @@ def test_batch_separation_refuses_the_later_of_two_close_targets() -> None:
     assert violation.rule == SafetyRule.SEPARATION
     assert "5.0 m (horizontal) from d1's target in this batch" in violation.reason
     assert "3.0 m short of the minimum separation of 8.0 m" in violation.reason
+    assert violation.other == "d1"  # who it keeps d2 from: a pilot waits for that vehicle
 
 
 def test_separation_is_horizontal_so_stacking_vertically_is_refused() -> None:

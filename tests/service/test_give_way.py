@@ -111,3 +111,69 @@ async def test_two_vehicles_waiting_for_each_other_give_way_and_both_arrive(
             assert math.hypot(east - 15.0, north) >= margin - 0.3, (east, north, margin)
     finally:
         sims.stop()
+
+
+async def test_a_descent_the_gate_refuses_beside_a_climb_that_waits_for_it_gives_way(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The 3-hour benchmark's standoff (run M): d1, low on battery, is home at its layer and
+    descends onto its guard altitude there; d2 holds 7 m from that point at the guard altitude,
+    so the safety gate refuses d1's descent for d2's target. d2 is sent on; its climb column
+    meets d1 above it, so it waits for d1. Neither vertical move gets d2 out of d1's column
+    (up meets d1, down is under the guard altitude): d2 hops level away from d1 to the
+    separation plus the stop margin, d1 descends, and both arrive, never closer than the
+    separation."""
+    caplog.set_level(logging.INFO, logger="service.dispatch.pilot")
+    sims = start_sims(2, scenario_home(ORIGIN, 0.0, 0.0), spacing_m=15.0)  # homes x = 0, 15
+    settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
+    try:
+        async with running_app(with_fleet(settings, tmp_path / "f.toml", sims), FAST) as (
+            app,
+            client,
+        ):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
+            assert r.status_code == 201, r.text
+            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            first = {"d1": ([(0.0, 0.0), (-60.0, 0.0)], 90.0)}
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
+            assert answer.accepted == 1, answer
+            assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 60.0)
+            beside = await fl.dispatcher.fly(
+                mission, "d2", _path([(15.0, 0.0), (7.0, 0.0)]), 0.0, seq=2, revision=0
+            )
+            assert (await beside).ok
+            assert await wait_until(lambda: fl.dispatcher.state("d2") == "arrived", 60.0)
+            sims.handle("d1").set_battery(40.0)
+            sampler = Sampler(sims).start()
+            home = await fl.dispatcher.fly(
+                mission, "d1", _path([(-60.0, 0.0), (0.0, 0.0)]), 90.0, seq=3, revision=0
+            )
+
+            def refused() -> bool:
+                return any(
+                    "refused by safety gate" in r.getMessage() and "d1 waits" in r.getMessage()
+                    for r in caplog.records
+                )
+
+            assert await wait_until(refused, 60.0), "d1's descent was never refused"
+            on = await fl.dispatcher.fly(
+                mission, "d2", _path([(7.0, 0.0), (-60.0, 60.0)]), 270.0, seq=4, revision=0
+            )
+
+            def both() -> bool:
+                return all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2"))
+
+            # without giving way one order fails after the airspace wait (15 s + the legs)
+            assert await wait_until(both, 90.0), {
+                v: (fl.dispatcher.state(v), fl.dispatcher.pilot(v).failure) for v in ("d1", "d2")
+            }
+            await sampler.stop()
+            assert (await home).ok and (await on).ok
+            gave = [r.getMessage() for r in caplog.records if "gave way" in r.getMessage()]
+            assert gave and all(m.startswith("d2 gave way to d1: hop") for m in gave), gave
+            closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
+            assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"
+    finally:
+        sims.stop()
