@@ -7,15 +7,17 @@ import math
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 import pytest
 from pydantic import SecretStr
 
 from fleet.altitude import distance_m
 from service.dispatch import DispatchConfig, mission_layers
+from service.fleet_link import FleetLink
 from service.frames import LocalFrame
 from service.missions import mission_public
-from service.schemas import PlanPublic
+from service.schemas import MissionPublic, PlanPublic
 from service.settings import Settings
 from tests.service.fleet_support import (
     Sampler,
@@ -42,6 +44,16 @@ def lonlat(points: list[tuple[float, float]]) -> list[list[float]]:
 
 def ring(points: list[tuple[float, float]]) -> list[list[float]]:
     return lonlat([*points, points[0]])
+
+
+async def post_mission(
+    client: httpx.AsyncClient, fl: FleetLink, vehicles: list[str]
+) -> MissionPublic:
+    """POST :func:`mission_body` for ``vehicles`` (201 asserted); the mission as stored."""
+    r = await client.post("/v1/missions", json=mission_body(vehicles), headers=HEADERS)
+    assert r.status_code == 201, r.text
+    assert fl.missions is not None
+    return mission_public(fl.missions.store.require_mission(r.json()["id"]))
 
 
 def mission_body(vehicles: list[str], height_m: float = 20.0) -> dict[str, Any]:

@@ -4,21 +4,25 @@ home's way and each waited for the other until one order failed."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
 import math
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
 from pydantic import SecretStr
 
 from fleet.types import GeoPosition
-from service.missions import mission_public
+from service.fleet_link import FleetLink, FleetOptions
+from service.schemas import MissionPublic
 from service.settings import Settings
 from tests.service.fleet_support import (
     FAST,
     Sampler,
+    Sims,
     link,
     running_app,
     scenario_home,
@@ -29,17 +33,41 @@ from tests.service.fleet_support import (
 )
 from tests.service.test_dispatch import (
     FRAME,
-    HEADERS,
     MIN_SEP,
     OPERATOR,
     ORIGIN,
     hand_plan,
-    mission_body,
+    post_mission,
 )
 
 #: One transit layer (guard altitude 30 m, separation 10 m): the layers cannot keep two
 #: crossing flights apart, as with many vehicles under a low ceiling.
 ONE_LAYER = dataclasses.replace(FAST, dispatch=dataclasses.replace(FAST.dispatch, max_alt_m=45.0))
+
+
+@contextlib.asynccontextmanager
+async def _d1_at_its_guard(
+    tmp_path: Path, options: FleetOptions
+) -> AsyncIterator[tuple[FleetLink, MissionPublic, Sims]]:
+    """Two simulated PX4s (homes x = 0, 15), the app, a mission of both, and d1 flown up
+    first to its guard (-60, 0), west of both homes."""
+    sims = start_sims(2, scenario_home(ORIGIN, 0.0, 0.0), spacing_m=15.0)
+    settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
+    try:
+        async with running_app(with_fleet(settings, tmp_path / "f.toml", sims), options) as (
+            app,
+            client,
+        ):
+            fl = link(app)
+            await wait_fleet_ready(fl, sims)
+            mission = await post_mission(client, fl, ["d1", "d2"])
+            first = {"d1": ([(0.0, 0.0), (-60.0, 0.0)], 90.0)}
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
+            assert answer.accepted == 1, answer
+            assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 60.0)
+            yield fl, mission, sims
+    finally:
+        sims.stop()
 
 
 def _path(points: list[tuple[float, float]]) -> list[GeoPosition]:
@@ -56,61 +84,42 @@ async def test_two_vehicles_waiting_for_each_other_give_way_and_both_arrive(
     separation out of the way, d1 passes, and both arrive; no two airborne vehicles ever come
     closer than the separation (the simulator's truth at 20 Hz)."""
     caplog.set_level(logging.INFO, logger="service.dispatch.pilot")
-    sims = start_sims(2, scenario_home(ORIGIN, 0.0, 0.0), spacing_m=15.0)  # homes x = 0, 15
-    settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
-    try:
-        async with running_app(with_fleet(settings, tmp_path / "f.toml", sims), ONE_LAYER) as (
-            app,
-            client,
-        ):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
-            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
-            assert r.status_code == 201, r.text
-            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
-            # d1 up first, west of both homes
-            first = await fl.dispatcher.dispatch(
-                mission, hand_plan(mission.id, 1, {"d1": ([(0.0, 0.0), (-60.0, 0.0)], 90.0)})
-            )
-            assert first.accepted == 1, first
-            assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 60.0)
-            sims.handle("d1").set_battery(40.0)
-            sampler = Sampler(sims).start()
-            west = await fl.dispatcher.fly(
-                mission, "d2", _path([(15.0, 0.0), (-100.0, 0.0)]), 270.0, seq=2, revision=0
-            )
-            east = await fl.dispatcher.fly(
-                mission, "d1", _path([(-60.0, 0.0), (100.0, 0.0)]), 90.0, seq=2, revision=0
-            )
+    async with _d1_at_its_guard(tmp_path, ONE_LAYER) as (fl, mission, sims):
+        sims.handle("d1").set_battery(40.0)
+        sampler = Sampler(sims).start()
+        west = await fl.dispatcher.fly(
+            mission, "d2", _path([(15.0, 0.0), (-100.0, 0.0)]), 270.0, seq=2, revision=0
+        )
+        east = await fl.dispatcher.fly(
+            mission, "d1", _path([(-60.0, 0.0), (100.0, 0.0)]), 90.0, seq=2, revision=0
+        )
 
-            def both() -> bool:
-                return all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2"))
+        def both() -> bool:
+            return all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2"))
 
-            # without giving way one order fails after the airspace wait (15 s + the legs)
-            assert await wait_until(both, 90.0), {
-                v: (fl.dispatcher.state(v), fl.dispatcher.pilot(v).failure) for v in ("d1", "d2")
-            }
-            await sampler.stop()
-            assert (await west).ok and (await east).ok
-            gave = [r.getMessage() for r in caplog.records if "gave way" in r.getMessage()]
-            assert gave and all(m.startswith("d2 gave way to d1") for m in gave), gave
-            closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
-            assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"
-            # d1's first stop, short of d2's take-off column (x = 15) while d2 waited in it,
-            # keeps the stop margin too: a real vehicle overshoots a stop (PX4 SITL by 1.2 m,
-            # and 8.9 m apart when it stopped at exactly the separation). (Its later stops are
-            # short of d2 giving way below it.)
-            stops = [
-                json.loads(c.payload)
-                for c in fl.dispatcher.store.commands(vehicle="d1")
-                if c.command == "goto" and json.loads(c.payload).get("partial")
-            ]
-            assert stops, "d1 was never stopped short"
-            east, north = FRAME.to_enu([[stops[0]["lon"], stops[0]["lat"]]])[0]
-            margin = MIN_SEP + fl.dispatcher.config.stop_margin_m
-            assert math.hypot(east - 15.0, north) >= margin - 0.3, (east, north, margin)
-    finally:
-        sims.stop()
+        # without giving way one order fails after the airspace wait (15 s + the legs)
+        assert await wait_until(both, 90.0), {
+            v: (fl.dispatcher.state(v), fl.dispatcher.pilot(v).failure) for v in ("d1", "d2")
+        }
+        await sampler.stop()
+        assert (await west).ok and (await east).ok
+        gave = [r.getMessage() for r in caplog.records if "gave way" in r.getMessage()]
+        assert gave and all(m.startswith("d2 gave way to d1") for m in gave), gave
+        closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
+        assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"
+        # d1's first stop, short of d2's take-off column (x = 15) while d2 waited in it,
+        # keeps the stop margin too: a real vehicle overshoots a stop (PX4 SITL by 1.2 m,
+        # and 8.9 m apart when it stopped at exactly the separation). (Its later stops are
+        # short of d2 giving way below it.)
+        stops = [
+            json.loads(c.payload)
+            for c in fl.dispatcher.store.commands(vehicle="d1")
+            if c.command == "goto" and json.loads(c.payload).get("partial")
+        ]
+        assert stops, "d1 was never stopped short"
+        east, north = FRAME.to_enu([[stops[0]["lon"], stops[0]["lat"]]])[0]
+        margin = MIN_SEP + fl.dispatcher.config.stop_margin_m
+        assert math.hypot(east - 15.0, north) >= margin - 0.3, (east, north, margin)
 
 
 async def test_a_descent_the_gate_refuses_beside_a_climb_that_waits_for_it_gives_way(
@@ -124,56 +133,39 @@ async def test_a_descent_the_gate_refuses_beside_a_climb_that_waits_for_it_gives
     separation plus the stop margin, d1 descends, and both arrive, never closer than the
     separation."""
     caplog.set_level(logging.INFO, logger="service.dispatch.pilot")
-    sims = start_sims(2, scenario_home(ORIGIN, 0.0, 0.0), spacing_m=15.0)  # homes x = 0, 15
-    settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
-    try:
-        async with running_app(with_fleet(settings, tmp_path / "f.toml", sims), FAST) as (
-            app,
-            client,
-        ):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
-            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
-            assert r.status_code == 201, r.text
-            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
-            first = {"d1": ([(0.0, 0.0), (-60.0, 0.0)], 90.0)}
-            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
-            assert answer.accepted == 1, answer
-            assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 60.0)
-            beside = await fl.dispatcher.fly(
-                mission, "d2", _path([(15.0, 0.0), (7.0, 0.0)]), 0.0, seq=2, revision=0
-            )
-            assert (await beside).ok
-            assert await wait_until(lambda: fl.dispatcher.state("d2") == "arrived", 60.0)
-            sims.handle("d1").set_battery(40.0)
-            sampler = Sampler(sims).start()
-            home = await fl.dispatcher.fly(
-                mission, "d1", _path([(-60.0, 0.0), (0.0, 0.0)]), 90.0, seq=3, revision=0
+    async with _d1_at_its_guard(tmp_path, FAST) as (fl, mission, sims):
+        beside = await fl.dispatcher.fly(
+            mission, "d2", _path([(15.0, 0.0), (7.0, 0.0)]), 0.0, seq=2, revision=0
+        )
+        assert (await beside).ok
+        assert await wait_until(lambda: fl.dispatcher.state("d2") == "arrived", 60.0)
+        sims.handle("d1").set_battery(40.0)
+        sampler = Sampler(sims).start()
+        home = await fl.dispatcher.fly(
+            mission, "d1", _path([(-60.0, 0.0), (0.0, 0.0)]), 90.0, seq=3, revision=0
+        )
+
+        def refused() -> bool:
+            return any(
+                "refused by safety gate" in r.getMessage() and "d1 waits" in r.getMessage()
+                for r in caplog.records
             )
 
-            def refused() -> bool:
-                return any(
-                    "refused by safety gate" in r.getMessage() and "d1 waits" in r.getMessage()
-                    for r in caplog.records
-                )
+        assert await wait_until(refused, 60.0), "d1's descent was never refused"
+        on = await fl.dispatcher.fly(
+            mission, "d2", _path([(7.0, 0.0), (-60.0, 60.0)]), 270.0, seq=4, revision=0
+        )
 
-            assert await wait_until(refused, 60.0), "d1's descent was never refused"
-            on = await fl.dispatcher.fly(
-                mission, "d2", _path([(7.0, 0.0), (-60.0, 60.0)]), 270.0, seq=4, revision=0
-            )
+        def both() -> bool:
+            return all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2"))
 
-            def both() -> bool:
-                return all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2"))
-
-            # without giving way one order fails after the airspace wait (15 s + the legs)
-            assert await wait_until(both, 90.0), {
-                v: (fl.dispatcher.state(v), fl.dispatcher.pilot(v).failure) for v in ("d1", "d2")
-            }
-            await sampler.stop()
-            assert (await home).ok and (await on).ok
-            gave = [r.getMessage() for r in caplog.records if "gave way" in r.getMessage()]
-            assert gave and all(m.startswith("d2 gave way to d1: hop") for m in gave), gave
-            closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
-            assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"
-    finally:
-        sims.stop()
+        # without giving way one order fails after the airspace wait (15 s + the legs)
+        assert await wait_until(both, 90.0), {
+            v: (fl.dispatcher.state(v), fl.dispatcher.pilot(v).failure) for v in ("d1", "d2")
+        }
+        await sampler.stop()
+        assert (await home).ok and (await on).ok
+        gave = [r.getMessage() for r in caplog.records if "gave way" in r.getMessage()]
+        assert gave and all(m.startswith("d2 gave way to d1: hop") for m in gave), gave
+        closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
+        assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"

@@ -29,7 +29,14 @@ from tests.service.fleet_support import (
     wait_until,
     with_fleet,
 )
-from tests.service.test_dispatch import HEADERS, OPERATOR, ORIGIN, hand_plan, mission_body
+from tests.service.test_dispatch import (
+    HEADERS,
+    OPERATOR,
+    ORIGIN,
+    hand_plan,
+    mission_body,
+    post_mission,
+)
 
 PX4_MODES = frozenset({"hold", "takeoff"})
 
@@ -96,9 +103,7 @@ async def test_pilot_and_failsafe_take_vehicles_until_resumed(
     sims = start_sims(2, home, spacing_m=15.0)  # d1 PX4, d2 ArduPilot
     try:
         async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
-            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
-            assert r.status_code == 201, r.text
-            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            mission = await post_mission(client, fl, ["d1", "d2"])
             far = {
                 "d1": ([(0.0, 0.0), (-100.0, 20.0), (-100.0, 180.0)], 0.0),
                 "d2": ([(15.0, 0.0), (150.0, 20.0), (150.0, 180.0)], 0.0),
@@ -168,9 +173,7 @@ async def test_a_mode_a_goto_on_its_way_undid_is_given_back(
     sims = start_sims(2, home, spacing_m=15.0)  # d1 PX4, d2 ArduPilot
     try:
         async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
-            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
-            assert r.status_code == 201, r.text
-            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            mission = await post_mission(client, fl, ["d1", "d2"])
             first = {
                 "d1": ([(0.0, 0.0), (-40.0, 20.0)], 0.0),
                 "d2": ([(15.0, 0.0), (60.0, 20.0)], 0.0),
@@ -233,8 +236,7 @@ async def test_each_vehicle_returns_at_its_own_altitude(tmp_path: Path, settings
     sims = start_sims(2, home, spacing_m=15.0)
     try:
         async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
-            r = await client.post("/v1/missions", json=mission_body(["d1", "d2"]), headers=HEADERS)
-            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            mission = await post_mission(client, fl, ["d1", "d2"])
             orders = {
                 "d1": ([(0.0, 0.0), (-40.0, 20.0)], 0.0),
                 "d2": ([(15.0, 0.0), (90.0, 20.0)], 0.0),
@@ -377,9 +379,7 @@ async def test_a_take_off_from_the_land_a_landing_left_is_not_a_takeover(
         async with running_app(fleet_settings, replace(FAST, health=health)) as (app, client):
             fl = link(app)
             await wait_fleet_ready(fl, sims)
-            r = await client.post("/v1/missions", json=mission_body(["d1"]), headers=HEADERS)
-            assert r.status_code == 201, r.text
-            mission = mission_public(fl.missions.store.require_mission(r.json()["id"]))  # type: ignore[union-attr]
+            mission = await post_mission(client, fl, ["d1"])
             faults = sims.handle("d1").faults
             for seq in (1, 2):
                 refusal = None
