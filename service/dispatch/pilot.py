@@ -52,6 +52,7 @@ __all__ = [
     "flight_time_s",
     "horizontal_m",
     "route_from",
+    "step_away",
 ]
 
 logger = logging.getLogger(__name__)
@@ -488,10 +489,10 @@ class Pilot:
         descent beside a climb that waits for that descent): neither moves until one order
         fails. The one with more battery (the later id on a tie) climbs one separation out of
         the other's way (or, under the ceiling, descends one, never below the guard altitude),
-        or else hops level straight away from the other to the separation plus the stop margin
-        (out of a column beside it, where no vertical move helps); True when it did (its
-        motions are then routed again from there), False when it is not its turn or no move
-        is clear."""
+        or else, within the other's separation, hops level straight away from it
+        (:func:`step_away`: out of a column beside it, where no vertical move helps); True
+        when it did (its motions are then routed again from there), False when it is not its
+        turn or no move is clear."""
         other = self.blocker
         if other is None or self.dispatcher.waiting_for(other) != self.vehicle_id:
             return False
@@ -508,10 +509,14 @@ class Pilot:
         for alt in (here.alt_amsl_m + step, here.alt_amsl_m - step):
             if alt >= order.guard_amsl_m - tolerance:  # never under the guard altitude
                 moves.append((_vertical(here, alt), step))
-        away = self._step_away(order, here, other)
+        there = self.dispatcher.fleet.telemetry(other)[other].position
+        cfg = self.dispatcher.config
+        away = None if there is None else step_away(
+            here, there, order.min_separation_m, cfg.stop_margin_m + cfg.arrive_tolerance_m
+        )  # fmt: skip
         if away is not None:
             # a vertical move is no way out of a column (a descent, a climb) beside it
-            moves.append(away)
+            moves.append((_Motion(away, "hop"), horizontal_m(here, away)))
         for move, metres in moves:
             if order.gate.check(self.vehicle_id, move.target):
                 continue  # over the ceiling, in a roof's keep-out, out of the fence
@@ -524,21 +529,6 @@ class Pilot:
             return True
         self.blocker = other
         return False
-
-    def _step_away(
-        self, order: FlightOrder, here: GeoPosition, other: str
-    ) -> tuple[_Motion, float] | None:
-        """The level hop straight away from ``other`` (where it is) to the separation plus
-        the stop margin from it; ``None`` when already that far or its position is unknown."""
-        there = self.dispatcher.fleet.telemetry(other)[other].position
-        if there is None:
-            return None
-        apart = horizontal_m(here, there)
-        wanted = order.min_separation_m + self.dispatcher.config.stop_margin_m
-        if apart >= wanted or apart < 0.1:
-            return None  # (right above or below it: no direction to tell)
-        level = GeoPosition(there.lat, there.lon, here.alt_amsl_m)
-        return _Motion(_along(level, here, wanted / apart), "hop"), wanted - apart
 
     async def _wait_clear(
         self, order: FlightOrder, a: GeoPosition, b: GeoPosition, command: str
@@ -947,6 +937,22 @@ def route_from(order: FlightOrder, here: GeoPosition, tolerance_m: float) -> lis
     ):
         rest = [path[0], *rest]
     return rest
+
+
+def step_away(
+    here: GeoPosition, there: GeoPosition, separation_m: float, margin_m: float
+) -> GeoPosition | None:
+    """Where a vehicle at ``here`` hops level, straight away from another at ``there``, to be
+    ``separation_m + margin_m`` from it horizontally; ``None`` unless it is within the
+    separation (beyond it a vertical move gets it out of the way; between the separation and
+    the margin a hop of a metre or two would end within the arrival tolerance at once, and
+    real SITL vehicles were given one every 25 ms), or when right above or below the other
+    (no direction to tell)."""
+    apart = horizontal_m(here, there)
+    if apart >= separation_m or apart < 0.1:
+        return None
+    level = GeoPosition(there.lat, there.lon, here.alt_amsl_m)
+    return _along(level, here, (separation_m + margin_m) / apart)
 
 
 def _vertical(here: GeoPosition, alt_amsl_m: float) -> _Motion:

@@ -16,6 +16,7 @@ import pytest
 from pydantic import SecretStr
 
 from fleet.types import GeoPosition
+from service.dispatch.pilot import step_away
 from service.fleet_link import FleetLink, FleetOptions
 from service.schemas import MissionPublic
 from service.settings import Settings
@@ -75,6 +76,25 @@ def _path(points: list[tuple[float, float]]) -> list[GeoPosition]:
     return [GeoPosition(float(lat), float(lon), ORIGIN[2]) for lon, lat in lonlat]
 
 
+def _at(east: float, north: float, up: float = 30.0) -> GeoPosition:
+    lon, lat = FRAME.to_lonlat([[east, north]])[0]
+    return GeoPosition(float(lat), float(lon), ORIGIN[2] + up)
+
+
+def test_a_hop_only_from_within_the_separation_and_far_enough_to_move() -> None:
+    """From 7 m: straight away, to the separation plus the margin, at its own altitude. From
+    10.5 m (outside the 10 m separation, inside its margin): none -- real SITL vehicles were
+    given a 1-2 m hop every 25 ms there, each "arrived" at once. Right above: none."""
+    other = _at(0.0, 0.0, 40.0)
+    spot = step_away(_at(7.0, 0.0), other, 10.0, 4.0)
+    assert spot is not None
+    east, north = FRAME.to_enu([[spot.lon, spot.lat]])[0]
+    assert (east, north) == pytest.approx((14.0, 0.0), abs=0.01)
+    assert spot.alt_amsl_m == pytest.approx(ORIGIN[2] + 30.0)
+    assert step_away(_at(0.0, 10.5), other, 10.0, 4.0) is None
+    assert step_away(_at(0.0, 0.0, 20.0), other, 10.0, 4.0) is None
+
+
 async def test_two_vehicles_waiting_for_each_other_give_way_and_both_arrive(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -105,6 +125,7 @@ async def test_two_vehicles_waiting_for_each_other_give_way_and_both_arrive(
         assert (await west).ok and (await east).ok
         gave = [r.getMessage() for r in caplog.records if "gave way" in r.getMessage()]
         assert gave and all(m.startswith("d2 gave way to d1") for m in gave), gave
+        assert len(gave) <= 4, gave  # (SITL: a hop every 25 ms, and both orders failed)
         closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
         assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"
         # d1's first stop, short of d2's take-off column (x = 15) while d2 waited in it,
@@ -167,5 +188,6 @@ async def test_a_descent_the_gate_refuses_beside_a_climb_that_waits_for_it_gives
         assert (await home).ok and (await on).ok
         gave = [r.getMessage() for r in caplog.records if "gave way" in r.getMessage()]
         assert gave and all(m.startswith("d2 gave way to d1: hop") for m in gave), gave
+        assert len(gave) <= 2, gave
         closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
         assert closest >= MIN_SEP - 0.5, f"{a} and {b} came {closest:.1f} m apart (sample {k})"
