@@ -173,6 +173,12 @@ class Dispatcher:
         pilot = self._pilots.get(vehicle_id)
         return pilot.blocker if pilot is not None and pilot.state == "flying" else None
 
+    def refused_for(self, vehicle_id: str) -> str | None:
+        """The vehicle whose target the safety gate refused ``vehicle_id``'s last goto for,
+        while it flies that order and no goto of it has gone out since."""
+        pilot = self._pilots.get(vehicle_id)
+        return pilot.refused_for if pilot is not None and pilot.state == "flying" else None
+
     def live_positions(self, exclude: str | None = None) -> dict[str, XYZ]:
         """Positions of the airborne vehicles (not ``exclude``) in the airspace frame.
 

@@ -186,6 +186,9 @@ class Controller(Protocol):
     def waiting_for(self, vehicle_id: str) -> str | None:
         """The vehicle whose airspace ``vehicle_id``'s pilot is waiting for now, if any."""
 
+    def refused_for(self, vehicle_id: str) -> str | None:
+        """The vehicle whose target the gate refused ``vehicle_id``'s last goto for."""
+
 
 class Pilot:
     """One vehicle's flight of its latest order (a task per vehicle)."""
@@ -199,8 +202,12 @@ class Pilot:
         self.state = "idle"
         #: why its last order failed (None until one does)
         self.failure: str | None = None
-        #: the vehicle its last airspace check found in the way (None: clear)
+        #: the vehicle its last airspace check found in the way (None: clear), or the one whose
+        #: target the safety gate refused its last goto for
         self.blocker: str | None = None
+        #: the vehicle whose target the gate keeps its motion from (a goto refused, or backed
+        #: off short of it); None once a whole motion goes
+        self.refused_for: str | None = None
         self._task = asyncio.get_running_loop().create_task(self._run(), name=f"pilot-{vehicle_id}")
 
     # -- control ------------------------------------------------------------------------
@@ -246,6 +253,7 @@ class Pilot:
                 self.state = "idle"
                 continue
             self.order = order
+            self.refused_for = None
             try:
                 self.state = "flying"
                 await self._fly(order)
@@ -489,8 +497,9 @@ class Pilot:
         descent beside a climb that waits for that descent): neither moves until one order
         fails. The one with more battery (the later id on a tie) climbs one separation out of
         the other's way (or, under the ceiling, descends one, never below the guard altitude),
-        or else, within the other's separation, hops level straight away from it
-        (:func:`step_away`: out of a column beside it, where no vertical move helps); True
+        or else, when the gate refused one of the two for the other's target and they are
+        within the separation, hops level straight away from the other (:func:`step_away`);
+        True
         when it did (its motions are then routed again from there), False when it is not its
         turn or no move is clear."""
         other = self.blocker
@@ -510,13 +519,16 @@ class Pilot:
             if alt >= order.guard_amsl_m - tolerance:  # never under the guard altitude
                 moves.append((_vertical(here, alt), step))
         there = self.dispatcher.fleet.telemetry(other)[other].position
-        cfg = self.dispatcher.config
-        away = None if there is None else step_away(
-            here, there, order.min_separation_m, cfg.stop_margin_m + cfg.arrive_tolerance_m
-        )  # fmt: skip
-        if away is not None:
-            # a vertical move is no way out of a column (a descent, a climb) beside it
-            moves.append((_Motion(away, "hop"), horizontal_m(here, away)))
+        d = self.dispatcher
+        crossed = self.refused_for == other or d.refused_for(other) == self.vehicle_id
+        if there is not None and crossed:
+            # a vertical move is no way out of the gate's horizontal target separation; for
+            # two waits for airspace it is (a hop there only churned: move, route, wait again)
+            cfg = self.dispatcher.config
+            margin = cfg.stop_margin_m + cfg.arrive_tolerance_m
+            away = step_away(here, there, order.min_separation_m, margin)
+            if away is not None:
+                moves.append((_Motion(away, "hop"), horizontal_m(here, away)))
         for move, metres in moves:
             if order.gate.check(self.vehicle_id, move.target):
                 continue  # over the ceiling, in a roof's keep-out, out of the fence
@@ -677,6 +689,8 @@ class Pilot:
                 outcome = await self._goto(order, motion, goal)
                 if outcome.ok:
                     commanded = goal
+                    if goal is motion.target:
+                        self.refused_for = None
                     end = time.monotonic() + patience
                     if not order.first.done():
                         order.first.set_result(CommandResultPublic.from_outcome(outcome))
@@ -698,7 +712,7 @@ class Pilot:
                     # the gate keeps that spot for another vehicle's target: retry -- and if
                     # that vehicle waits for this one's airspace, one of the two gives way
                     why, refused = outcome.error, True
-                    self.blocker = outcome.other_vehicle
+                    self.blocker = self.refused_for = outcome.other_vehicle
             if goal is not motion.target or refused:
                 self._note_wait(order, f"goto {motion.what}", why)
                 if clear is None and await self._give_way(order, here):
@@ -826,6 +840,9 @@ class Pilot:
             # a part of the motion the gate refuses (another vehicle's target, or a keep-out
             # the segment crosses): never sent, back off to a point it accepts
             why = str(refusal)
+            if refusal.other is not None:
+                self.refused_for = refusal.other
+                self.blocker = self.blocker or refusal.other
             backed_off = True
             f -= step
         return None, why
