@@ -538,9 +538,23 @@ class Pilot:
                 continue
             logger.info("%s gave way to %s: %s %.0f m", self.vehicle_id, other, move.what,
                         metres, extra=self._extra)  # fmt: skip
+            await self._let_pass(order, other)
             return True
         self.blocker = other
         return False
+
+    async def _let_pass(self, order: FlightOrder, other: str) -> None:
+        """Hold where it gave way until ``other`` no longer waits for this vehicle (it has
+        reserved its way on), at most the airspace patience. Routed again at once, the one
+        that gave way climbed straight back into the other's way before it moved (real SITL,
+        PX4 and ArduCopter: descent, climb, descent ... until both orders failed)."""
+        self.blocker = None
+        end = time.monotonic() + self._airspace_patience_s()
+        while self.dispatcher.waiting_for(other) == self.vehicle_id:
+            if time.monotonic() >= end:
+                return
+            # past ``end`` + 1 s _poll would fail the order; the loop returns first
+            await self._poll(order, "goto", end + 1.0, "", "AirspaceBusy")
 
     async def _wait_clear(
         self, order: FlightOrder, a: GeoPosition, b: GeoPosition, command: str
