@@ -187,7 +187,7 @@ class Controller(Protocol):
         """The vehicle whose airspace ``vehicle_id``'s pilot is waiting for now, if any."""
 
     def refused_for(self, vehicle_id: str) -> str | None:
-        """The vehicle whose target the gate refused ``vehicle_id``'s last goto for."""
+        """The vehicle whose target the gate keeps ``vehicle_id``'s motion from, if any."""
 
 
 class Pilot:
@@ -497,11 +497,11 @@ class Pilot:
         descent beside a climb that waits for that descent): neither moves until one order
         fails. The one with more battery (the later id on a tie) climbs one separation out of
         the other's way (or, under the ceiling, descends one, never below the guard altitude),
-        or else, when the gate refused one of the two for the other's target and they are
+        or else, when the gate keeps one of the two from the other's target and they are
         within the separation, hops level straight away from the other (:func:`step_away`);
-        True
-        when it did (its motions are then routed again from there), False when it is not its
-        turn or no move is clear."""
+        then it holds until the other goes on (:meth:`_let_pass`). True when it gave way (its
+        motions are then routed again from there), False when it is not its turn or no move
+        is clear."""
         other = self.blocker
         if other is None or self.dispatcher.waiting_for(other) != self.vehicle_id:
             return False
@@ -518,13 +518,13 @@ class Pilot:
         for alt in (here.alt_amsl_m + step, here.alt_amsl_m - step):
             if alt >= order.guard_amsl_m - tolerance:  # never under the guard altitude
                 moves.append((_vertical(here, alt), step))
-        there = self.dispatcher.fleet.telemetry(other)[other].position
         d = self.dispatcher
+        there = d.fleet.telemetry(other)[other].position
         crossed = self.refused_for == other or d.refused_for(other) == self.vehicle_id
         if there is not None and crossed:
             # a vertical move is no way out of the gate's horizontal target separation; for
             # two waits for airspace it is (a hop there only churned: move, route, wait again)
-            cfg = self.dispatcher.config
+            cfg = d.config
             margin = cfg.stop_margin_m + cfg.arrive_tolerance_m
             away = step_away(here, there, order.min_separation_m, margin)
             if away is not None:
