@@ -217,8 +217,7 @@ class Dispatcher:
         still shows the mode from before it (:meth:`takeover.Sending.stale`)."""
         t = telemetry if telemetry is not None else self.fleet.telemetry(vehicle_id)[vehicle_id]
         sending = self._last_sent.get(vehicle_id)
-        heard_s = time.monotonic() - t.heartbeat_age_s
-        if sending is not None and sending.stale(heard_s, t.flight_mode):
+        if sending is not None and sending.stale(_heard_s(t), t.flight_mode):
             return None
         modes = self.fleet.client_modes(vehicle_id)
         accepted = self._accepted_mode.get(vehicle_id)
@@ -243,7 +242,7 @@ class Dispatcher:
         self.taken_over[vehicle_id] = event
         self.release(vehicle_id)
         sending = self._last_sent.get(vehicle_id)
-        heard_s = now - self.fleet.telemetry(vehicle_id)[vehicle_id].heartbeat_age_s
+        heard_s = _heard_s(self.fleet.telemetry(vehicle_id)[vehicle_id])
         if sending is not None and sending.may_have_undone(heard_s):
             self._in_background(self._give_back(event, sending))
         logger.warning(
@@ -273,8 +272,7 @@ class Dispatcher:
         end = time.monotonic() + GIVE_BACK_WAIT_S
         while True:
             t = self.fleet.telemetry(vid)[vid]
-            heard_s = time.monotonic() - t.heartbeat_age_s
-            if sending.answered_s is not None and heard_s > sending.answered_s:
+            if sending.answered_s is not None and _heard_s(t) > sending.answered_s:
                 break
             if time.monotonic() > end:
                 return  # no HEARTBEAT since: nothing to tell the mode from
@@ -411,7 +409,7 @@ class Dispatcher:
                 order.record.first_sent_s.setdefault(vid, time.monotonic())
             if gate is not None:
                 self.fleet.safety = gate
-            sending = Sending(command, time.monotonic(), self.fleet.telemetry(vid)[vid].flight_mode)
+            sending = Sending(command, self.fleet.telemetry(vid)[vid].flight_mode)
             self._last_sent[vid] = sending
             try:
                 sent = await send(self.fleet)
@@ -1005,6 +1003,11 @@ class Dispatcher:
         self._pilots.clear()
         for pilot in pilots:
             await pilot.close()
+
+
+def _heard_s(t: Telemetry) -> float:
+    """When (monotonic s) the HEARTBEAT behind ``t``'s mode was heard."""
+    return time.monotonic() - t.heartbeat_age_s
 
 
 def _result_word(outcome: CommandOutcome) -> str:

@@ -58,11 +58,10 @@ UNDOES_MODE = frozenset({"goto", "takeoff", "hold"})
 
 @dataclass
 class Sending:
-    """The service's last command to a vehicle: what, when it went out (monotonic s), the
-    vehicle's mode then, and when it was answered (``None`` while on its way)."""
+    """The service's last command to a vehicle: what, the vehicle's mode when it went out, and
+    when it was answered (monotonic s; ``None`` while on its way)."""
 
     command: str
-    start_s: float
     mode: str
     answered_s: float | None = None
 

@@ -72,13 +72,13 @@ def test_reason_is_the_recent_statustexts() -> None:
 def test_a_heartbeat_before_the_answer_is_judged_only_when_the_mode_changed() -> None:
     """Before a command's answer: the mode it went out in says nothing (a take-off from LAND
     still shows LAND); another mode is news, and a mode-switching command may have undone it."""
-    goto = Sending("goto", start_s=10.0, mode="guided")
+    goto = Sending("goto", mode="guided")
     assert goto.stale(11.0, "guided") and not goto.stale(11.0, "rtl")
     assert goto.may_have_undone(11.0)
     goto.answered_s = 12.0
     assert goto.stale(11.5, "guided") and not goto.stale(12.5, "guided")
     assert goto.may_have_undone(11.5) and not goto.may_have_undone(12.5)
-    assert not Sending("set_fence", 10.0, "guided").may_have_undone(11.0)
+    assert not Sending("set_fence", "guided").may_have_undone(11.0)
     assert [give_back_command(m) for m in ("rtl", "smart_rtl", "land", "posctl", "loiter")] == [
         "return_to_launch",
         "return_to_launch",
