@@ -23,7 +23,11 @@ per transiting drone so that, as far as the geometry allows,
 * a drone in the air on a layer keeps it; one that must leave it takes the nearest that fits
   (it must leave it when another drone's layer is taken by it, or when its track passes
   where a drone climbs from below for which no layer is left under it: then it moves above
-  that one rather than the climber rising through its layer beside its leg).
+  that one rather than the climber rising through its layer beside its leg);
+* a drone may be given a highest layer (a relief's flight, timed for that many layers):
+  where nothing fits under it, it takes the highest layer under it that no entangled drone
+  has, and the airspace check orders the two in time -- a wait at a crossing costs seconds,
+  the climb to and descent from the top layer a minute of battery the schedule never counted.
 
 Rule (deterministic): hops are accepted shortest first. The transiting drones are placed one
 at a time from the bottom, Kahn's order on "must be above" (ties by index); a cycle (two drones
@@ -105,6 +109,7 @@ def plan_layers(
     separation_m: float,
     layers: int,
     pinned: Sequence[int | None] | None = None,
+    highest: Sequence[int | None] | None = None,
 ) -> LayerPlan:
     """Hops and transit layers for one formation change (module docstring).
 
@@ -126,6 +131,9 @@ def plan_layers(
         the others are placed around it: below it where its track passes their column. Of
         two pinned drones on one layer whose tracks are entangled (one passes the other's
         start or end), the later one is placed anew, on the nearest layer that fits.
+    highest
+        Per drone, the highest layer it may be placed on (``None``: any); a drone pinned
+        above it keeps its pin. Module docstring.
     """
     if len(level) != len(tracks):
         raise PlannerInputError("level", f"has {len(level)} entries for {len(tracks)} tracks")
@@ -140,6 +148,13 @@ def plan_layers(
     for i, pin in enumerate(pins):
         if pin is not None and not 1 <= pin <= layers:
             raise PlannerInputError(f"pinned[{i}]", f"must be a layer in [1, {layers}], got {pin}")
+    caps = list(highest) if highest is not None else [None] * n
+    if len(caps) != n:
+        raise PlannerInputError("highest", f"has {len(caps)} entries for {n} tracks")
+    for i, cap in enumerate(caps):
+        if cap is not None and cap < 1:
+            raise PlannerInputError(f"highest[{i}]", f"must be a layer >= 1, got {cap}")
+    tops = tuple(min(c, layers) if c is not None else layers for c in caps)
     if n == 0:
         return LayerPlan((), (), 0)
     lines, starts, ends = _track_geometries(tracks)
@@ -170,7 +185,7 @@ def plan_layers(
     # drone is the one placed anew -- above the climber -- and the plan made again
     unpinned: frozenset[int] = frozenset()
     while True:
-        plan = _stack(geometry, level, layers, pins, unpinned)
+        plan = _stack(geometry, level, layers, tops, pins, unpinned)
         if not plan.cramped:
             return LayerPlan(plan.hop, plan.layer, plan.broken)
         unpinned |= plan.cramped
@@ -203,10 +218,12 @@ def _stack(
     g: _Geometry,
     level: Sequence[bool],
     layers: int,
+    tops: Sequence[int],
     pins: Sequence[int | None],
     unpinned: frozenset[int],
 ) -> _Stacking:
-    """One pass of :func:`plan_layers` with the drones ``unpinned`` placed anew."""
+    """One pass of :func:`plan_layers` with the drones ``unpinned`` placed anew; ``tops``
+    per drone the highest layer it may take (the ceiling's, or its own cap)."""
     n = len(g.sizes)
     sep = g.separation_m
     to_start, to_end, near_track, entangled = g.to_start, g.to_end, g.near_track, g.entangled
@@ -258,26 +275,31 @@ def _stack(
         floor = max((layer[i] for i in below[pick] if i in placed), default=0)
         over = {j: k for j, k in kept.items() if pick in below[j]}
         ceiling = min(over.values(), default=layers + 1)
+        top = tops[pick]
         taken = {layer[i] for i in placed if entangled[pick, i]}
-        free = [k for k in range(floor + 1, layers + 1) if k not in taken]
+        free = [k for k in range(floor + 1, top + 1) if k not in taken]
         fits = [k for k in free if k < ceiling]
         if fits:
             # a drone in the air leaves its layer for the nearest one that fits: a short
             # vertical move crosses few of the others' layers
             pin = pins[pick]
             k = fits[0] if pin is None else min(fits, key=lambda k: (abs(k - pin), k))
+        elif top < layers and not free:
+            # capped under what it must be above: the highest layer it may take that no
+            # entangled drone has (else its cap), the rest left to the airspace check
+            broken += 1
+            k = max((k for k in range(1, top + 1) if k not in taken), default=top)
         else:
             if ceiling <= layers:
                 broken += 1
                 if low[pick]:
                     cramped |= {j for j, k in over.items() if k <= (free[0] if free else layers)}
-            k = free[0] if free else layers
+            k = free[0] if free else top
         layer[pick] = k
         placed.append(pick)
-    top = max((layer[i] for i in transit), default=0)
-    spare = top
+    spare = max((layer[i] for i in transit), default=0)
     for i in range(n):
         if hop[i]:
             spare += 1
-            layer[i] = min(spare, layers)
+            layer[i] = min(spare, tops[i])
     return _Stacking(tuple(hop), tuple(layer), broken, frozenset(cramped))

@@ -38,7 +38,7 @@ from service.actor import actor_name
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints, mission_gate, vehicle_fence
-from service.dispatch.layers import Layers, mission_layers, return_altitudes
+from service.dispatch.layers import TYPICAL_LAYERS, Layers, mission_layers, return_altitudes
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
 from service.dispatch.takeover import (
     Sending,
@@ -678,6 +678,10 @@ class Dispatcher:
         waypoints = [GeoPosition(p.lat, p.lon, layers.guard_amsl_m) for p in path]
         order = self._order(mission, vehicle_id, waypoints, yaw_deg, layers, gate, footprints,
                             future, None, seq=seq, revision=revision)  # fmt: skip
+        # the relief schedule timed this flight's climb and descent for TYPICAL_LAYERS: the
+        # top layer instead cost a flight home a minute and landed it under its reserve (the
+        # 3-hour benchmark's run Q); a wait for airspace at that height costs seconds
+        order.highest_layer = TYPICAL_LAYERS
         self._plan_layers([order], layers)
         self.pilot(vehicle_id).assign(order)
         # a relief taking off for its waiting spot has the mission's fence and return
@@ -856,6 +860,7 @@ class Dispatcher:
             return set()
         telemetry = self.fleet.telemetry()
         entries = [self._track(order, telemetry.get(order.vehicle_id), layers) for order in orders]
+        caps = [order.highest_layer for order in orders]
         given = {o.vehicle_id for o in orders}
         for vid, pilot in self._pilots.items():
             other = pilot.order
@@ -867,11 +872,12 @@ class Dispatcher:
             layered = abs(other.layer_amsl_m - layers.guard_amsl_m) > 1e-6 and not other.hop
             pin = layers.nearest(other.layer_amsl_m) if layered else pin
             entries.append((track, flat and not layered, pin))
+            caps.append(other.highest_layer)
         tracks = [e[0] for e in entries]
         level = [e[1] for e in entries]
         pinned = [e[2] for e in entries]
         separation = max(orders[0].min_separation_m, 1.0)
-        plan = plan_layers(tracks, level, separation, max(layers.count, 1), pinned)
+        plan = plan_layers(tracks, level, separation, max(layers.count, 1), pinned, caps)
         for order, hop, layer in zip(orders, plan.hop, plan.layer, strict=False):
             order.hop = hop
             order.layer_amsl_m = layers.altitude(layer)

@@ -52,7 +52,8 @@ def mission_layers(mission: MissionPublic, config: DispatchConfig) -> Layers:
 
 
 #: Transit layers counted on for a sortie's climb: :func:`planner.layers.plan_layers` puts a
-#: vehicle on the lowest layer that keeps it clear of the others' tracks, mostly the first two.
+#: vehicle on the lowest layer that keeps it clear of the others' tracks, mostly the first two,
+#: and a relief's flight (:meth:`Dispatcher.fly`) never higher.
 TYPICAL_LAYERS = 2
 
 

@@ -106,6 +106,9 @@ class FlightOrder:
     record: DispatchRecord | None = field(default=None, repr=False)
     #: the dispatch planned a direct hop at the guard altitude (:func:`planner.layers.plan_layers`)
     hop: bool = False
+    #: the highest transit layer it may be given (None: any): a relief's flight is timed for
+    #: :data:`service.dispatch.layers.TYPICAL_LAYERS`
+    highest_layer: int | None = None
     #: whose request the plan answers (a token's name, or the service): the command log's actor
     actor: str = SERVICE_ACTOR
 

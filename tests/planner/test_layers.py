@@ -212,6 +212,33 @@ def test_a_pinned_drones_start_is_no_column() -> None:
     assert free.layer[1] > free.layer[0]
 
 
+def test_a_capped_drone_that_must_be_above_its_cap_takes_a_free_layer_under_it() -> None:
+    """A climbs at (0, 0); B's track passes A's column, C's passes B's: uncapped, 1 2 3. C
+    capped at 2 cannot be above B: it takes the highest layer under its cap that B (entangled
+    with it) has not, layer 1, and the broken constraint is counted for the airspace check."""
+    a = track((0, 0), (0, -60))
+    b = track((-50, 3), (50, 3))
+    c = track((-50, -100), (-50, 100))
+    free = plan_layers([a, b, c], [False] * 3, SEP, 12)
+    assert free.layer == (1, 2, 3)
+    assert free.broken == 0
+    capped = plan_layers([a, b, c], [False] * 3, SEP, 12, highest=[None, None, 2])
+    assert capped.layer == (1, 2, 1)
+    assert capped.broken == 1
+    all_capped = plan_layers([a, b, c], [False] * 3, SEP, 12, highest=[2, 2, 2])
+    assert all_capped.layer == (1, 2, 1)
+
+
+def test_a_capped_hop_keeps_its_spare_layer_under_the_cap() -> None:
+    """A hop's spare layer (above the transits') is capped too: with one transit on layer 1
+    and the hop capped at 1, the hop's spare layer is 1, not 2."""
+    tracks = [track((0, 0), (0, 50)), track((200, 0), (205, 0))]
+    assert plan_layers(tracks, [False, True], SEP, 12).layer == (1, 2)
+    capped = plan_layers(tracks, [False, True], SEP, 12, highest=[None, 1])
+    assert capped.hop == (False, True)
+    assert capped.layer == (1, 1)
+
+
 def test_more_transits_than_layers_share_the_top_one() -> None:
     """Five mutually close tracks and three layers: every layer in range, the top shared."""
     tracks = [track((0, k), (100, k)) for k in range(5)]
@@ -237,6 +264,8 @@ def test_a_leg_too_short_for_geos_counts_as_touching() -> None:
         ({"tracks": [np.zeros((1, 2))], "level": [False], "layers": 0}, "layers"),
         ({"tracks": [np.zeros((1, 2))], "level": [False], "pinned": [5]}, "pinned[0]"),
         ({"tracks": [np.zeros((1, 2))], "level": [False], "pinned": []}, "pinned"),
+        ({"tracks": [np.zeros((1, 2))], "level": [False], "highest": []}, "highest"),
+        ({"tracks": [np.zeros((1, 2))], "level": [False], "highest": [0]}, "highest[0]"),
     ],
 )
 def test_bad_input_names_the_field(kwargs: dict[str, object], field: str) -> None:
@@ -304,3 +333,25 @@ def test_invariants_hold_on_random_formation_changes(
                 )
                 if column < SEP - margin:
                     assert plan.layer[b] > plan.layer[a]
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.lists(points, min_size=1, max_size=4), min_size=1, max_size=8),
+    st.data(),
+)
+def test_caps_bound_every_layer_and_caps_that_bind_nothing_change_nothing(
+    raw: list[list[tuple[float, float]]], data: st.DataObject
+) -> None:
+    """Every drone's layer is at most its cap; caps at or above the uncapped plan's layers
+    give that same plan."""
+    tracks = [np.array(t, dtype=float) for t in raw]
+    n = len(tracks)
+    level = data.draw(st.lists(st.booleans(), min_size=n, max_size=n))
+    caps = data.draw(st.lists(st.one_of(st.none(), st.integers(1, 4)), min_size=n, max_size=n))
+    plan = plan_layers(tracks, level, SEP, 12, highest=caps)
+    for i, cap in enumerate(caps):
+        assert cap is None or plan.layer[i] <= cap, (i, cap, plan)
+    free = plan_layers(tracks, level, SEP, 12)
+    loose = [k + data.draw(st.integers(0, 2)) for k in free.layer]
+    assert plan_layers(tracks, level, SEP, 12, highest=loose) == free
