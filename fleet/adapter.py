@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from fleet.types import Autopilot, GotoTarget, Performance, StatusText, Telemetry
+from fleet.types import Autopilot, GotoTarget, ModeSeen, Performance, StatusText, Telemetry
 
 
 class VehicleAdapter(Protocol):
@@ -32,6 +32,11 @@ class VehicleAdapter(Protocol):
 
     def status_texts(self, after: int = 0) -> list[StatusText]:
         """Its STATUSTEXTs with ``seq > after``, oldest first; never blocks."""
+        ...
+
+    def modes_seen(self, after: int = 0) -> list[ModeSeen]:
+        """The flight modes it showed with ``seq > after``, oldest first, each once per change
+        (a mode shown by one HEARTBEAT between two reads of :meth:`telemetry` too)."""
         ...
 
     async def arm(self) -> None: ...

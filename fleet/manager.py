@@ -56,6 +56,7 @@ from fleet.types import (
     GotoTarget,
     HealthEvent,
     HealthState,
+    ModeSeen,
     Performance,
     StatusText,
     Telemetry,
@@ -391,6 +392,11 @@ class Fleet:
         """One vehicle's STATUSTEXTs with ``seq > after``, oldest first."""
         self._require(vehicle_id)
         return self._adapters[vehicle_id].status_texts(after)
+
+    def modes_seen(self, vehicle_id: str, after: int = 0) -> list[ModeSeen]:
+        """One vehicle's flight modes with ``seq > after``, oldest first, once per change."""
+        self._require(vehicle_id)
+        return self._adapters[vehicle_id].modes_seen(after)
 
     def current_targets(self) -> dict[str, tuple[GeoPosition, ...]]:
         """Separation claims: each vehicle's last accepted target, else its position if flying.

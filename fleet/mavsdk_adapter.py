@@ -78,6 +78,7 @@ from fleet.types import (
     GotoTarget,
     GpsFix,
     HealthState,
+    ModeSeen,
     Performance,
     StatusText,
     VehicleSpec,
@@ -94,6 +95,9 @@ GCS_SYSTEM_ID = 245  # MAVSDK's ground-station default
 HEARTBEAT_HZ = 4.0
 #: STATUSTEXTs kept per vehicle; characters in one STATUSTEXT message.
 STATUSTEXT_KEEP = 64
+#: Flight modes kept per vehicle (:meth:`MavsdkVehicle.modes_seen`): a dispatcher reads them
+#: every 50 ms, and a vehicle changes mode a few times a flight.
+MODES_KEEP = 64
 #: MAV_SEVERITY_WARNING: a refusal's STATUSTEXT is this or worse (ArduPilot sends its PreArm
 #: and Arm failures as CRITICAL, PX4 its preflight failures as CRITICAL or WARNING).
 SEVERITY_WARNING = 4
@@ -479,6 +483,8 @@ class MavsdkVehicle:
         self._rtl_read: float | None = None  # the return altitude parameter before any change
         self._performance: Performance = self._flavour.default_performance
         self._texts: list[StatusText] = []
+        self._modes: list[ModeSeen] = []
+        self._mode_seq = 0
         self._text_seq = 0
         self._chunks: dict[int, list[str]] = {}
         self._tasks: set[asyncio.Task[None]] = set()
@@ -739,7 +745,28 @@ class MavsdkVehicle:
             return
         previous = self._heartbeat
         base = previous.base_mode if previous is not None else None
-        self._heartbeat = _Heartbeat(time.monotonic(), custom_mode, base)
+        now = time.monotonic()
+        self._heartbeat = _Heartbeat(now, custom_mode, base)
+        self._note_mode(now, custom_mode, None)
+
+    def _note_mode(self, at_s: float, custom_mode: int, base_mode: int | None) -> None:
+        """MAVSDK thread: keep a mode unlike the last one kept. A mode shown for a few
+        milliseconds only -- a failsafe's RTL that a goto on its way undid at once, in one
+        HEARTBEAT of ArduCopter's (it sends one at every mode change) -- is seen by whoever
+        reads these, where the latest mode read every 50 ms missed it (SITL, 3 times in 4)."""
+        mode = self._flavour.mode_name(custom_mode)
+        armed = None if base_mode is None else bool(base_mode & 128)
+        with self._hub.lock:
+            if self._modes and self._modes[-1].mode == mode:
+                return
+            self._mode_seq += 1
+            self._modes.append(ModeSeen(self._mode_seq, at_s, mode, armed))
+            del self._modes[:-MODES_KEEP]
+
+    def modes_seen(self, after: int = 0) -> list[ModeSeen]:
+        """The modes it showed with ``seq > after``, oldest first (the last few dozen)."""
+        with self._hub.lock:
+            return [m for m in self._modes if m.seq > after]
 
     def _on_statustext(self, message: MavlinkMessage, _user_data: Any) -> None:
         """MAVSDK thread: keep the vehicle's STATUSTEXTs (a failsafe's or a pilot's reason)."""
@@ -796,9 +823,9 @@ class MavsdkVehicle:
             return
         now = time.monotonic()
         previous = self._heartbeat
-        self._heartbeat = _Heartbeat(
-            now, int(fields.get("custom_mode", 0)), int(fields.get("base_mode", 0))
-        )
+        custom, base = int(fields.get("custom_mode", 0)), int(fields.get("base_mode", 0))
+        self._heartbeat = _Heartbeat(now, custom, base)
+        self._note_mode(now, custom, base)
         if previous is not None and now - previous.at_s > self.lost_after_s:
             log.warning(
                 "%s: heartbeats back after %.1f s",

@@ -100,6 +100,18 @@ class Performance:
 
 
 @dataclass(frozen=True)
+class ModeSeen:
+    """A flight mode a vehicle showed (a HEARTBEAT or CURRENT_MODE unlike the one before):
+    ``seq`` counts them per vehicle from 1, ``at_s`` is when it was first heard (monotonic),
+    ``armed`` the HEARTBEAT's armed flag (None: not in that message)."""
+
+    seq: int
+    at_s: float
+    mode: str
+    armed: bool | None
+
+
+@dataclass(frozen=True)
 class StatusText:
     """One STATUSTEXT of a vehicle: ``seq`` counts them per vehicle from 1."""
 

@@ -33,6 +33,13 @@ class Faults:
         resends gets the answer to the copy.
     refuse
         Command id -> MAV_RESULT answered instead of executing the command.
+    switch_before
+        Command id -> a mode the vehicle is switched to (:meth:`SimVehicle.take_over`) just
+        as that command next arrives, ``switch_lead_s`` before it runs (then the id leaves the
+        dict): a failsafe or another ground station striking while the command is on its way,
+        which the command then undoes (a goto's DO_REPOSITION leaves any mode for GUIDED).
+    switch_lead_s
+        How long the mode of ``switch_before`` lasts before the command runs (SITL: 5-6 ms).
     dropped
         Datagrams lost so far (a counter, for tests to check that loss happened).
     """
@@ -44,6 +51,8 @@ class Faults:
     drop_acks: set[int] = field(default_factory=set)
     drop_next_ack: set[int] = field(default_factory=set)
     refuse: dict[int, int] = field(default_factory=dict)
+    switch_before: dict[int, str] = field(default_factory=dict)
+    switch_lead_s: float = 0.005
     seed: int = 0
     dropped: int = 0
     _rng: random.Random = field(init=False, repr=False)
@@ -51,7 +60,7 @@ class Faults:
     def __post_init__(self) -> None:
         if not 0.0 <= self.packet_loss <= 1.0:
             raise ValueError(f"packet_loss must be in [0, 1], got {self.packet_loss}")
-        for name in ("ack_delay_s", "command_delay_s"):
+        for name in ("ack_delay_s", "command_delay_s", "switch_lead_s"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         self._rng = random.Random(self.seed)
@@ -72,3 +81,4 @@ class Faults:
         self.drop_acks = set()
         self.drop_next_ack = set()
         self.refuse = {}
+        self.switch_before = {}

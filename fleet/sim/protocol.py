@@ -134,6 +134,7 @@ class VehicleLink(asyncio.DatagramProtocol):
         self._reset_streams()
         self.params = self._make_params()
         self._next_heartbeat = 0.0
+        self._announced_mode = self.vehicle.custom_mode
         self._fence_upload: tuple[int, list[tuple[float, float]]] | None = None
         self._last_step = self.clock()
         # The runner's loop and a test thread (fault injection: reboot) may both touch state.
@@ -241,6 +242,18 @@ class VehicleLink(asyncio.DatagramProtocol):
                 self._handle(msg, now)
             except Exception:  # a malformed request must not kill the vehicle
                 log.exception("sysid %d: error handling %s", self.vehicle.sysid, kind)
+        self.announce_mode()
+
+    def announce_mode(self) -> None:
+        """ArduCopter sends a HEARTBEAT at every mode change (``Copter::set_mode``), so a
+        mode that lasts a few milliseconds still shows in one; PX4 only at its rate. Call
+        with :attr:`lock` held, after anything that may change the mode."""
+        v = self.vehicle
+        if v.is_px4 or v.custom_mode == self._announced_mode:
+            return
+        if self.clock() < self.rebooting_until_s or not self.peers:
+            return
+        self._send(self._heartbeat())
 
     # ---- sending ------------------------------------------------------------------------
     def _send(self, msg: Any) -> None:
@@ -348,6 +361,11 @@ class VehicleLink(asyncio.DatagramProtocol):
 
     def _command(self, msg: Any, now: float, via_int: bool) -> None:
         delay = self.faults.command_delay_s
+        switch = self.faults.switch_before.pop(int(msg.command), None)
+        if switch is not None:
+            self.vehicle.take_over(switch)
+            self.announce_mode()
+            delay += self.faults.switch_lead_s
         if delay > 0.0:
             asyncio.get_running_loop().call_later(delay, self._late_command, msg, via_int)
             return
@@ -356,6 +374,7 @@ class VehicleLink(asyncio.DatagramProtocol):
     def _late_command(self, msg: Any, via_int: bool) -> None:
         with self.lock:
             self._run_command(msg, self.clock(), via_int)
+            self.announce_mode()
 
     def _run_command(self, msg: Any, now: float, via_int: bool) -> None:
         cmd = int(msg.command)
@@ -522,6 +541,7 @@ class VehicleLink(asyncio.DatagramProtocol):
         while self.vehicle.statustexts:
             severity, text = self.vehicle.statustexts.pop(0)
             self._statustext(text, severity)
+        self.announce_mode()
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0 / self.vehicle.config.heartbeat_hz
             self._send(self._heartbeat())
@@ -558,6 +578,7 @@ class VehicleLink(asyncio.DatagramProtocol):
         if v.armed:
             base |= _BASE_ARMED
         status = 4 if v.in_air else 3  # MAV_STATE_ACTIVE / STANDBY
+        self._announced_mode = v.custom_mode
         return self.mav.heartbeat_encode(2, autopilot, base, v.custom_mode, status, 3)
 
     def _time_boot_ms(self, now: float) -> int:

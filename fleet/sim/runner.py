@@ -96,19 +96,23 @@ class SimHandle:
         self.link.reboot(duration_s)
 
     # Someone else flies the vehicle (callable from any thread): see SimVehicle.take_over. The
-    # change shows in the next HEARTBEAT, at the vehicle's heartbeat rate, as on a real one.
+    # change shows in the next HEARTBEAT, at once on ArduCopter, at its rate on PX4, as on the
+    # real ones.
     def take_over(self, mode: str, text: str = "") -> None:
         """A pilot's mode switch or another ground station's mode change."""
         with self.link.lock:
             self.vehicle.take_over(mode, text)
+            self.link.announce_mode()
 
     def rc_override(self) -> None:
         with self.link.lock:
             self.vehicle.rc_override()
+            self.link.announce_mode()
 
     def failsafe(self, kind: str) -> None:
         with self.link.lock:
             self.vehicle.failsafe(kind)
+            self.link.announce_mode()
 
 
 def _factory(link: VehicleLink) -> Callable[[], VehicleLink]:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import time
@@ -32,7 +33,7 @@ from shapely.geometry import Point, Polygon
 
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate
-from fleet.types import CommandOutcome, GeoPosition, HealthState, Telemetry
+from fleet.types import CommandOutcome, GeoPosition, HealthState, ModeSeen, Telemetry
 from planner.layers import plan_layers
 from service.actor import actor_name
 from service.dispatch.airspace import XYZ, Airspace
@@ -134,6 +135,8 @@ class Dispatcher:
         # relief for taken over, and it hovered until its battery failsafe)
         self._last_sent: dict[str, Sending] = {}
         self._text_seq: dict[str, int] = {}
+        #: the last mode change of each vehicle judged (fleet.modes_seen's seq)
+        self._mode_seq: dict[str, int] = {}
         # the return altitude, fence and ceiling set on each vehicle (only changes are sent)
         self._limits: dict[
             str, tuple[float | None, tuple[tuple[float, float], ...], float, float | None]
@@ -230,10 +233,13 @@ class Dispatcher:
             accepted = None
         return foreign_mode(t, modes, accepted)
 
-    def take_over(self, vehicle_id: str, mode: str) -> Takeover | None:
+    def take_over(
+        self, vehicle_id: str, mode: str, *, heard_s: float | None = None
+    ) -> Takeover | None:
         """Someone else flies ``vehicle_id`` now: stop its pilot, send it nothing more, say
         so (log, ``takeover`` event, the ``on_takeover`` hook); ``None`` if already known or
-        under an operator's manual control."""
+        under an operator's manual control. ``heard_s``: when the mode was heard (default:
+        the latest HEARTBEAT)."""
         if vehicle_id in self.manual:
             return None
         now = time.monotonic()
@@ -242,7 +248,8 @@ class Dispatcher:
         self.taken_over[vehicle_id] = event
         self.release(vehicle_id)
         sending = self._last_sent.get(vehicle_id)
-        heard_s = _heard_s(self.fleet.telemetry(vehicle_id)[vehicle_id])
+        if heard_s is None:
+            heard_s = _heard_s(self.fleet.telemetry(vehicle_id)[vehicle_id])
         if sending is not None and sending.may_have_undone(heard_s):
             self._in_background(self._give_back(event, sending))
         logger.warning(
@@ -308,11 +315,35 @@ class Dispatcher:
             if texts:
                 self._text_seq[vehicle_id] = texts[-1].seq
             self._release_if_down(vehicle_id, t)
+            changes = self._new_modes(vehicle_id)
             if vehicle_id in self.manual:
                 continue
-            mode = self.foreign_mode(vehicle_id, t)
-            if mode is not None:
-                self.take_over(vehicle_id, mode)
+            # every mode shown since the last pass, then the latest: a failsafe's RTL that a
+            # goto on its way undid within 6 ms showed in one HEARTBEAT, which the latest
+            # mode read every 50 ms missed 3 times in 4 (ArduCopter SITL), and it flew on
+            for change in changes:
+                heard = dataclasses.replace(
+                    t,
+                    flight_mode=change.mode,
+                    armed=t.armed if change.armed is None else change.armed,
+                    heartbeat_age_s=max(time.monotonic() - change.at_s, 0.0),
+                )
+                mode = self.foreign_mode(vehicle_id, heard)
+                if mode is not None:
+                    self.take_over(vehicle_id, mode, heard_s=change.at_s)
+                    break
+            else:
+                mode = self.foreign_mode(vehicle_id, t)
+                if mode is not None:
+                    self.take_over(vehicle_id, mode)
+
+    def _new_modes(self, vehicle_id: str) -> list[ModeSeen]:
+        """The mode changes ``vehicle_id`` showed since the last pass, oldest first (none on
+        the first pass: what it showed before the service watched, the latest mode tells)."""
+        seen = self.fleet.modes_seen(vehicle_id, self._mode_seq.get(vehicle_id, 0))
+        first = vehicle_id not in self._mode_seq
+        self._mode_seq[vehicle_id] = seen[-1].seq if seen else self._mode_seq.get(vehicle_id, 0)
+        return [] if first else seen
 
     def _release_if_down(self, vehicle_id: str, t: Telemetry) -> None:
         """A vehicle on the ground that no pilot is flying frees what it reserved in the air:
@@ -957,6 +988,7 @@ class Dispatcher:
         accepted until the service's own commands have switched it to one of theirs."""
         self.manual.discard(vehicle_id)
         self.taken_over.pop(vehicle_id, None)
+        self._new_modes(vehicle_id)  # the modes of the takeover are not judged again
         mode = self.fleet.telemetry(vehicle_id)[vehicle_id].flight_mode
         if mode not in self.fleet.client_modes(vehicle_id):
             self._accepted_mode[vehicle_id] = mode

@@ -12,6 +12,7 @@ import pytest
 from pydantic import SecretStr
 
 from fleet.sim import Faults
+from fleet.sim.protocol import CMD_DO_REPOSITION
 from fleet.types import StatusText, Telemetry
 from service.dispatch.takeover import Sending, foreign_mode, give_back_command, reason_of
 from service.fleet_link import FleetLink
@@ -224,6 +225,50 @@ async def test_a_mode_a_goto_on_its_way_undid_is_given_back(
             assert await wait_until(lambda: sims.handle("d2").vehicle.mode_name == "rtl", 5.0)
             assert sims.handle("d1").vehicle.mode_name == "hold"
             assert set(fl.dispatcher.taken_over) == {"d1", "d2"}
+    finally:
+        sims.stop()
+
+
+async def test_a_failsafe_shown_by_one_heartbeat_between_two_checks_is_given_back(
+    tmp_path: Path, settings: Settings
+) -> None:
+    """ArduCopter SITL's crossing: a failsafe's RTL strikes as a goto's DO_REPOSITION
+    arrives, and the goto switches the vehicle back to GUIDED 2 ms later. ArduCopter sends a
+    HEARTBEAT at each mode change, so the link has one showing RTL, between two of the
+    dispatcher's 50 ms checks (the latest mode alone missed it 3 times in 4 and the vehicle
+    flew on). The takeover is seen, and the RTL given back."""
+    home = scenario_home(ORIGIN, 0.0, 0.0)
+    sims = start_sims(2, home, spacing_m=15.0)  # d1 PX4, d2 ArduPilot
+    try:
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+            mission = await post_mission(client, fl, ["d2"])
+            first = {"d2": ([(15.0, 0.0), (60.0, 20.0)], 0.0)}
+            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
+            assert answer.accepted == 1, answer
+            assert await wait_until(lambda: fl.dispatcher.state("d2") == "arrived", 40.0)
+            store = fl.dispatcher.store
+            before = len(store.commands(vehicle="d2"))
+            faults = sims.handle("d2").faults
+            faults.switch_lead_s = 0.002
+            faults.switch_before = {CMD_DO_REPOSITION: "rtl"}
+            second = {"d2": ([(60.0, 20.0), (60.0, 80.0)], 0.0)}
+            await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 2, second))
+            assert await wait_until(lambda: "d2" in fl.dispatcher.taken_over, 5.0), (
+                fl.fleet.modes_seen("d2")[-4:]
+            )
+            assert not faults.switch_before  # the RTL did strike
+            assert fl.dispatcher.taken_over["d2"].mode == "rtl"
+
+            def given_back() -> list[str]:
+                rows = store.commands(vehicle="d2")[before:]
+                rtl = "return_to_launch"
+                return [c.payload for c in rows if c.command == rtl and c.result == "ok"]
+
+            assert await wait_until(lambda: bool(given_back()), 10.0), store.commands(vehicle="d2")[
+                before:
+            ]
+            assert "give back rtl" in given_back()[0]
+            assert await wait_until(lambda: sims.handle("d2").vehicle.mode_name == "rtl", 5.0)
     finally:
         sims.stop()
 
