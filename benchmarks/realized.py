@@ -100,6 +100,7 @@ from scipy.optimize import linear_sum_assignment
 from benchmarks.common import table
 from benchmarks.sim_service import (
     real_speed_configs,
+    scale_speeds,
     scaled_fleet_options,
     service_on_sims,
     wait,
@@ -210,6 +211,9 @@ class Options:
 
     speedup: float = SPEEDUP
     stamps: str = "parade"
+    #: a diagnostic: the vehicles' speeds this many times the autopilots' defaults (their
+    #: accelerations its square), what realized coverage gains from faster flights alone
+    fleet_speed: float = 1.0
     minutes: dict[str, float | None] = field(default_factory=lambda: dict(MINUTES))
     speedups: dict[str, float] = field(default_factory=lambda: dict(SPEEDUPS))
 
@@ -370,6 +374,7 @@ async def fly(setup: Setup, mode: str, opts: Options) -> Flight:
     configs = real_speed_configs(homes, x)
     for config in configs:
         config.endurance_min = ENDURANCE_MIN
+        scale_speeds(config, opts.fleet_speed)
     # the waits for airspace and a new arming are seconds of flight: 1/X of them at X
     options = scaled_fleet_options(x)
     async with service_on_sims(configs, options=options) as (client, link, sims, headers):
@@ -892,6 +897,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "the rate of its clock to it) or on the wall clock, the parade's durations divided by "
         "the speed-up (scaled)",
     )
+    parser.add_argument(
+        "--fleet-speed",
+        type=float,
+        default=1.0,
+        help="a diagnostic: the vehicles fly this many times the autopilots' default speeds "
+        "(accelerations its square); default 1",
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args(argv)
     cities = _csv(args.cities) if args.cities else (["report"] if args.quick else list(CITIES))
@@ -900,16 +912,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         counts = [6] if args.quick else list(VEHICLES)
     modes = _csv(args.modes)
-    bad_speed = args.speedup is not None and not args.speedup > 0
+    bad_speed = (args.speedup is not None and not args.speedup > 0) or not args.fleet_speed > 0
     if set(cities) - set(SCENARIOS) or not set(modes) <= set(MODES) or bad_speed:
-        parser.error("cities: report, munich; modes: reactive, ahead; speedup > 0")
+        parser.error("cities: report, munich; modes: reactive, ahead; speedup, fleet-speed > 0")
     minutes = dict(MINUTES)
     if args.quick:
         minutes = {c: QUICK_MINUTES for c in minutes}
     if args.minutes is not None:
         minutes = {c: args.minutes for c in minutes}
     speedups = dict(SPEEDUPS) if args.speedup is None else dict.fromkeys(SPEEDUPS, args.speedup)
-    opts = Options(stamps=args.stamps, minutes=minutes, speedups=speedups)
+    opts = Options(
+        stamps=args.stamps, minutes=minutes, speedups=speedups, fleet_speed=args.fleet_speed
+    )
     print(f"== {NAME}: {DESCRIPTION}")
     result = measure(cities, counts, modes, opts, quick=args.quick)
     print_result(result)

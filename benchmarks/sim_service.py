@@ -36,6 +36,7 @@ from service.settings import Settings
 
 __all__ = [
     "real_speed_configs",
+    "scale_speeds",
     "scale_to_speedup",
     "scaled_fleet_options",
     "service_on_sims",
@@ -56,6 +57,14 @@ async def wait(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 
     return bool(predicate())
 
 
+def scale_speeds(config: SimConfig, factor: float) -> None:
+    """``config``'s speeds ``factor`` times, its accelerations ``factor**2`` (in place)."""
+    for name in ("max_speed_m_s", "climb_rate_m_s", "descent_rate_m_s", "takeoff_rate_m_s"):
+        setattr(config, name, getattr(config, name) * factor)
+    for name in ("accel_m_s2", "accel_z_m_s2"):
+        setattr(config, name, getattr(config, name) * factor * factor)
+
+
 def scale_to_speedup(config: SimConfig, speedup: float) -> SimConfig:
     """``config`` (in place, and returned) flown ``speedup`` times faster than life: speeds and
     the yaw rate x X, accelerations x X^2 -- the same trajectories in 1/X of the time -- as
@@ -64,10 +73,7 @@ def scale_to_speedup(config: SimConfig, speedup: float) -> SimConfig:
     of the flight); the ArduPilot start-up delays, the heartbeat and the auto-disarm are the
     bench's (they shape no flight, only how soon it starts)."""
     x = speedup
-    for name in ("max_speed_m_s", "climb_rate_m_s", "descent_rate_m_s", "takeoff_rate_m_s"):
-        setattr(config, name, getattr(config, name) * x)
-    for name in ("accel_m_s2", "accel_z_m_s2"):
-        setattr(config, name, getattr(config, name) * x * x)
+    scale_speeds(config, x)
     config.yaw_rate_deg_s = (config.yaw_rate_deg_s or 60.0) * x
     config.battery_time_scale = x
     config.gps_fix_delay_s = config.ekf_origin_delay_s = config.ekf_gps_delay_s = 0.5
