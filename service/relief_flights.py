@@ -16,9 +16,10 @@ A relief's phases:
     spot, the relief moves to another.
 ``waiting``
     At its spot. Both hold the guard (the schedule counts both on station). After the overlap
-    (``relief_overlap_s``), or at once when the tired vehicle's leave-by less the margin has
-    come (a late relief shortens the overlap), the tired vehicle is sent home and the relief,
-    no longer reserved, is ``handing``.
+    (``relief_overlap_s``), at once when the tired vehicle's leave-by less the margin has
+    come (a late relief shortens the overlap), or at once when a re-plan moves the guard (the
+    relief flies there itself, not to a new spot beside it), the tired vehicle is sent home
+    and the relief, no longer reserved, is ``handing``.
 ``handing``
     Once the tired vehicle has climbed or flown the separation away from the guard, the
     latest plan is stored again with the relief holding that guard (a revision with trigger
@@ -283,11 +284,18 @@ class ReliefFlights:
                 self._event(s.mission, s.vehicle, "cancelled", relieves=s.relieves,
                             note=f"{s.relieves} holds no guard any more")  # fmt: skip
                 return
-            if (
-                s.guard_en is None
-                or math.dist(guard, s.guard_en) > SPOT_MOVE_M
-                or not self._spot_clear(r, s)
-            ):
+            moved = s.guard_en is None or math.dist(guard, s.guard_en) > SPOT_MOVE_M
+            if moved and s.phase == "waiting":
+                # a re-plan moved the guard its relief waits beside: the relief takes it over
+                # now and flies there itself. Flying both on (the tired vehicle to the guard,
+                # the relief to a new spot beside it, then the overlap again) left the guard
+                # empty when the tired one's reserve came first: twice 19 s in the 3-hour
+                # benchmark's run R
+                if self._sortie_phase(s.relieves) not in ("home", "landing"):
+                    await self._send_home(r, s.relieves, "relieved: its guard moved")
+                s.phase, s.since_s = "handing", now_s
+                return
+            if moved or not self._spot_clear(r, s):
                 await self._fly_out(r, s, guard)
                 return
             if s.phase == "out" and v.dispatch == "arrived":
