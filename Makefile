@@ -23,10 +23,11 @@ chromium:
 	  else echo "chromium is missing: run 'apt-get install -y chromium' as root" >&2; exit 1; fi; \
 	  $$SUDO apt-get update && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y chromium; }
 
-# Two workers, a test file per worker at a time (module fixtures such as the dashboard's
-# browser and fleet stay in one process): most tests wait on simulated flights in real time,
-# so the suite takes ~60 % of the serial time. TEST_WORKERS=0 runs it serially.
-TEST_WORKERS ?= 2
+# Three workers on two cores, a test file per worker at a time (module fixtures such as the
+# dashboard's browser and fleet stay in one process): most tests wait on simulated flights in
+# real time and the suite keeps half a core busy with two (18 min of test time took 9.6 min),
+# so a third worker shortens it without starving the flights. TEST_WORKERS=0 runs it serially.
+TEST_WORKERS ?= 3
 test: $(STAMP) chromium
 	$(PY) -m pytest $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 

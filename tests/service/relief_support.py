@@ -208,3 +208,12 @@ async def next_plan(events: Subscription, match: Any, timeout_s: float = 30.0) -
         if event.type is EventKind.PLAN and match(event.data):
             return dict(event.data)
     raise AssertionError(f"no matching plan in {timeout_s} s")
+
+
+async def relief_waiting(events: Subscription, sims: Sims, victim: str) -> str:
+    """``victim``'s battery set so low that its relief is launched at once (for a ten-minute
+    overlap); the relief, once it waits beside the guard."""
+    sims.handle(victim).set_battery(30.0)
+    relief = (await next_event(events, "launched", timeout_s=30.0)).vehicle
+    await next_event(events, "waiting", relief, timeout_s=60.0)
+    return relief

@@ -45,6 +45,7 @@ from tests.service.relief_support import (
     plan_guards,
     px4_app,
     px4_fleet,
+    relief_waiting,
     reliefs_of,
     two_guard_mission,
     until_state,
@@ -233,9 +234,7 @@ async def test_a_relief_moves_its_waiting_spot_when_a_re_plan_puts_a_guard_besid
         flights: ReliefFlights = getattr(app.state, FLIGHTS_ATTR)
         monitor: ReliefMonitor = getattr(app.state, RELIEF_ATTR)
         with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
-            sims.handle(victim).set_battery(30.0)  # relief at once, for a ten-minute overlap
-            relief = (await next_event(events, "launched", timeout_s=30.0)).vehicle
-            await next_event(events, "waiting", relief, timeout_s=60.0)
+            relief = await relief_waiting(events, sims, victim)
             sortie = flights.sortie(relief)
             assert sortie is not None and sortie.spot_en is not None
             spot = sortie.spot_en

@@ -11,15 +11,11 @@ from pydantic import SecretStr
 from service.dispatch.layers import TYPICAL_LAYERS
 from service.settings import Settings
 from tests.service.fleet_support import (
-    FAST,
     Sampler,
-    link,
-    running_app,
+    fleet_app,
     scenario_home,
     start_sims,
-    wait_fleet_ready,
     wait_until,
-    with_fleet,
 )
 from tests.service.test_dispatch import MIN_SEP, OPERATOR, ORIGIN, hand_plan, post_mission
 from tests.service.test_give_way import _path
@@ -38,12 +34,7 @@ async def test_a_relief_flight_that_must_pass_over_two_layers_stays_on_the_count
     sims = start_sims(3, scenario_home(ORIGIN, 0.0, 0.0), spacing_m=15.0)
     settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
     try:
-        async with running_app(with_fleet(settings, tmp_path / "f.toml", sims), FAST) as (
-            app,
-            client,
-        ):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
             mission = await post_mission(client, fl, ["d1", "d2", "d3"])
             sampler = Sampler(sims).start()
             plan = {

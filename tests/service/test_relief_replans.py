@@ -16,9 +16,9 @@ from tests.service.fleet_support import link
 from tests.service.relief_support import (
     OP,
     RESERVE,
-    next_event,
     plan_guards,
     px4_app,
+    relief_waiting,
     two_guard_mission,
 )
 
@@ -39,9 +39,7 @@ async def test_a_re_plan_that_moves_the_guard_hands_it_to_the_waiting_relief_at_
         flights: ReliefFlights = getattr(app.state, FLIGHTS_ATTR)
         monitor: ReliefMonitor = getattr(app.state, RELIEF_ATTR)
         with fl.bus.subscription(kinds={EventKind.RELIEF_FLIGHT}) as events:
-            sims.handle(victim).set_battery(30.0)  # relief at once, for a ten-minute overlap
-            relief = (await next_event(events, "launched", timeout_s=30.0)).vehicle
-            await next_event(events, "waiting", relief, timeout_s=60.0)
+            relief = await relief_waiting(events, sims, victim)
             view = next(m for m in monitor.missions() if m.mission == mission)
             moved = replace(
                 view,
