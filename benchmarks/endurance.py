@@ -327,6 +327,8 @@ class Run:
     dropped_events: int = 0
     airspace_waits: list[dict[str, Any]] = field(default_factory=list)
     flights_home: list[dict[str, Any]] = field(default_factory=list)
+    #: the commands to each long gap's vehicles (the unheld and their reliefs) around it
+    gap_commands: list[dict[str, Any]] = field(default_factory=list)
 
 
 class _AirspaceWaits(logging.Handler):
@@ -723,14 +725,14 @@ async def fly_event(
                 v: h.battery_failsafes for v, h in handles.items() if h.battery_failsafes
             }
             t0_wall = datetime.now(UTC) - timedelta(seconds=time.monotonic() - t0[0])
-            run.flights_home = flights_home(
-                run.events, _all_commands(dispatcher, mission), t0_wall, x, guard_alt
-            )
+            commands = _all_commands(dispatcher, mission)
+            run.flights_home = flights_home(run.events, commands, t0_wall, x, guard_alt)
             drainer.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await drainer
     run.wall_s = time.perf_counter() - started
     _summarize(run, samples, event_s)
+    run.gap_commands = gap_commands(run.gaps, run.events, commands, t0_wall, x)
     return run
 
 
@@ -840,6 +842,52 @@ def flights_home(
     return out
 
 
+#: Gaps at least this long (parade s) get their vehicles' commands in the JSON, from this long
+#: before them to their end.
+GAP_LOG_MIN_S, GAP_LOG_BEFORE_S = 10.0, 120.0
+
+
+def gap_commands(
+    gaps: list[Gap],
+    events: list[dict[str, Any]],
+    commands: list[CommandRecord],
+    t0_wall: datetime,
+    speedup: float,
+) -> list[dict[str, Any]]:
+    """For each gap of :data:`GAP_LOG_MIN_S` or more, the commands sent to its unheld vehicles
+    and to the reliefs of those vehicles from :data:`GAP_LOG_BEFORE_S` before it to its end
+    (parade minutes, command, result, error, payload): what a run's long gap needs to be
+    explained (run T's 185 s gap was a spare on the ground with its pilot "flying")."""
+    out: list[dict[str, Any]] = []
+    for g in gaps:
+        if g.end_s - g.start_s < GAP_LOG_MIN_S:
+            continue
+        lo, hi = g.start_s - GAP_LOG_BEFORE_S, g.end_s
+        who = set(g.unheld) | {
+            e["vehicle"]
+            for e in events
+            if e.get("relieves") in g.unheld and lo <= 60.0 * e["t_min"] <= hi
+        }
+        rows = []
+        for c in commands:
+            t = (c.sent_at - t0_wall).total_seconds() * speedup
+            if c.vehicle in who and lo <= t <= hi:
+                rows.append(
+                    {
+                        "t_min": round(t / 60.0, 3),
+                        "vehicle": c.vehicle,
+                        "command": c.command,
+                        "result": c.result,
+                        "error": c.error,
+                        "payload": c.payload[:200],
+                    }
+                )
+        out.append(
+            {"start_min": round(g.start_s / 60.0, 2), "vehicles": sorted(who), "commands": rows}
+        )
+    return out
+
+
 def _transits(events: list[dict[str, Any]]) -> list[float]:
     """Parade seconds from each relief's ``launched`` to its ``waiting``."""
     launched: dict[str, float] = {}
@@ -907,6 +955,7 @@ def run_json(run: Run) -> dict[str, Any]:
         "plans": run.plans,
         "airspace_waits": run.airspace_waits,
         "flights_home": run.flights_home,
+        "gap_commands": run.gap_commands,
     }
 
 

@@ -82,3 +82,28 @@ def test_endurance_asks_the_spares_cli_and_restores_the_service_constants(
     assert options.dispatch.launch_retry_s == DispatchConfig().launch_retry_s / 10.0
     assert options.dispatch.stall_s == BENCH_OPTIONS.dispatch.stall_s  # telemetry's, not flight's
     assert options.dispatch.first_command_wait_s == BENCH_OPTIONS.dispatch.first_command_wait_s
+
+
+def test_endurance_logs_the_commands_of_a_long_gaps_vehicles_and_their_reliefs() -> None:
+    """A 20 s gap of d1 with d2 relieving it: d1's and d2's commands from 120 s before the gap
+    to its end are logged (parade time at 10x), d3's and those outside the window are not; a
+    5 s gap logs nothing."""
+    from datetime import UTC, datetime, timedelta
+
+    from benchmarks.endurance import Gap, gap_commands
+    from service.store_records import CommandRecord
+
+    t0 = datetime(2026, 12, 18, tzinfo=UTC)
+
+    def sent(vehicle: str, parade_s: float) -> CommandRecord:
+        at = t0 + timedelta(seconds=parade_s / 10.0)
+        return CommandRecord(0, 1, vehicle, "goto", "{}", at, "ok", None, at)
+
+    gaps = [Gap(600.0, 620.0, 5, 6, unheld={"d1"}), Gap(900.0, 905.0, 5, 6, unheld={"d3"})]
+    events = [{"t_min": 9.5, "vehicle": "d2", "action": "launched", "relieves": "d1"}]
+    commands = [sent("d1", 470.0), sent("d1", 490.0), sent("d2", 610.0), sent("d1", 630.0)]
+    commands += [sent("d3", 610.0), sent("d3", 902.0)]
+    logged = gap_commands(gaps, events, commands, t0, 10.0)
+    assert [g["vehicles"] for g in logged] == [["d1", "d2"]]
+    rows = [(c["vehicle"], c["t_min"]) for c in logged[0]["commands"]]
+    assert rows == [("d1", round(490.0 / 60, 3)), ("d2", round(610.0 / 60, 3))]
