@@ -333,11 +333,14 @@ class Sortie:
 
 @dataclass(frozen=True)
 class Gap:
-    """Guard ``guard`` is held by nobody from ``start_s`` to ``end_s``."""
+    """Guard ``guard`` is held by nobody from ``start_s`` to ``end_s``; ``filling``: from now
+    until a relief already flying out to it is there (nobody left to hold it meanwhile) --
+    no vehicle the fleet could send would end it sooner, so it is no shortfall."""
 
     guard: int
     start_s: float
     end_s: float
+    filling: bool = False
 
     @property
     def duration_s(self) -> float:
@@ -359,7 +362,8 @@ class ReliefPlan:
     covered
         ``(t, k)`` change points: from ``t`` on, ``k`` guards are held (first ``t = now_s``).
     short_from_s
-        When fewer than ``S`` guards are first held, ``None`` if never before ``until_s``.
+        When fewer than ``S`` guards are first held for want of a vehicle (not counting a
+        :attr:`Gap.filling` one), ``None`` if never before ``until_s``.
     guards_kept
         How many guards the fleet can hold to ``until_s`` without a gap (``S`` when
         ``short_from_s`` is ``None``), giving up the others now.
@@ -476,7 +480,7 @@ def plan_reliefs(state: FleetState) -> ReliefPlan:
         if v.state == "on_station" and v.guard is not None
     }
     plan = replace(_Simulation(state).run(), leave_by_s=leave)
-    if not plan.gaps:
+    if plan.short_from_s is None:
         return plan
     kept_n: int = 0
     kept: tuple[int, ...] = ()
@@ -488,7 +492,7 @@ def plan_reliefs(state: FleetState) -> ReliefPlan:
         # time between reliefs, are both tried.
         wider = replace(reduced.times, stagger_s=state.times.stagger_s * state.guards / k)
         tries = (reduced, replace(reduced, times=wider))
-        if any(not _Simulation(r).run().gaps for r in tries):
+        if any(_Simulation(r).run().short_from_s is None for r in tries):
             kept_n, kept = k, keep
             break
     return replace(plan, guards_kept=kept_n, kept=kept)
@@ -620,7 +624,7 @@ class _Simulation:
                 if current is not None:
                     self._hand_over(current, g, arrival)
                 elif arrival > now:
-                    self.gaps.append(Gap(g, now, arrival))
+                    self.gaps.append(Gap(g, now, arrival, filling=True))
                 leave_by = _leave_by(state, v, i)
                 current = _Tail(self.units[i], arrival, leave_by, None, float(self.back[i, g]))
             self.tails[g] = current
@@ -731,6 +735,7 @@ class _Simulation:
             (gp for gp in self.gaps if gp.end_s - gp.start_s > _EPS_S),
             key=lambda gp: (gp.start_s, gp.guard),
         )
+        short = [gp for gp in gaps if not gp.filling]
         self.orders.sort(key=lambda o: (o.launch_s, o.guard))
         self.sorties.sort(key=lambda s: (s.arrival_s, s.guard, s.vehicle))
         n_g = state.guards
@@ -742,9 +747,9 @@ class _Simulation:
             sorties=tuple(self.sorties),
             gaps=tuple(gaps),
             covered=_covered(now, until, n_g, gaps),
-            short_from_s=gaps[0].start_s if gaps else None,
-            guards_kept=0 if gaps else n_g,
-            kept=() if gaps else tuple(range(n_g)),
+            short_from_s=short[0].start_s if short else None,
+            guards_kept=0 if short else n_g,
+            kept=() if short else tuple(range(n_g)),
             standby_home_by_s=standby_home_by,
             # A guard filled with nobody to hand over from was empty, if only for an instant.
             late=tuple(

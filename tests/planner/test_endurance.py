@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections import defaultdict
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -185,18 +186,33 @@ def test_a_long_event_needs_the_steady_state_count() -> None:
     check_proof(problem, result.plan)
 
 
-problems = st.builds(
-    SparesProblem,
-    guards=st.integers(1, 6),
-    event_s=st.floats(10 * MIN, 240 * MIN),
-    endurance_s=st.floats(15 * MIN, 40 * MIN),
-    swap_s=st.floats(0, 40 * MIN),
-    out_s=st.floats(0, 4 * MIN),
-    back_s=st.one_of(st.none(), st.floats(0, 4 * MIN)),
-    takeoff_s=st.floats(0, 60),
-    landing_s=st.floats(0, 90),
-    overlap_s=st.floats(0, 60),
-    margin_s=st.floats(0, 60),
+def _feasible(fields: dict[str, Any]) -> bool:
+    """Whether the constructor takes ``fields``: some draws need the first relief before a
+    spare can get there, which it refuses (tested above), and those are no event to plan."""
+    try:
+        SparesProblem(**fields)
+    except PlannerInputError:
+        return False
+    return True
+
+
+problems = (
+    st.fixed_dictionaries(
+        {
+            "guards": st.integers(1, 6),
+            "event_s": st.floats(10 * MIN, 240 * MIN),
+            "endurance_s": st.floats(15 * MIN, 40 * MIN),
+            "swap_s": st.floats(0, 40 * MIN),
+            "out_s": st.floats(0, 4 * MIN),
+            "back_s": st.one_of(st.none(), st.floats(0, 4 * MIN)),
+            "takeoff_s": st.floats(0, 60),
+            "landing_s": st.floats(0, 90),
+            "overlap_s": st.floats(0, 60),
+            "margin_s": st.floats(0, 60),
+        }
+    )
+    .filter(_feasible)
+    .map(lambda fields: SparesProblem(**fields))
 )
 
 

@@ -294,3 +294,20 @@ def test_bad_input_names_the_field(build: object, field: str) -> None:
     with pytest.raises(PlannerInputError) as err:
         build()  # type: ignore[operator]
     assert err.value.field == field
+
+
+def test_a_guard_empty_until_its_relief_arrives_is_a_gap_but_no_shortfall() -> None:
+    """Guard 0's tired vehicle left at its reserve before its relief b got there (b flying out,
+    on station in 40 s); guard 1 is held for the hour. The 40 s are a gap (nobody can fill it
+    sooner), but no shortfall of the fleet: nothing is said short, both guards are kept. (The
+    3-hour benchmark's schedule read "cannot keep 6 guards up ...: 0 can be kept" each time.)
+    A guard nobody flies to is still a shortfall."""
+    flying_out = VehicleStatus("b", "flying_out", E, 1400.0, guard=0, until_s=40.0)
+    plan = plan_reliefs(fleet([flying_out, on_station("c", 1400.0, guard=1)], 2, until=600.0))
+    assert [(g.guard, g.start_s, g.end_s, g.filling) for g in plan.gaps] == [(0, 0.0, 40.0, True)]
+    assert plan.short_from_s is None
+    assert plan.guards_kept == 2 and plan.kept == (0, 1)
+    assert plan.lost_s == pytest.approx(40.0)  # the empty time still counts as lost
+    nobody = plan_reliefs(fleet([on_station("c", 1400.0, guard=1)], 2, until=600.0))
+    assert nobody.short_from_s == 0.0
+    assert nobody.guards_kept == 1
