@@ -330,12 +330,33 @@ class Dispatcher:
                 )
                 mode = self.foreign_mode(vehicle_id, heard)
                 if mode is not None:
+                    self._log_changes(vehicle_id, changes, change)
                     self.take_over(vehicle_id, mode, heard_s=change.at_s)
                     break
             else:
                 mode = self.foreign_mode(vehicle_id, t)
                 if mode is not None:
                     self.take_over(vehicle_id, mode)
+
+    def _log_changes(self, vehicle_id: str, changes: list[ModeSeen], judged: ModeSeen) -> None:
+        """Say which of the mode changes since the last pass made a takeover, with the
+        service's last command to the vehicle: the 3-hour benchmark once read a PX4's relief
+        take-off from LAND as a takeover to LAND this way, cause not found yet."""
+        now = time.monotonic()
+        sending = self._last_sent.get(vehicle_id)
+        sent = "none"
+        if sending is not None:
+            answered = sending.answered_s
+            age = "on its way" if answered is None else f"answered {now - answered:.3f} s ago"
+            sent = f"{sending.command} (sent in {sending.mode}, {age})"
+        logger.warning(
+            "%s: takeover judged from %s of the mode changes %s; last command %s",
+            vehicle_id,
+            judged.mode,
+            [(m.mode, round(now - m.at_s, 3), m.armed) for m in changes],
+            sent,
+            extra={"vehicle_id": vehicle_id},
+        )
 
     def _new_modes(self, vehicle_id: str) -> list[ModeSeen]:
         """The mode changes ``vehicle_id`` showed since the last pass, oldest first (none on
