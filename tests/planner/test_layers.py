@@ -276,20 +276,20 @@ def test_bad_input_names_the_field(kwargs: dict[str, object], field: str) -> Non
 
 
 points = st.tuples(st.floats(-150, 150), st.floats(-150, 150))
+#: a formation change: up to 8 drones' tracks (position now, then up to 3 waypoints), ENU m
+formation_changes = st.lists(st.lists(points, min_size=1, max_size=4), min_size=1, max_size=8).map(
+    lambda raw: [np.array(t, dtype=float) for t in raw]
+)
 
 
 @settings(max_examples=150, deadline=None)
-@given(
-    st.lists(st.lists(points, min_size=1, max_size=4), min_size=1, max_size=8),
-    st.data(),
-)
+@given(formation_changes, st.data())
 def test_invariants_hold_on_random_formation_changes(
-    raw: list[list[tuple[float, float]]], data: st.DataObject
+    tracks: list[np.ndarray], data: st.DataObject
 ) -> None:
     """Hops keep clear of every other start, end and hop; transits one of which passes the
     other's start or end never share a layer while layers suffice; with nothing broken, every
     track over a column flies above it."""
-    tracks = [np.array(t, dtype=float) for t in raw]
     level = data.draw(st.lists(st.booleans(), min_size=len(tracks), max_size=len(tracks)))
     layers = 12
     plan = plan_layers(tracks, level, SEP, layers)
@@ -336,16 +336,12 @@ def test_invariants_hold_on_random_formation_changes(
 
 
 @settings(max_examples=100, deadline=None)
-@given(
-    st.lists(st.lists(points, min_size=1, max_size=4), min_size=1, max_size=8),
-    st.data(),
-)
+@given(formation_changes, st.data())
 def test_caps_bound_every_layer_and_caps_that_bind_nothing_change_nothing(
-    raw: list[list[tuple[float, float]]], data: st.DataObject
+    tracks: list[np.ndarray], data: st.DataObject
 ) -> None:
     """Every drone's layer is at most its cap; caps at or above the uncapped plan's layers
     give that same plan."""
-    tracks = [np.array(t, dtype=float) for t in raw]
     n = len(tracks)
     level = data.draw(st.lists(st.booleans(), min_size=n, max_size=n))
     caps = data.draw(st.lists(st.one_of(st.none(), st.integers(1, 4)), min_size=n, max_size=n))
