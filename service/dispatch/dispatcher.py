@@ -322,6 +322,11 @@ class Dispatcher:
             # goto on its way undid within 6 ms showed in one HEARTBEAT, which the latest
             # mode read every 50 ms missed 3 times in 4 (ArduCopter SITL), and it flew on
             for change in changes:
+                if change.mode.startswith("mode."):
+                    # a number the vehicle's flavour does not name, between two checks: seen
+                    # once in the suite as a PX4's Takeoff number on an ArduCopter's link --
+                    # another vehicle's, not a takeover (the latest mode is still judged)
+                    continue
                 heard = dataclasses.replace(
                     t,
                     flight_mode=change.mode,
