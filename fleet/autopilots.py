@@ -62,11 +62,20 @@ def px4_decode_custom_mode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
+#: What a mode number no flavour names is called: ``mode.<number>``.
+UNNAMED = "mode."
+
+
+def is_named(mode: str) -> bool:
+    """Whether ``mode`` (a :meth:`Flavour.mode_name`) names a mode, not a bare number."""
+    return not mode.startswith(UNNAMED)
+
+
 def px4_mode_name(custom_mode: int) -> str:
     main, sub = px4_decode_custom_mode(custom_mode)
     if main == PX4_MAIN_AUTO:
         return _PX4_AUTO_NAMES.get(sub, f"auto.{sub}")
-    return _PX4_MAIN_NAMES.get(main, f"mode.{main}")
+    return _PX4_MAIN_NAMES.get(main, f"{UNNAMED}{main}")
 
 
 # --- ArduCopter flight modes (custom_mode is the mode number) ------------------------------
@@ -91,7 +100,7 @@ COPTER_NOT_ARMABLE = frozenset({"auto", "rtl", "circle", "land", "brake", "smart
 
 
 def copter_mode_name(custom_mode: int) -> str:
-    return COPTER_MODES.get(custom_mode, f"mode.{custom_mode}")
+    return COPTER_MODES.get(custom_mode, f"{UNNAMED}{custom_mode}")
 
 
 #: PX4's defaults (see PX4 below), also what an unknown autopilot is assumed to fly like.
@@ -166,7 +175,7 @@ class Flavour:
             return px4_mode_name(custom_mode)
         if self.autopilot is Autopilot.ARDUPILOT:
             return copter_mode_name(custom_mode)
-        return f"mode.{custom_mode}"
+        return f"{UNNAMED}{custom_mode}"
 
 
 # PX4 main (src/modules/mc_pos_control/*_params.c): a goto (DO_REPOSITION in Hold) flies at

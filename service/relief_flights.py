@@ -285,13 +285,15 @@ class ReliefFlights:
                             note=f"{s.relieves} holds no guard any more")  # fmt: skip
                 return
             moved = s.guard_en is None or math.dist(guard, s.guard_en) > SPOT_MOVE_M
+            # the tired vehicle left already (its reserve came first)
+            gone = self._sortie_phase(s.relieves) in ("home", "landing")
             if moved and s.phase == "waiting":
                 # a re-plan moved the guard its relief waits beside: the relief takes it over
                 # now and flies there itself. Flying both on (the tired vehicle to the guard,
                 # the relief to a new spot beside it, then the overlap again) left the guard
                 # empty when the tired one's reserve came first: twice 19 s in the 3-hour
                 # benchmark's run R
-                if self._sortie_phase(s.relieves) not in ("home", "landing"):
+                if not gone:
                     await self._send_home(r, s.relieves, "relieved: its guard moved")
                 s.phase, s.since_s = "handing", now_s
                 return
@@ -302,8 +304,6 @@ class ReliefFlights:
                 s.phase, s.since_s = "waiting", now_s
                 self._event(s.mission, s.vehicle, "waiting", relieves=s.relieves)
             if s.phase == "waiting":
-                tired = self.sorties.get(s.relieves)
-                gone = tired is not None and tired.phase in ("home", "landing")
                 # a relief that came late shortens the overlap, never the tired vehicle's
                 # reserve: in the 3-hour benchmark one waited out the whole overlap past its
                 # guard's leave-by, and the guard landed under its reserve

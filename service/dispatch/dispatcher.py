@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 from shapely.geometry import Point, Polygon
 
+from fleet.autopilots import is_named
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate
 from fleet.types import CommandOutcome, GeoPosition, HealthState, ModeSeen, Telemetry
@@ -322,7 +323,7 @@ class Dispatcher:
             # goto on its way undid within 6 ms showed in one HEARTBEAT, which the latest
             # mode read every 50 ms missed 3 times in 4 (ArduCopter SITL), and it flew on
             for change in changes:
-                if change.mode.startswith("mode."):
+                if not is_named(change.mode):
                     # a number the vehicle's flavour does not name, between two checks: seen
                     # once in the suite as a PX4's Takeoff number on an ArduCopter's link --
                     # another vehicle's, not a takeover (the latest mode is still judged)
