@@ -253,6 +253,9 @@ class VehicleLink(asyncio.DatagramProtocol):
             return
         if self.clock() < self.rebooting_until_s or not self.peers:
             return
+        while v.statustexts:  # a failsafe says why before it switches (send_text, set_mode)
+            severity, text = v.statustexts.pop(0)
+            self._statustext(text, severity)
         self._send(self._heartbeat())
 
     # ---- sending ------------------------------------------------------------------------
