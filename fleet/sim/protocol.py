@@ -3,7 +3,8 @@
 The vehicle listens on its own loopback UDP port and answers whoever talks to it (the URL a
 ground station uses is ``udpout://127.0.0.1:<port>``), like an autopilot's UDP server port.
 Several peers may talk to it at once (a probe and MAVSDK, say); streams go to every peer heard
-from in the last :data:`PEER_TIMEOUT_S`.
+from in the last :data:`PEER_TIMEOUT_S`, and a peer whose port has closed is dropped at the first
+ICMP "port unreachable" (:func:`open_socket`).
 
 What MAVSDK needs to treat it as an autopilot, as implemented here: HEARTBEAT from component 1
 with a real MAV_AUTOPILOT; COMMAND_ACK for every COMMAND_LONG/COMMAND_INT it sends (including
@@ -14,8 +15,10 @@ after discovery); PARAM_VALUE echoes for PARAM_SET (PX4 takeoff altitude); MISSI
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
+import socket
 import struct
 import threading
 import time
@@ -32,6 +35,8 @@ from fleet.sim.vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Outcome, Si
 log = logging.getLogger(__name__)
 
 PEER_TIMEOUT_S = 10.0
+#: Linux's IP_RECVERR (the socket module names it only on some builds)
+IP_RECVERR = getattr(socket, "IP_RECVERR", 11)
 MAX_STREAM_HZ = 20.0
 INT32_MAX = 2**31 - 1
 
@@ -112,6 +117,26 @@ class _Param:
     on_set: Callable[[float], None] | None = None
 
 
+def open_socket(host: str, port: int) -> socket.socket:
+    """A vehicle's UDP socket, bound, with ICMP errors queued (IP_RECVERR) so that
+    :meth:`VehicleLink.error_received` learns which peer went away.
+
+    Why: a closed peer's port is soon another socket's -- in a test run, often a ground
+    station of another fleet whose vehicles use the same sysids. Streamed to for
+    :data:`PEER_TIMEOUT_S`, it would hear this vehicle as one of its own (an ArduCopter d2
+    showing a PX4 mode number: the suite's false takeovers on three workers).
+    """
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        with contextlib.suppress(OSError):  # not Linux: peers time out as before
+            sock.setsockopt(socket.SOL_IP, IP_RECVERR, 1)
+        sock.bind((host, port))
+    except BaseException:
+        sock.close()
+        raise
+    return sock
+
+
 @dataclass
 class VehicleLink(asyncio.DatagramProtocol):
     """The MAVLink side of one :class:`SimVehicle`; :meth:`tick` is called by the runner."""
@@ -120,6 +145,8 @@ class VehicleLink(asyncio.DatagramProtocol):
     faults: Faults
     clock: Callable[[], float] = time.monotonic
     transport: asyncio.DatagramTransport | None = None
+    #: the transport's socket when made by :func:`open_socket` (its ICMP error queue is read)
+    sock: socket.socket | None = None
     peers: dict[tuple[str, int], float] = field(default_factory=dict)
     rates_hz: dict[int, float] = field(default_factory=dict)
     next_due: dict[int, float] = field(default_factory=dict)
@@ -214,8 +241,20 @@ class VehicleLink(asyncio.DatagramProtocol):
         self.transport = transport  # type: ignore[assignment]
 
     def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable from a peer that went away: it will time out of ``peers``.
+        # ICMP port unreachable from a peer that went away: drop it now (the queue must be
+        # read anyway, or the socket stays readable with nothing to read)
         log.debug("sysid %d: UDP error %s", self.vehicle.sysid, exc)
+        sock = self.sock
+        if sock is None:
+            return
+        while True:
+            try:
+                _, _, _, addr = sock.recvmsg(1, 512, socket.MSG_ERRQUEUE)
+            except OSError:  # BlockingIOError: the queue is empty
+                return
+            with self.lock:
+                if self.peers.pop(tuple(addr[:2]), None) is not None:
+                    log.debug("sysid %d: peer %s gone", self.vehicle.sysid, addr)
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         with self.lock:

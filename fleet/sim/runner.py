@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 from fleet.sim.faults import Faults
-from fleet.sim.protocol import VehicleLink
+from fleet.sim.protocol import VehicleLink, open_socket
 from fleet.sim.vehicle import EARTH_RADIUS_M, SimConfig, SimVehicle
 from fleet.types import Autopilot, GeoPosition
 
@@ -154,7 +154,12 @@ class SimFleet:
                 vehicle = SimVehicle(cfg, boot_s=now)
                 link = VehicleLink(vehicle, Faults(seed=cfg.sysid * 7919 + i))
                 port = self._base_port + i if self._base_port else 0
-                await loop.create_datagram_endpoint(_factory(link), local_addr=(self._host, port))
+                link.sock = open_socket(self._host, port)
+                try:
+                    await loop.create_datagram_endpoint(_factory(link), sock=link.sock)
+                except BaseException:
+                    link.sock.close()
+                    raise
                 self.handles.append(SimHandle(link))
         except BaseException:
             self._close_transports()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import socket
 import time
 from typing import Any
 
@@ -67,6 +68,28 @@ def test_px4_heartbeat_and_streams_from_power_on(make_sim_fleet: Any, mavlink_cl
     assert kinds["GPS_RAW_INT"].fix_type == 3
     assert kinds["GLOBAL_POSITION_INT"].lat == round(fleet[0].config.home.lat * 1e7)
     assert kinds["EXTENDED_SYS_STATE"].landed_state == 1
+
+
+def test_a_peer_that_closed_its_port_is_not_streamed_to(
+    make_sim_fleet: Any, mavlink_client: Any
+) -> None:
+    """A ground station that went away is dropped at the first ICMP "port unreachable", so a
+    socket given its port next (in a test run: another fleet's, same sysids) hears nothing."""
+    fleet = make_sim_fleet(1, "px4")
+    client = mavlink_client(fleet[0].port)
+    assert client.wait_for("HEARTBEAT", 2.0) is not None
+    port = client.sock.getsockname()[1]
+    client.close()
+    time.sleep(0.5)  # PX4 streams at 10+ Hz: the ICMP answer comes at once
+    reused = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        reused.bind(("127.0.0.1", port))
+        reused.settimeout(1.5)
+        with pytest.raises(TimeoutError):
+            reused.recv(4096)  # the old code streamed here for PEER_TIMEOUT_S (10 s)
+    finally:
+        reused.close()
+    assert not fleet[0].link.peers
 
 
 def test_ardupilot_sends_only_heartbeat_until_streams_are_requested(
