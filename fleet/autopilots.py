@@ -148,6 +148,10 @@ class Flavour:
     fence_ceiling_param
         The parameter of the fence's ceiling above home, metres (PX4 ``GF_MAX_VER_DIST``,
         ArduCopter ``FENCE_ALT_MAX``).
+    streams_current_mode
+        The autopilot sends CURRENT_MODE (PX4 since 1.15). ArduCopter 4.6 SITL refuses a rate
+        for it (DENIED) and never sends one, so a CURRENT_MODE on an ArduCopter's sysid is
+        another system's and must not be taken for its mode.
     fence_enable_params
         ``(name, on, off)`` integer parameters that switch the uploaded fence on and off
         (ArduCopter: ``FENCE_TYPE`` 5 = ceiling + polygon, not its 150 m circle round home;
@@ -168,6 +172,7 @@ class Flavour:
     max_speed: tuple[str | None, float] = (None, 20.0)
     fence_ceiling_param: str | None = None
     fence_enable_params: tuple[tuple[str, int, int], ...] = ()
+    streams_current_mode: bool = True
 
     def mode_name(self, custom_mode: int) -> str:
         """Lower-case native flight-mode name of a HEARTBEAT ``custom_mode``."""
@@ -227,6 +232,7 @@ ARDUPILOT = Flavour(
     rtl_alt_param=("RTL_ALT", 100.0, True),
     fence_ceiling_param="FENCE_ALT_MAX",
     fence_enable_params=(("FENCE_TYPE", 5, 5), ("FENCE_ENABLE", 1, 0)),
+    streams_current_mode=False,
 )
 # Anything else: assume the MAVLink standard (PX4-like) and request streams to be safe.
 GENERIC = Flavour(

@@ -476,6 +476,9 @@ class MavsdkVehicle:
         self._connection: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._heartbeat: _Heartbeat | None = None
+        #: MAV_AUTOPILOT of the vehicle's heartbeats (from the probe; a serial link's first)
+        self._heard_autopilot: int | None = None
+        self._clash_logged_s = -math.inf
         self._arm_acked: tuple[float, bool] | None = None  # (when, armed) of the last ACK
         self._param: Param | None = None
         self._geofence: Geofence | None = None
@@ -568,6 +571,9 @@ class MavsdkVehicle:
             )
         self._hub.claim(probe.sysid, vid)
         self._sysid, self._compid = probe.sysid, probe.compid
+        self._heard_autopilot = (
+            None if probe.mav_autopilot == autopilots.MAV_AUTOPILOT_INVALID else probe.mav_autopilot
+        )
         self._flavour = autopilots.flavour_for_heartbeat(probe.mav_autopilot)
         if serial:
             self._flavour = autopilots.flavour_for(self.spec.autopilot)
@@ -739,6 +745,8 @@ class MavsdkVehicle:
         faster than its fixed 1 Hz heartbeat); the armed flag stays the heartbeat's."""
         if message.system_id != self._sysid or message.component_id != self._compid:
             return
+        if not self._flavour.streams_current_mode:
+            return
         try:
             custom_mode = int(json.loads(message.fields_json)["custom_mode"])
         except (ValueError, KeyError, TypeError):
@@ -822,6 +830,8 @@ class MavsdkVehicle:
         except ValueError:
             return
         now = time.monotonic()
+        if not self._own_autopilot(int(fields.get("autopilot", -1)), now):
+            return
         previous = self._heartbeat
         custom, base = int(fields.get("custom_mode", 0)), int(fields.get("base_mode", 0))
         self._heartbeat = _Heartbeat(now, custom, base)
@@ -837,6 +847,29 @@ class MavsdkVehicle:
                 # A silent gap may be a reboot, after which ArduPilot streams nothing again.
                 with contextlib.suppress(RuntimeError):
                     self._loop.call_soon_threadsafe(self._spawn_stream_request)
+
+    def _own_autopilot(self, mav_autopilot: int, now: float) -> bool:
+        """MAVSDK thread: whether a HEARTBEAT on this sysid is this vehicle's. One from
+        another kind of autopilot is a second system using the same id on the network: its
+        mode is not this vehicle's (MAVSDK merges both into one system, so its telemetry may
+        be mixed in: the operator is told, at most every 10 s)."""
+        if self._heard_autopilot is None:
+            self._heard_autopilot = mav_autopilot
+        if mav_autopilot == self._heard_autopilot:
+            return True
+        if now - self._clash_logged_s >= 10.0:
+            self._clash_logged_s = now
+            log.warning(
+                "%s: a HEARTBEAT of sysid %s from another autopilot (MAV_AUTOPILOT %d, this "
+                "vehicle's %d): two systems use this id; its heartbeats are ignored, its "
+                "telemetry may be mixed in",
+                self.vehicle_id,
+                self._sysid,
+                mav_autopilot,
+                self._heard_autopilot,
+                extra=self._extra,
+            )
+        return False
 
     def _spawn_stream_request(self) -> None:
         task = asyncio.ensure_future(self._request_streams(self.command_timeout_s))

@@ -9,7 +9,9 @@ import time
 from typing import Any
 
 import pytest
+from pymavlink.dialects.v20 import development as mavlink2  # it has CURRENT_MODE
 
+from fleet import autopilots as ap
 from fleet.errors import (
     CommandError,
     CommandTimeout,
@@ -332,6 +334,38 @@ async def test_duplicate_system_id_is_refused(
     finally:
         await first.close()
         await second.close()
+
+
+async def test_a_heartbeat_from_another_autopilot_on_its_sysid_is_not_its_mode(
+    make_sim_fleet: Any,
+    connect_vehicles: Any,
+    wait_until: Any,
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A PX4 on an ArduCopter's sysid (in the suite: another test's vehicle streaming to a
+    port this ground station was given) shows no PX4 mode on it, and the operator is told."""
+    fleet = make_sim_fleet(1, "ardupilot", first_sysid=2)
+    (vehicle,) = await connect_vehicles(fleet)
+    assert await wait_until(lambda: vehicle.flight_mode == "stabilize", 5.0)
+    (ground_station,) = fleet[0].link.peers  # MAVSDK's socket, as the vehicle hears it
+    px4 = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
+    takeoff = ap.px4_custom_mode(ap.PX4_MAIN_AUTO, ap.PX4_SUB_AUTO_TAKEOFF)
+    foreign = [
+        px4.heartbeat_encode(2, ap.MAV_AUTOPILOT_PX4, 157, takeoff, 4).pack(px4),
+        px4.current_mode_encode(0, takeoff, takeoff).pack(px4),
+    ]
+    seen = vehicle.modes_seen()[-1].seq
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(10):
+            for data in foreign:
+                sock.sendto(data, ground_station)
+            await asyncio.sleep(0.1)
+    finally:
+        sock.close()
+    assert await wait_until(lambda: "two systems use this id" in caplog.text, 3.0)
+    assert vehicle.modes_seen(seen) == []  # mode.33816576 on the old adapter
+    assert vehicle.flight_mode == "stabilize"
 
 
 async def test_wrong_expected_system_id_fails(make_sim_fleet: Any, mavsdk_hub: MavsdkHub) -> None:
