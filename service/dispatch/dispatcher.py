@@ -325,8 +325,9 @@ class Dispatcher:
             for change in changes:
                 if not is_named(change.mode):
                     # a number the vehicle's flavour does not name, between two checks: seen
-                    # once in the suite as a PX4's Takeoff number on an ArduCopter's link --
-                    # another vehicle's, not a takeover (the latest mode is still judged)
+                    # in the suite as a PX4's Takeoff number on an ArduCopter's link --
+                    # another fleet's vehicle on its sysid (the adapter now drops those); not
+                    # a takeover to act on at once (the latest mode is still judged)
                     continue
                 heard = dataclasses.replace(
                     t,
