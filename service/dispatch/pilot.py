@@ -358,9 +358,9 @@ class Pilot:
             return None
         settle = _vertical(here, end)
         # over a footprint (a vertical move is never started there, but the vehicle may have
-        # drifted over one since) the rest of the move could end in its keep-out: the motions
-        # leave it level first instead
-        return None if self._in_keep_out(order, settle.target) else settle
+        # drifted over one since) the rest of the move could end in its keep-out, or out of
+        # the fence: the motions leave it level first instead
+        return None if self._refused_in_place(order, settle.target) else settle
 
     async def _start_or_settle(
         self, order: FlightOrder, motions: list[_Motion], settle: _Motion
@@ -411,11 +411,13 @@ class Pilot:
         legs = [_Motion(GeoPosition(w.lat, w.lon, layer), "leg") for w in rest]
         if abs(here.alt_amsl_m - layer) > cfg.arrive_alt_tolerance_m:
             vertical = _vertical(here, layer)
-            if self._in_keep_out(order, vertical.target):
+            if self._refused_in_place(order, vertical.target):
                 # over a footprint, the new altitude is inside its keep-out (a lower layer
                 # under its roof's ceiling, or any altitude over a building of unknown
-                # height): leave it level at the altitude it holds, and change altitude at
-                # the first waypoint, which the planner keeps clear of every footprint
+                # height), or a hair out of the fence (a leg along its edge, overshot: the
+                # 3-hour benchmark's order refused 0.3 m out): leave it level at the
+                # altitude it holds, and change altitude at the first waypoint, which the
+                # planner keeps clear of every footprint and inside the fence
                 first = rest[0]
                 motions.append(_Motion(GeoPosition(first.lat, first.lon, here.alt_amsl_m), "leg"))
                 motions.append(_vertical(motions[0].target, layer))
@@ -437,11 +439,11 @@ class Pilot:
         self._round_corners(order, here, motions)
         return motions
 
-    def _in_keep_out(self, order: FlightOrder, target: GeoPosition) -> bool:
-        """Whether the gate would refuse ``target`` for a keep-out (a footprint below its
-        ceiling): such a goto is never built."""
+    def _refused_in_place(self, order: FlightOrder, target: GeoPosition) -> bool:
+        """Whether the gate would refuse ``target`` for where it is (a keep-out: a footprint
+        below its ceiling; or out of the geofence): such a goto is never built."""
         refusal = order.gate.check(self.vehicle_id, target)
-        return refusal is not None and refusal.rule == SafetyRule.KEEP_OUT
+        return refusal is not None and refusal.rule in (SafetyRule.KEEP_OUT, SafetyRule.GEOFENCE)
 
     def _round_corners(self, order: FlightOrder, here: GeoPosition, motions: list[_Motion]) -> None:
         """Give each corner between two level motions a lookahead (``DispatchConfig.

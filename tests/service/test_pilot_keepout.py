@@ -241,6 +241,25 @@ async def test_over_a_tower_of_unknown_height_even_a_climb_waits_for_the_first_w
     assert [m.what for m in motions[:2]] == ["leg", "climb"]
 
 
+async def test_a_vehicle_a_hair_out_of_the_fence_changes_altitude_inside_it() -> None:
+    """0.4 m north of the fence (a leg along its edge, overshot): a climb where it is would
+    be refused (the 3-hour benchmark's order failed so); it goes level to the first waypoint,
+    inside, and climbs there."""
+    here = geo(0.0, 250.4, GUARD_ALT)
+    inside = geo(0.0, 230.0, GUARD_ALT)
+    guard = geo(30.0, 230.0, GUARD_ALT)
+    assert GATE.check(VID, here) is not None
+    controller = StubController(here)
+    pilot = Pilot(controller, VID)
+    try:
+        motions = pilot._motions(order([here, inside, guard], LAYER_1), here)
+    finally:
+        await pilot.close()
+    assert [GATE.check(VID, m.target) for m in motions] == [None] * len(motions)
+    assert [m.what for m in motions[:2]] == ["leg", "climb"]
+    assert (motions[1].target.lat, motions[1].target.lon) == (inside.lat, inside.lon)
+
+
 async def test_a_vertical_move_clear_of_the_footprints_is_still_made_where_the_vehicle_is() -> None:
     # the usual case is unchanged: a climb at the vehicle's position, then the legs
     here = geo(0.0, 0.0, GUARD_ALT)
