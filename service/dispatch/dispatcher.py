@@ -243,6 +243,7 @@ class Dispatcher:
         the latest HEARTBEAT)."""
         if vehicle_id in self.manual:
             return None
+        self._log_evidence(vehicle_id, mode, heard_s)
         now = time.monotonic()
         texts = self.fleet.status_texts(vehicle_id)
         event = Takeover(vehicle_id, mode, reason_of(mode, texts, now), now)
@@ -337,7 +338,6 @@ class Dispatcher:
                 )
                 mode = self.foreign_mode(vehicle_id, heard)
                 if mode is not None:
-                    self._log_changes(vehicle_id, changes, change)
                     self.take_over(vehicle_id, mode, heard_s=change.at_s)
                     break
             else:
@@ -345,21 +345,31 @@ class Dispatcher:
                 if mode is not None:
                     self.take_over(vehicle_id, mode)
 
-    def _log_changes(self, vehicle_id: str, changes: list[ModeSeen], judged: ModeSeen) -> None:
-        """Say which of the mode changes since the last pass made a takeover, with the
-        service's last command to the vehicle: the 3-hour benchmark once read a PX4's relief
-        take-off from LAND as a takeover to LAND this way, cause not found yet."""
+    def _log_evidence(self, vehicle_id: str, mode: str, heard_s: float | None) -> None:
+        """Say what a takeover was judged from: the mode and when it was heard, the latest
+        telemetry, the last mode changes and the service's last command. The 3-hour benchmark
+        reads a PX4's relief take-off from LAND as a takeover to LAND about once in two runs,
+        from the latest mode, cause not found yet."""
         now = time.monotonic()
+        t = self.fleet.telemetry(vehicle_id)[vehicle_id]
         sending = self._last_sent.get(vehicle_id)
         sent = "none"
         if sending is not None:
             answered = sending.answered_s
             age = "on its way" if answered is None else f"answered {now - answered:.3f} s ago"
             sent = f"{sending.command} (sent in {sending.mode}, {age})"
+        heard = "latest" if heard_s is None else f"{now - heard_s:.3f} s ago"
+        changes = self.fleet.modes_seen(vehicle_id)[-6:]
         logger.warning(
-            "%s: takeover judged from %s of the mode changes %s; last command %s",
+            "%s: takeover judged from %s heard %s; now %s armed=%s in_air=%s heartbeat "
+            "%.3f s ago; modes %s; last command %s",
             vehicle_id,
-            judged.mode,
+            mode,
+            heard,
+            t.flight_mode,
+            t.armed,
+            t.in_air,
+            t.heartbeat_age_s,
             [(m.mode, round(now - m.at_s, 3), m.armed) for m in changes],
             sent,
             extra={"vehicle_id": vehicle_id},
