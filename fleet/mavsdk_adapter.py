@@ -7,12 +7,13 @@ connection (URL) and implements :class:`fleet.adapter.VehicleAdapter`.
 What MAVSDK 4.1 does not do for us, and is done here:
 
 * **System ids.** MAVSDK keys systems by system id only, so two vehicles announcing the same id
-  are silently merged into one. Before a URL is handed to MAVSDK, :func:`probe_heartbeat`
-  listens to it alone and reads the system id of its autopilot; a connection whose id differs
+  are silently merged into one. Before a URL is handed to MAVSDK, :mod:`fleet.probe` listens
+  to it alone and reads the system id of its autopilot; a connection whose id differs
   from the expected one fails (:class:`ConnectionFailed`), one whose id another vehicle of the
   hub already uses is refused (:class:`DuplicateSystemId`) and never reaches MAVSDK.
 * **Liveness.** MAVSDK keeps sending commands to a system whose heartbeats stopped. Every
-  HEARTBEAT is time-stamped here (MavlinkDirect subscription); :meth:`heartbeat_age_s` is the
+  HEARTBEAT is time-stamped (:mod:`fleet.vehicle_messages`, a MavlinkDirect subscription, with
+  the modes and STATUSTEXTs the vehicle sends); :meth:`heartbeat_age_s` is the
   raw age the watchdog judges, and commands are refused with :class:`VehicleLost` once it
   exceeds ``lost_after_s``.
 * **Deadlines.** Commands use MAVSDK's callback (``*_async``) variants, so a command waiting for
@@ -39,14 +40,11 @@ import dataclasses
 import json
 import logging
 import math
-import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
-from urllib.parse import urlsplit
 
 import mavsdk
 from mavsdk.plugins.action import Action, ActionError, ActionResult
@@ -56,7 +54,6 @@ from mavsdk.plugins.geofence import Polygon as FencePolygon
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectResult, MavlinkMessage
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FixType, Telemetry
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from fleet import autopilots
 from fleet.adapter import VehicleAdapter
@@ -72,6 +69,7 @@ from fleet.errors import (
 from fleet.mavsdk_callbacks import FiredCallbacks, newest_callback
 from fleet.mavsdk_log import route_mavsdk_log
 from fleet.native_calls import NativeCalls
+from fleet.probe import GCS_SYSTEM_ID, ProbeResult, probe_heartbeat
 from fleet.types import (
     Autopilot,
     GeoPosition,
@@ -84,32 +82,23 @@ from fleet.types import (
     VehicleSpec,
 )
 from fleet.types import Telemetry as TelemetrySnapshot
+from fleet.vehicle_messages import VehicleMessages
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
-GCS_SYSTEM_ID = 245  # MAVSDK's ground-station default
 #: HEARTBEAT rate asked of every autopilot (1 Hz by default on both): a mode a pilot or a
 #: failsafe chose shows within a quarter of a second, not a whole second.
 HEARTBEAT_HZ = 4.0
-#: STATUSTEXTs kept per vehicle; characters in one STATUSTEXT message.
-STATUSTEXT_KEEP = 64
-#: Flight modes kept per vehicle (:meth:`MavsdkVehicle.modes_seen`): a dispatcher reads them
-#: every 50 ms, and a vehicle changes mode a few times a flight.
-MODES_KEEP = 64
 #: MAV_SEVERITY_WARNING: a refusal's STATUSTEXT is this or worse (ArduPilot sends its PreArm
 #: and Arm failures as CRITICAL, PX4 its preflight failures as CRITICAL or WARNING).
 SEVERITY_WARNING = 4
 #: How long a refused command waits for the STATUSTEXT that says why (it may trail the ACK).
 REASON_WAIT_S = 0.3
-STATUSTEXT_CHUNK = 50
 #: PX4 sends HEARTBEAT at a fixed 1 Hz (it refuses another interval) but streams
 #: CURRENT_MODE on request: the adapter takes the mode from whichever came last.
 MSG_CURRENT_MODE = 436
-OTHER_SYSID_GRACE_S = 1.0  # how long the probe waits for the expected sysid after another
-PROBE_COMPONENT_ID = 191
-MAV_TYPE_GCS = 6
 
 # Results worth another attempt: no answer, link trouble, autopilot busy.
 _RETRYABLE = {
@@ -148,130 +137,6 @@ _FIX_TYPES = {
     FixType.RTK_FLOAT: GpsFix.RTK,
     FixType.RTK_FIXED: GpsFix.RTK,
 }
-
-
-# --------------------------------------------------------------------------------------------
-# Probe: which system answers on a URL, before MAVSDK (which would merge duplicates) sees it
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ProbeResult:
-    """The first autopilot HEARTBEAT heard on a URL."""
-
-    sysid: int
-    compid: int
-    mav_autopilot: int
-    mav_type: int
-
-
-def _split_url(url: str) -> tuple[str, str, int]:
-    """``(kind, host, port)`` of a MAVSDK URL; kind is udpin, udpout, tcpout or tcpin."""
-    parts = urlsplit(url)
-    scheme = parts.scheme.lower()
-    kinds = {
-        "udp": "udpin",
-        "udpin": "udpin",
-        "udpout": "udpout",
-        "tcp": "tcpout",
-        "tcpout": "tcpout",
-        "tcpin": "tcpin",
-    }
-    if scheme not in kinds:
-        raise ValueError(f"unsupported URL scheme {scheme!r} (udpin/udpout/tcpout/tcpin)")
-    try:
-        port = parts.port
-    except ValueError as exc:
-        raise ValueError(f"bad port in {url!r}") from exc
-    if port is None:
-        raise ValueError(f"no port in {url!r}")
-    kind = kinds[scheme]
-    host = parts.hostname or ("0.0.0.0" if kind in ("udpin", "tcpin") else "127.0.0.1")
-    return kind, host, port
-
-
-def probe_heartbeat(url: str, timeout_s: float, expected_sysid: int | None = None) -> ProbeResult:
-    """Listen on ``url`` alone until an autopilot HEARTBEAT arrives (blocking; run in a thread).
-
-    Sends a ground-station HEARTBEAT twice a second, as a GCS does, so that vehicles which
-    answer whoever talks to them (``udpout``/``tcpout`` URLs) start sending. If
-    ``expected_sysid`` is given, heartbeats of other systems are noted but the probe keeps
-    listening for the expected one for up to :data:`OTHER_SYSID_GRACE_S` (or the timeout),
-    then reports the other one.
-
-    Raises
-    ------
-    ValueError
-        The URL is not one this probe understands.
-    TimeoutError
-        No autopilot heartbeat within ``timeout_s``.
-    OSError
-        The socket could not be opened (port in use, connection refused).
-    """
-    kind, host, port = _split_url(url)
-    end = time.monotonic() + max(0.0, timeout_s)
-    mav = mavlink2.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=PROBE_COMPONENT_ID)
-    parser = mavlink2.MAVLink(None)
-    parser.robust_parsing = True
-    hello = mav.heartbeat_encode(MAV_TYPE_GCS, autopilots.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(
-        mav
-    )
-    other: ProbeResult | None = None
-    other_seen = 0.0
-    sock: socket.socket
-    server: socket.socket | None = None
-    if kind in ("udpin", "udpout"):
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        if kind == "udpin":
-            sock.bind((host, port))
-    elif kind == "tcpout":
-        sock = socket.create_connection((host, port), timeout=max(0.1, timeout_s))
-    else:
-        server = socket.create_server((host, port))
-        server.settimeout(max(0.1, timeout_s))
-        try:
-            sock, _ = server.accept()
-        except TimeoutError:
-            server.close()
-            raise
-    try:
-        next_hello = 0.0
-        while True:
-            now = time.monotonic()
-            if other is not None and now >= other_seen + OTHER_SYSID_GRACE_S:
-                return other
-            if now >= end:
-                if other is not None:
-                    return other
-                raise TimeoutError(f"no autopilot heartbeat on {url} within {timeout_s:.1f} s")
-            if now >= next_hello and kind != "udpin":
-                next_hello = now + 0.5
-                with contextlib.suppress(OSError):
-                    if kind == "udpout":
-                        sock.sendto(hello, (host, port))
-                    else:
-                        sock.sendall(hello)
-            sock.settimeout(max(0.01, min(0.25, end - now)))
-            try:
-                data = sock.recv(4096)
-            except (TimeoutError, ConnectionRefusedError):
-                continue  # ICMP "port unreachable" from a udpout target nobody listens on
-            if not data and kind.startswith("tcp"):
-                raise ConnectionError(f"{url} closed the connection")
-            for msg in parser.parse_buffer(data) or []:
-                if msg.get_type() != "HEARTBEAT":
-                    continue
-                if msg.autopilot == autopilots.MAV_AUTOPILOT_INVALID or msg.type == MAV_TYPE_GCS:
-                    continue
-                found = ProbeResult(
-                    msg.get_srcSystem(), msg.get_srcComponent(), msg.autopilot, msg.type
-                )
-                if expected_sysid is None or found.sysid == expected_sysid:
-                    return found
-                if other is None:
-                    other, other_seen = found, time.monotonic()
-    finally:
-        sock.close()
-        if server is not None:
-            server.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -406,15 +271,6 @@ def _result_callback(setter: Callable[[Any], None]) -> Callable[[Any, Any], None
     return callback
 
 
-@dataclass
-class _Heartbeat:
-    """When the last autopilot HEARTBEAT came, and its mode fields (None: not decoded yet)."""
-
-    at_s: float
-    custom_mode: int | None
-    base_mode: int | None
-
-
 # --------------------------------------------------------------------------------------------
 # One vehicle
 # --------------------------------------------------------------------------------------------
@@ -466,30 +322,25 @@ class MavsdkVehicle:
         self.attempts = int(attempts)
         self.lost_after_s = lost_after_s
         self.stream_rate_hz = stream_rate_hz
-        self._flavour: Flavour = autopilots.flavour_for(spec.autopilot)
-        self._sysid: int | None = None
-        self._compid = 1
+        self._messages = VehicleMessages(
+            spec.vehicle_id,
+            hub.lock,
+            autopilots.flavour_for(spec.autopilot),
+            lost_after_s,
+            self._heartbeats_back,
+        )
         self._system: Any = None
         self._action: Action | None = None
         self._telemetry: Telemetry | None = None
         self._direct: MavlinkDirect | None = None
         self._connection: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._heartbeat: _Heartbeat | None = None
-        #: MAV_AUTOPILOT of the vehicle's heartbeats (from the probe; a serial link's first)
-        self._heard_autopilot: int | None = None
-        self._clash_logged_s = -math.inf
         self._arm_acked: tuple[float, bool] | None = None  # (when, armed) of the last ACK
         self._param: Param | None = None
         self._geofence: Geofence | None = None
         self._cruise_read: float | None = None  # the cruise speed before set_cruise_speed
         self._rtl_read: float | None = None  # the return altitude parameter before any change
         self._performance: Performance = self._flavour.default_performance
-        self._texts: list[StatusText] = []
-        self._modes: list[ModeSeen] = []
-        self._mode_seq = 0
-        self._text_seq = 0
-        self._chunks: dict[int, list[str]] = {}
         self._tasks: set[asyncio.Task[None]] = set()
         self._calls = NativeCalls()  # blocking parameter / geofence calls still running
         self._extra = {"vehicle_id": spec.vehicle_id}
@@ -570,10 +421,10 @@ class MavsdkVehicle:
                 vid, url, f"wrong system id: expected {self.spec.sysid}, got {probe.sysid}"
             )
         self._hub.claim(probe.sysid, vid)
-        self._sysid, self._compid = probe.sysid, probe.compid
-        self._heard_autopilot = (
+        heard = (
             None if probe.mav_autopilot == autopilots.MAV_AUTOPILOT_INVALID else probe.mav_autopilot
         )
+        self._messages.bind(probe.sysid, probe.compid, heard)
         self._flavour = autopilots.flavour_for_heartbeat(probe.mav_autopilot)
         if serial:
             self._flavour = autopilots.flavour_for(self.spec.autopilot)
@@ -629,9 +480,7 @@ class MavsdkVehicle:
                 self._flavour = autopilots.PX4
             elif kind == mavsdk.Autopilot.ARDUPILOT:
                 self._flavour = autopilots.ARDUPILOT
-        # MAVSDK just (re)discovered it, i.e. a heartbeat has just arrived; the mode fields
-        # follow with the next one through the subscription below.
-        self._heartbeat = _Heartbeat(time.monotonic(), None, None)
+        self._messages.discovered(time.monotonic())
         plugins = await self._hub.run(
             lambda: (
                 Action(system),
@@ -642,7 +491,10 @@ class MavsdkVehicle:
             )
         )
         self._action, self._telemetry, self._direct, self._param, self._geofence = plugins
-        self._subscribe()
+        # Telemetry values are read on demand from MAVSDK's cache (a few microseconds each,
+        # see telemetry()); subscribing to them would cost ~700 Python callbacks a second for
+        # 24 vehicles, more than MAVSDK's callback queue keeps up with on 2 cores.
+        self._messages.subscribe(self._direct)
 
     async def _after_attach(self, end: float) -> None:
         """Best effort within what is left of the connect deadline (never past it)."""
@@ -729,81 +581,30 @@ class MavsdkVehicle:
         log.info("%s: performance %s", self.vehicle_id, performance, extra=self._extra)
         return performance
 
-    def _subscribe(self) -> None:
-        """Subscribe to HEARTBEAT (liveness and mode)."""
-        # Telemetry values are read on demand from MAVSDK's cache (a few microseconds each,
-        # see telemetry()); subscribing to them would cost ~700 Python callbacks a second for
-        # 24 vehicles, more than MAVSDK's callback queue keeps up with on 2 cores.
-        direct = self._direct
-        assert direct is not None
-        direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
-        direct.subscribe_message("STATUSTEXT", self._on_statustext)
-        direct.subscribe_message("CURRENT_MODE", self._on_current_mode)
+    # ---- what it says of itself (vehicle_messages) ---------------------------------------
+    @property
+    def _flavour(self) -> Flavour:
+        return self._messages.flavour
 
-    def _on_current_mode(self, message: MavlinkMessage, _user_data: Any) -> None:
-        """MAVSDK thread: a CURRENT_MODE is as fresh a mode as a HEARTBEAT (PX4 streams it
-        faster than its fixed 1 Hz heartbeat); the armed flag stays the heartbeat's."""
-        if message.system_id != self._sysid or message.component_id != self._compid:
-            return
-        if not self._flavour.streams_current_mode:
-            return
-        try:
-            custom_mode = int(json.loads(message.fields_json)["custom_mode"])
-        except (ValueError, KeyError, TypeError):
-            return
-        previous = self._heartbeat
-        base = previous.base_mode if previous is not None else None
-        now = time.monotonic()
-        self._heartbeat = _Heartbeat(now, custom_mode, base)
-        self._note_mode(now, custom_mode, None)
+    @_flavour.setter
+    def _flavour(self, flavour: Flavour) -> None:
+        self._messages.flavour = flavour
 
-    def _note_mode(self, at_s: float, custom_mode: int, base_mode: int | None) -> None:
-        """MAVSDK thread: keep a mode unlike the last one kept. A mode shown for a few
-        milliseconds only -- a failsafe's RTL that a goto on its way undid at once, in one
-        HEARTBEAT of ArduCopter's (it sends one at every mode change) -- is seen by whoever
-        reads these, where the latest mode read every 50 ms missed it (SITL, 3 times in 4)."""
-        mode = self._flavour.mode_name(custom_mode)
-        armed = None if base_mode is None else bool(base_mode & 128)
-        with self._hub.lock:
-            if self._modes and self._modes[-1].mode == mode:
-                return
-            self._mode_seq += 1
-            self._modes.append(ModeSeen(self._mode_seq, at_s, mode, armed))
-            del self._modes[:-MODES_KEEP]
+    @property
+    def _sysid(self) -> int | None:
+        return self._messages.sysid
+
+    @property
+    def _compid(self) -> int:
+        return self._messages.compid
 
     def modes_seen(self, after: int = 0) -> list[ModeSeen]:
         """The modes it showed with ``seq > after``, oldest first (the last few dozen)."""
-        with self._hub.lock:
-            return [m for m in self._modes if m.seq > after]
+        return self._messages.modes_seen(after)
 
-    def _on_statustext(self, message: MavlinkMessage, _user_data: Any) -> None:
-        """MAVSDK thread: keep the vehicle's STATUSTEXTs (a failsafe's or a pilot's reason)."""
-        if message.system_id != self._sysid:
-            return
-        try:
-            fields = json.loads(message.fields_json)
-        except ValueError:
-            return
-        raw = str(fields.get("text", "")).rstrip("\x00")
-        chunk_id = int(fields.get("id", 0) or 0)
-        with self._hub.lock:
-            if chunk_id:
-                # MAVLink 2 splits a long text into 50-character chunks with one id (PX4:
-                # "RTL: start return at 1403 m (30 m above destinatio" + "n)"); the last one
-                # is shorter than 50 characters
-                parts = self._chunks.setdefault(chunk_id, [])
-                parts.append(raw)
-                if len(raw) >= STATUSTEXT_CHUNK and len(parts) < 8:
-                    return
-                raw = "".join(self._chunks.pop(chunk_id))
-            text = raw.strip()
-            if not text:
-                return
-            self._text_seq += 1
-            self._texts.append(
-                StatusText(self._text_seq, time.monotonic(), int(fields.get("severity", 6)), text)
-            )
-            del self._texts[:-STATUSTEXT_KEEP]
+    def status_texts(self, after: int = 0) -> list[StatusText]:
+        """The STATUSTEXTs with ``seq > after``, oldest first (the last few dozen kept)."""
+        return self._messages.status_texts(after)
 
     async def _reason_since(self, after: int, wait_s: float = REASON_WAIT_S) -> str:
         """The autopilot's warnings (severity WARNING or worse) since text ``after``, as
@@ -816,60 +617,12 @@ class MavsdkVehicle:
                 return "".join(f"{t}; " for t in texts[-2:])
             await asyncio.sleep(0.02)
 
-    def status_texts(self, after: int = 0) -> list[StatusText]:
-        """The STATUSTEXTs with ``seq > after``, oldest first (the last few dozen kept)."""
-        with self._hub.lock:
-            return [t for t in self._texts if t.seq > after]
-
-    def _on_heartbeat(self, message: MavlinkMessage, _user_data: Any) -> None:
-        """MAVSDK thread: time-stamp every autopilot HEARTBEAT; notice a return after a loss."""
-        if message.system_id != self._sysid or message.component_id != self._compid:
-            return
-        try:
-            fields = json.loads(message.fields_json)
-        except ValueError:
-            return
-        now = time.monotonic()
-        if not self._own_autopilot(int(fields.get("autopilot", -1)), now):
-            return
-        previous = self._heartbeat
-        custom, base = int(fields.get("custom_mode", 0)), int(fields.get("base_mode", 0))
-        self._heartbeat = _Heartbeat(now, custom, base)
-        self._note_mode(now, custom, base)
-        if previous is not None and now - previous.at_s > self.lost_after_s:
-            log.warning(
-                "%s: heartbeats back after %.1f s",
-                self.vehicle_id,
-                now - previous.at_s,
-                extra=self._extra,
-            )
-            if self._flavour.needs_stream_requests and self._loop is not None:
-                # A silent gap may be a reboot, after which ArduPilot streams nothing again.
-                with contextlib.suppress(RuntimeError):
-                    self._loop.call_soon_threadsafe(self._spawn_stream_request)
-
-    def _own_autopilot(self, mav_autopilot: int, now: float) -> bool:
-        """MAVSDK thread: whether a HEARTBEAT on this sysid is this vehicle's. One from
-        another kind of autopilot is a second system using the same id on the network: its
-        mode is not this vehicle's (MAVSDK merges both into one system, so its telemetry may
-        be mixed in: the operator is told, at most every 10 s)."""
-        if self._heard_autopilot is None:
-            self._heard_autopilot = mav_autopilot
-        if mav_autopilot == self._heard_autopilot:
-            return True
-        if now - self._clash_logged_s >= 10.0:
-            self._clash_logged_s = now
-            log.warning(
-                "%s: a HEARTBEAT of sysid %s from another autopilot (MAV_AUTOPILOT %d, this "
-                "vehicle's %d): two systems use this id; its heartbeats are ignored, its "
-                "telemetry may be mixed in",
-                self.vehicle_id,
-                self._sysid,
-                mav_autopilot,
-                self._heard_autopilot,
-                extra=self._extra,
-            )
-        return False
+    def _heartbeats_back(self, _silent_s: float) -> None:
+        """MAVSDK thread: heartbeats after a silence, which may be a reboot, after which an
+        ArduPilot streams nothing again."""
+        if self._flavour.needs_stream_requests and self._loop is not None:
+            with contextlib.suppress(RuntimeError):
+                self._loop.call_soon_threadsafe(self._spawn_stream_request)
 
     def _spawn_stream_request(self) -> None:
         task = asyncio.ensure_future(self._request_streams(self.command_timeout_s))
@@ -966,8 +719,7 @@ class MavsdkVehicle:
     # ---- telemetry ----------------------------------------------------------------------
     def heartbeat_age_s(self) -> float:
         """Seconds since the last autopilot HEARTBEAT (``inf`` before the first)."""
-        beat = self._heartbeat
-        return math.inf if beat is None else max(0.0, time.monotonic() - beat.at_s)
+        return self._messages.age_s()
 
     def health_all_ok(self) -> bool:
         """MAVSDK's ``telemetry.health_all_ok()`` (sensors calibrated, positions ok, armable).
@@ -990,10 +742,7 @@ class MavsdkVehicle:
     def flight_mode(self) -> str:
         """Native mode name from the last HEARTBEAT: PX4 ``hold``/``rtl``..., ArduPilot
         ``guided``/``loiter``... (MAVSDK's own names would call GUIDED "offboard")."""
-        beat = self._heartbeat
-        if beat is None or beat.custom_mode is None:
-            return "unknown"
-        return self._flavour.mode_name(beat.custom_mode)
+        return self._messages.flight_mode
 
     def _read_cache(self) -> dict[str, Any]:
         """MAVSDK's latest telemetry values (its getters return the cached value at once)."""
@@ -1040,7 +789,7 @@ class MavsdkVehicle:
         gps = v.get("gps")
         age = self.heartbeat_age_s()
         armed = bool(v.get("armed", False))
-        beat = self._heartbeat
+        beat = self._messages.heartbeat
         if beat is not None and beat.base_mode is not None:
             armed = bool(beat.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED, freshest source
         acked = self._arm_acked
@@ -1114,7 +863,7 @@ class MavsdkVehicle:
             if remaining <= 0:
                 break
             attempts += 1
-            texts_before = self._text_seq
+            texts_before = self._messages.text_seq
             fut: asyncio.Future[ActionResult] = loop.create_future()
             setter = _threadsafe_setter(loop, fut)
             action = self._action

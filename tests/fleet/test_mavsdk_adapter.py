@@ -19,7 +19,8 @@ from fleet.errors import (
     DuplicateSystemId,
     VehicleLost,
 )
-from fleet.mavsdk_adapter import MavsdkHub, MavsdkVehicle, probe_heartbeat
+from fleet.mavsdk_adapter import MavsdkHub, MavsdkVehicle
+from fleet.probe import probe_heartbeat
 from fleet.sim import SimConfig, SimFleet
 from fleet.types import Autopilot, GeoPosition, GotoTarget, GpsFix, HealthState, VehicleSpec
 

@@ -161,39 +161,6 @@ def test_mavsdk_lines_go_to_logging_statustext_echoes_at_debug(
     assert [r.getMessage() for r in caplog.records] == ["Component Autopilot added."]
 
 
-def test_chunked_statustext_and_current_mode_are_decoded(sim_home: GeoPosition) -> None:
-    """A STATUSTEXT split in 50-character chunks (one id) is one text; CURRENT_MODE updates
-    the mode between heartbeats (PX4 streams it, its HEARTBEAT stays at 1 Hz)."""
-    import json
-
-    from mavsdk.plugins.mavlink_direct import MavlinkMessage
-
-    from fleet.mavsdk_adapter import MavsdkHub
-    from fleet.types import VehicleSpec
-
-    hub = MavsdkHub(max_vehicles=1)
-    try:
-        vehicle = hub.vehicle(VehicleSpec("d1", "udpout://127.0.0.1:9", sysid=1))
-        vehicle._sysid = 1
-        first = "RTL: start return at 1403 m (30 m above destinatio"
-
-        def text(fields: dict[str, Any]) -> MavlinkMessage:
-            return MavlinkMessage("STATUSTEXT", 1, 1, 0, 0, json.dumps(fields))
-
-        vehicle._on_statustext(text({"severity": 6, "text": first, "id": 4, "chunk_seq": 0}), None)
-        assert vehicle.status_texts() == []
-        vehicle._on_statustext(text({"severity": 6, "text": "n)\t", "id": 4, "chunk_seq": 1}), None)
-        (joined,) = vehicle.status_texts()
-        assert joined.text == first + "n)"
-        mode = ap.px4_custom_mode(ap.PX4_MAIN_AUTO, ap.PX4_SUB_AUTO_RTL)
-        vehicle._flavour = ap.PX4
-        msg = MavlinkMessage("CURRENT_MODE", 1, 1, 0, 0, json.dumps({"custom_mode": mode}))
-        vehicle._on_current_mode(msg, None)
-        assert vehicle.flight_mode == "rtl"
-    finally:
-        hub.close()
-
-
 async def test_fence_upload_sets_the_vehicle_fence_and_clears_it(
     make_sim_fleet: Any, connect_vehicles: Any
 ) -> None:
