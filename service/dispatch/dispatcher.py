@@ -924,7 +924,11 @@ class Dispatcher:
         The mission's other vehicles still flying an earlier order (a relief, a guard flying
         home, the rest of a dispatch that did not re-plan them) are placed too, pinned to the
         layer their order flies: without them a vehicle sent alone would be put on the layer
-        one of them crosses, and the two could each wait for the other to clear."""
+        one of them crosses, and the two could each wait for the other to clear. So are
+        those holding where their order ended (a guard, a relief waiting beside one): a
+        vehicle sent alone was given a hop through one (the 3-hour benchmark's run X: a
+        flight home waited for "8.0 m from d1's position", failed, and landed under its
+        reserve)."""
         if not orders:
             return set()
         telemetry = self.fleet.telemetry()
@@ -933,11 +937,19 @@ class Dispatcher:
         given = {o.vehicle_id for o in orders}
         for vid, pilot in self._pilots.items():
             other = pilot.order
-            if vid in given or other is None or pilot.state != "flying":
+            if vid in given or other is None or pilot.state not in ("flying", "arrived"):
                 continue
             if other.mission_id != orders[0].mission_id:
                 continue
-            track, flat, pin = self._track(other, telemetry.get(vid), layers)
+            t = telemetry.get(vid)
+            if pilot.state == "arrived":
+                if t is None or t.position is None or not t.in_air:
+                    continue
+                # where it holds, as it is: a point no hop may pass within the separation of
+                entries.append(self._track(other, t, layers))
+                caps.append(None)
+                continue
+            track, flat, pin = self._track(other, t, layers)
             layered = abs(other.layer_amsl_m - layers.guard_amsl_m) > 1e-6 and not other.hop
             pin = layers.nearest(other.layer_amsl_m) if layered else pin
             entries.append((track, flat and not layered, pin))

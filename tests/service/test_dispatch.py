@@ -13,6 +13,7 @@ import pytest
 from pydantic import SecretStr
 
 from fleet.altitude import distance_m
+from fleet.types import GeoPosition
 from service.dispatch import DispatchConfig, mission_layers
 from service.fleet_link import FleetLink
 from service.frames import LocalFrame
@@ -337,6 +338,54 @@ async def test_a_level_path_clear_of_the_others_is_flown_at_the_guard_altitude(
             assert pos is not None
             g = lonlat([around[-1]])[0]
             assert distance_m(pos.lat, pos.lon, g[1], g[0]) < 2.5
+    finally:
+        sims.stop()
+
+
+async def test_a_move_past_a_vehicle_holding_its_guard_climbs_over_it(
+    tmp_path: Path, settings: Settings
+) -> None:
+    """d1 holds its guard; d2's next guard is on the far side of it, level at the guard
+    altitude. A hop there would pass through d1 (the 3-hour benchmark: a flight home waited
+    for "8.0 m from d1's position", failed, and landed under its reserve): d2 climbs to a
+    layer, passes over d1, descends at its guard, and the two keep the separation."""
+    home = scenario_home(ORIGIN, 0.0, 0.0)
+    sims = start_sims(2, home)
+    try:
+        async with fleet_app(settings, tmp_path / "f.toml", sims) as (client, fl):
+            mission = await post_mission(client, fl, ["d1", "d2"])
+            first = {
+                "d1": ([(0.0, 0.0), (0.0, -20.0)], 0.0),
+                "d2": ([(15.0, 0.0), (15.0, -20.0)], 0.0),
+            }
+            assert (
+                await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
+            ).accepted == 2
+            assert await wait_until(
+                lambda: all(fl.dispatcher.state(v) == "arrived" for v in ("d1", "d2")), 40.0
+            )
+            before = len(fl.dispatcher.store.commands(mission_id=mission.id, vehicle="d2"))
+            sampler = Sampler(sims).start()
+            # one vehicle flown outside a plan, as a relief or a flight home is
+            # its first leg clear of d1 (the hop's own check), its second within 7 m of it
+            legs = [(15.0, -20.0), (15.0, -35.0), (-15.0, -20.0)]
+            path = [GeoPosition(p[1], p[0], 0.0) for p in lonlat(legs)]
+            flown = await fl.dispatcher.fly(mission, "d2", path, 0.0, seq=1, revision=1)
+            assert (await flown).ok  # its first command
+            assert await wait_until(lambda: fl.dispatcher.state("d2") == "arrived", 40.0)
+            await sampler.stop()
+            gotos = [
+                json.loads(c.payload)
+                for c in fl.dispatcher.store.commands(mission_id=mission.id, vehicle="d2")[before:]
+                if c.command == "goto" and c.result == "ok"
+            ]
+            assert gotos and gotos[0]["motion"] == "climb", gotos  # a hop on the old code
+            closest = min(
+                math.hypot(distance_m(a.lat, a.lon, b.lat, b.lon), a.alt_amsl_m - b.alt_amsl_m)
+                for s in sampler.samples
+                for a, b in [(s["d1"][0], s["d2"][0])]
+            )
+            assert closest >= MIN_SEP - 0.5, closest
     finally:
         sims.stop()
 
