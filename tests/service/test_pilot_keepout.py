@@ -143,6 +143,9 @@ class StubController:
     def waiting_for(self, vehicle_id: str) -> str | None:
         return None  # one vehicle: nobody to wait for
 
+    def refused_for(self, vehicle_id: str) -> str | None:
+        return None  # nor to be refused for
+
     async def command(
         self,
         order: FlightOrder,
@@ -189,6 +192,17 @@ def order(path: list[GeoPosition], layer_amsl_m: float) -> FlightOrder:
     )
 
 
+async def motions_from(
+    here: GeoPosition, path: list[GeoPosition], layer_amsl_m: float
+) -> list[Any]:
+    """The motions a pilot builds from ``here`` for an order along ``path`` on that layer."""
+    pilot = Pilot(StubController(here), VID)
+    try:
+        return pilot._motions(order(path, layer_amsl_m), here)
+    finally:
+        await pilot.close()
+
+
 def keep_out_refusals(targets: list[GeoPosition]) -> list[str]:
     refusals = [GATE.check(VID, t) for t in targets]
     return [str(r) for r in refusals if r is not None and r.rule == SafetyRule.KEEP_OUT]
@@ -209,12 +223,7 @@ async def test_a_vehicle_over_a_roof_replanned_to_a_lower_layer_leaves_it_level_
     here = geo(-60.0, 60.0, LAYER_2)
     out = geo(-60.0, 100.0, GUARD_ALT)  # 20 m north of the roof
     guard = geo(-60.0, 130.0, GUARD_ALT)
-    controller = StubController(here)
-    pilot = Pilot(controller, VID)
-    try:
-        motions = pilot._motions(order([here, out, guard], LAYER_1), here)
-    finally:
-        await pilot.close()
+    motions = await motions_from(here, [here, out, guard], LAYER_1)
     targets = [m.target for m in motions]
     assert keep_out_refusals(targets) == [], [(m.what, m.target) for m in motions]
     assert motions[0].what == "leg"
@@ -231,12 +240,7 @@ async def test_over_a_tower_of_unknown_height_even_a_climb_waits_for_the_first_w
     here = geo(60.0, 60.0, LAYER_1)
     out = geo(60.0, 100.0, GUARD_ALT)
     guard = geo(60.0, 130.0, GUARD_ALT)
-    controller = StubController(here)
-    pilot = Pilot(controller, VID)
-    try:
-        motions = pilot._motions(order([here, out, guard], LAYER_2), here)
-    finally:
-        await pilot.close()
+    motions = await motions_from(here, [here, out, guard], LAYER_2)
     assert keep_out_refusals([m.target for m in motions]) == []
     assert [m.what for m in motions[:2]] == ["leg", "climb"]
 
@@ -249,12 +253,7 @@ async def test_a_vehicle_a_hair_out_of_the_fence_changes_altitude_inside_it() ->
     inside = geo(0.0, 230.0, GUARD_ALT)
     guard = geo(30.0, 230.0, GUARD_ALT)
     assert GATE.check(VID, here) is not None
-    controller = StubController(here)
-    pilot = Pilot(controller, VID)
-    try:
-        motions = pilot._motions(order([here, inside, guard], LAYER_1), here)
-    finally:
-        await pilot.close()
+    motions = await motions_from(here, [here, inside, guard], LAYER_1)
     assert [GATE.check(VID, m.target) for m in motions] == [None] * len(motions)
     assert [m.what for m in motions[:2]] == ["leg", "climb"]
     assert (motions[1].target.lat, motions[1].target.lon) == (inside.lat, inside.lon)
@@ -264,12 +263,7 @@ async def test_a_vertical_move_clear_of_the_footprints_is_still_made_where_the_v
     # the usual case is unchanged: a climb at the vehicle's position, then the legs
     here = geo(0.0, 0.0, GUARD_ALT)
     guard = geo(0.0, 30.0, GUARD_ALT)
-    controller = StubController(here)
-    pilot = Pilot(controller, VID)
-    try:
-        motions = pilot._motions(order([here, guard], LAYER_1), here)
-    finally:
-        await pilot.close()
+    motions = await motions_from(here, [here, guard], LAYER_1)
     assert motions[0].what == "climb"
     assert (motions[0].target.lat, motions[0].target.lon) == (here.lat, here.lon)
 
