@@ -8,7 +8,8 @@ and its inverse are the only conversions.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from enum import StrEnum
 
 
@@ -158,6 +159,16 @@ class Telemetry:
     #: rate of the percentage while armed (fleet.endurance.ConsumptionEstimator); None: unknown
     battery_time_remaining_s: float | None = None
     battery_time_remaining_estimated: bool = False
+    #: when the snapshot was taken (monotonic s): ``heartbeat_age_s`` is as of then
+    sampled_at_s: float = field(default_factory=time.monotonic, compare=False)
+
+    @property
+    def heard_at_s(self) -> float:
+        """When (monotonic s) the HEARTBEAT behind this snapshot's mode was heard: its age
+        counts from the snapshot, not from whenever it is read (the 3-hour benchmark's false
+        takeovers to LAND: a snapshot taken a few ms before a take-off's answer was read
+        after it, and its HEARTBEAT, from before the answer, seemed to come after)."""
+        return self.sampled_at_s - self.heartbeat_age_s
 
 
 @dataclass(frozen=True)

@@ -221,7 +221,7 @@ class Dispatcher:
         still shows the mode from before it (:meth:`takeover.Sending.stale`)."""
         t = telemetry if telemetry is not None else self.fleet.telemetry(vehicle_id)[vehicle_id]
         sending = self._last_sent.get(vehicle_id)
-        if sending is not None and sending.stale(_heard_s(t), t.flight_mode):
+        if sending is not None and sending.stale(t.heard_at_s, t.flight_mode):
             return None
         modes = self.fleet.client_modes(vehicle_id)
         accepted = self._accepted_mode.get(vehicle_id)
@@ -251,7 +251,7 @@ class Dispatcher:
         self.release(vehicle_id)
         sending = self._last_sent.get(vehicle_id)
         if heard_s is None:
-            heard_s = _heard_s(self.fleet.telemetry(vehicle_id)[vehicle_id])
+            heard_s = self.fleet.telemetry(vehicle_id)[vehicle_id].heard_at_s
         if sending is not None and sending.may_have_undone(heard_s):
             self._in_background(self._give_back(event, sending))
         logger.warning(
@@ -281,7 +281,7 @@ class Dispatcher:
         end = time.monotonic() + GIVE_BACK_WAIT_S
         while True:
             t = self.fleet.telemetry(vid)[vid]
-            if sending.answered_s is not None and _heard_s(t) > sending.answered_s:
+            if sending.answered_s is not None and t.heard_at_s > sending.answered_s:
                 break
             if time.monotonic() > end:
                 return  # no HEARTBEAT since: nothing to tell the mode from
@@ -330,11 +330,13 @@ class Dispatcher:
                     # another fleet's vehicle on its sysid (the adapter now drops those); not
                     # a takeover to act on at once (the latest mode is still judged)
                     continue
+                now = time.monotonic()
                 heard = dataclasses.replace(
                     t,
                     flight_mode=change.mode,
                     armed=t.armed if change.armed is None else change.armed,
-                    heartbeat_age_s=max(time.monotonic() - change.at_s, 0.0),
+                    heartbeat_age_s=max(now - change.at_s, 0.0),
+                    sampled_at_s=now,
                 )
                 mode = self.foreign_mode(vehicle_id, heard)
                 if mode is not None:
@@ -1091,11 +1093,6 @@ class Dispatcher:
         self._pilots.clear()
         for pilot in pilots:
             await pilot.close()
-
-
-def _heard_s(t: Telemetry) -> float:
-    """When (monotonic s) the HEARTBEAT behind ``t``'s mode was heard."""
-    return time.monotonic() - t.heartbeat_age_s
 
 
 def _result_word(outcome: CommandOutcome) -> str:

@@ -89,6 +89,20 @@ def test_a_heartbeat_before_the_answer_is_judged_only_when_the_mode_changed() ->
     ]
 
 
+def test_a_snapshot_read_after_the_answer_still_shows_a_heartbeat_from_before_it() -> None:
+    """Run Y of the 3-hour benchmark: a PX4 relief's take-off from LAND was taken for a
+    takeover to LAND. The watch's snapshot of every vehicle was taken, its HEARTBEAT (still
+    LAND) heard 2 ms before the take-off's answer; read a few ms later, the HEARTBEAT's
+    age counted from then made it seem heard after the answer. Its time is the snapshot's."""
+    heard = time.monotonic()
+    t = Telemetry("d2", flight_mode="land", armed=True, in_air=True, heartbeat_age_s=0.0)
+    takeoff = Sending("takeoff", mode="land", answered_s=heard + 0.002)
+    time.sleep(0.02)  # the watch's pass over the other vehicles
+    assert t.heard_at_s == pytest.approx(heard, abs=1e-3)
+    assert takeoff.stale(t.heard_at_s, t.flight_mode)
+    assert not takeoff.stale(time.monotonic() - t.heartbeat_age_s, t.flight_mode)  # the old way
+
+
 @pytest.fixture
 def settings(tmp_path: Path) -> Settings:
     return Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
