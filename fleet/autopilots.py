@@ -66,11 +66,6 @@ def px4_decode_custom_mode(custom_mode: int) -> tuple[int, int]:
 UNNAMED = "mode."
 
 
-def is_named(mode: str) -> bool:
-    """Whether ``mode`` (a :meth:`Flavour.mode_name`) names a mode, not a bare number."""
-    return not mode.startswith(UNNAMED)
-
-
 def px4_mode_name(custom_mode: int) -> str:
     main, sub = px4_decode_custom_mode(custom_mode)
     if main == PX4_MAIN_AUTO:

@@ -320,7 +320,6 @@ class MavsdkVehicle:
         self.spec = spec
         self.command_timeout_s = command_timeout_s
         self.attempts = int(attempts)
-        self.lost_after_s = lost_after_s
         self.stream_rate_hz = stream_rate_hz
         self._messages = VehicleMessages(
             spec.vehicle_id,
@@ -589,6 +588,11 @@ class MavsdkVehicle:
     @_flavour.setter
     def _flavour(self, flavour: Flavour) -> None:
         self._messages.flavour = flavour
+
+    @property
+    def lost_after_s(self) -> float:
+        """Seconds of silence after which the vehicle counts as lost (its messages' rule)."""
+        return self._messages.lost_after_s
 
     @property
     def _sysid(self) -> int | None:

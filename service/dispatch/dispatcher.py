@@ -31,7 +31,6 @@ import numpy as np
 import numpy.typing as npt
 from shapely.geometry import Point, Polygon
 
-from fleet.autopilots import is_named
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate
 from fleet.types import CommandOutcome, GeoPosition, HealthState, ModeSeen, Telemetry
@@ -324,12 +323,6 @@ class Dispatcher:
             # goto on its way undid within 6 ms showed in one HEARTBEAT, which the latest
             # mode read every 50 ms missed 3 times in 4 (ArduCopter SITL), and it flew on
             for change in changes:
-                if not is_named(change.mode):
-                    # a number the vehicle's flavour does not name, between two checks: seen
-                    # in the suite as a PX4's Takeoff number on an ArduCopter's link --
-                    # another fleet's vehicle on its sysid (the adapter now drops those); not
-                    # a takeover to act on at once (the latest mode is still judged)
-                    continue
                 now = time.monotonic()
                 heard = dataclasses.replace(
                     t,
@@ -349,9 +342,9 @@ class Dispatcher:
 
     def _log_evidence(self, vehicle_id: str, mode: str, heard_s: float | None) -> None:
         """Say what a takeover was judged from: the mode and when it was heard, the latest
-        telemetry, the last mode changes and the service's last command. The 3-hour benchmark
-        reads a PX4's relief take-off from LAND as a takeover to LAND about once in two runs,
-        from the latest mode, cause not found yet."""
+        telemetry, the last mode changes and the service's last command: a false takeover
+        (the 3-hour benchmark's take-offs from LAND, a HEARTBEAT's time misread) is told from
+        a real one by this line alone."""
         now = time.monotonic()
         t = self.fleet.telemetry(vehicle_id)[vehicle_id]
         sending = self._last_sent.get(vehicle_id)
