@@ -30,6 +30,7 @@ BENCHMARKS: tuple[str, ...] = (
     "benchmarks.real_speeds",
     "benchmarks.real_city",
     "benchmarks.realized",
+    "benchmarks.ahead_loop",
     "benchmarks.sight",
     "benchmarks.paths",
     "benchmarks.soak",

@@ -198,6 +198,7 @@ class MissionRuntime:
         fleet: FleetNow,
         ahead: Anticipation,
         time_limit_s: float,
+        wall_s: float | None = None,
     ) -> tuple[dict[str, Any], PlanPublic, PlanningState, Anticipation]:
         """Plan for ``fleet``'s vehicles what ``ahead`` says the parade needs: the union ahead
         of it, or ``body``'s route as posted (a re-plan for the guard count,
@@ -205,8 +206,9 @@ class MissionRuntime:
         JSON-ready data (to store), as the validated model (revision 0), the planning state it
         was made with (this one's, or one with candidates appended for new ground) and the
         anticipation after it (its next lead); the caller keeps both once the plan is stored.
+        ``wall_s``: the service's clock now (default ``time.time()``; a simulation's own).
         """
-        wall = time.time()
+        wall = time.time() if wall_s is None else wall_s
         posted = body.to_enu(self.state.frame)
         target = ahead.target(posted, wall)
         try:
