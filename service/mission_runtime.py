@@ -26,7 +26,7 @@ from service.plan_geojson import (
     route_points_enu,
 )
 from service.planning import PlanningState, PlanResult
-from service.planning_ahead import plan_ahead
+from service.planning_ahead import HELD_CLEAR_MARGIN_S, plan_ahead
 from service.schemas import MissionPublic, PlanPublic, RouteUpdateIn
 from service.store import RouteUpdateRecord
 
@@ -300,8 +300,17 @@ class MissionRuntime:
             method=DEFAULT_METHOD,
             time_limit_s=time_limit_s,
             options=RelocationOptions(move_cost=self.spec.anticipation.move_cost),
+            held_clear_s=held_clear_s(self.spec.anticipation.replan_s),
         )
         return result, state
+
+
+def held_clear_s(replan_s: float) -> float | None:
+    """How long a guard's spot must stay clear of the parade for its drone to keep it: until
+    the next predicted re-plan and :data:`HELD_CLEAR_MARGIN_S` more; without predicted
+    re-plans (``replan_s`` 0) the next plan may be a route update's, whenever that comes, so
+    the whole horizon (None)."""
+    return replan_s + HELD_CLEAR_MARGIN_S if replan_s > 0 else None
 
 
 def rebuilt_state(spec: MissionPublic, updates: Sequence[str]) -> PlanningState:

@@ -24,6 +24,7 @@ from planner.coverage import compute_coverage
 from planner.kinematics import travel_time_s
 from planner.paths import PathTable
 from planner.relocation import Relocation, RelocationOptions, relocate
+from planner.scenarios import route_stretch
 from planner.separation import ConflictGraph
 from service.anticipation import FALLBACK_SPEED_M_S
 from service.planning import PlanningState, PlanResult, delays
@@ -36,6 +37,12 @@ IntArray = npt.NDArray[np.int64]
 #: and the descent (10 m each way: ~10 s at ArduCopter's 2.5 / 1.5 m/s); most of a parade's
 #: moves are level hops.
 MOVE_OVERHEAD_S = 3.0
+#: Parade seconds a guard is kept clear of the parade beyond the next re-plan: a drone already
+#: on (or flying to) a spot the parade will walk past later in the horizon may stay there
+#: while the stretch the parade occupies until the next re-plan plus this margin is outside the
+#: standoff (:func:`held_in_clear`); a re-plan then moves it, and 15 m of standoff take a PX4
+#: 3 s to leave at 5 m/s.
+HELD_CLEAR_MARGIN_S = 10.0
 #: A drone this close to a candidate is on it (a hover's wander).
 ON_STATION_M = 1.5
 #: Per route point, the candidates that see it best enter the relocation's search (the
@@ -63,6 +70,34 @@ def instance_masks(
         [(along >= a - slack) & (along <= b + slack) for a, b in spans_m], dtype=bool
     ).reshape(len(spans_m), len(points))
     return masks
+
+
+def held_in_clear(
+    state: PlanningState,
+    route: FloatArray,
+    offsets_s: Sequence[float] | FloatArray,
+    spans_m: Sequence[tuple[float, float]],
+    current: IntArray,
+    clear_s: float | None,
+) -> npt.NDArray[np.bool_]:
+    """``(n,)`` the drones' current candidates (``current`` ``(V,)``, -1 none) that are
+    outside the standoff of the stretch the parade occupies over the horizon's first
+    ``clear_s`` parade seconds: the instances up to the first at or after ``clear_s``, whose
+    stretch ``spans_m`` (metres along ``route`` from its start) ends at the latest head.
+    Such a spot may be kept by its drone though the parade will pass it later in the horizon
+    (the whole horizon's standoff would send the drone away a lead and a hold early: in
+    Munich's narrow streets, from the spots that see the parade's corners). None, or a
+    ``clear_s`` past the horizon's last instance: none (the whole horizon's standoff holds)."""
+    out = np.zeros(state.n, dtype=bool)
+    offsets = np.asarray(offsets_s, dtype=np.float64)
+    held = current[current >= 0]
+    if clear_s is None or held.size == 0 or not len(offsets) or clear_s >= offsets[-1]:
+        return out
+    k = min(int(np.searchsorted(offsets, clear_s - 1e-9)), len(offsets) - 1)
+    head = max(float(end) for _, end in spans_m[: k + 1])
+    near = route_stretch(route, 0.0, head)
+    out[held] = state.outside_standoff(near)[held]
+    return out
 
 
 def search_pool(
@@ -138,11 +173,13 @@ def horizon(
     rate: float,
     max_instances: int | None = None,
     takeoff_s: FloatArray | None = None,
+    held_clear_s: float | None = None,
 ) -> Horizon | None:
     """The relocation's inputs for the horizon (:func:`plan_ahead`, whose arguments these
     are; ``fresh`` the horizon's fresh plan, a seed), or None when no point of the horizon is
     in any instance. ``max_instances`` (default :data:`MAX_INSTANCES`): the instances
-    searched, at most (:func:`search_instances`)."""
+    searched, at most (:func:`search_instances`). A spot :func:`held_in_clear` keeps
+    (``held_clear_s``) is allowed for the drone that holds it only."""
     route, points = state.route_points(route_enu)
     cov = compute_coverage(state.scene, points, state.candidates, state.camera, cache=state.cache)
     masks = instance_masks(route, points, spans_m, state.spacing_m)
@@ -153,12 +190,14 @@ def horizon(
     offsets = np.asarray(offsets_s, dtype=np.float64)[keep]
     chosen = search_instances(offsets, MAX_INSTANCES if max_instances is None else max_instances)
     masks, offsets = masks[chosen], offsets[chosen]
-    allowed = state.outside_standoff(route)
     index = {v: i for i, v in enumerate(vehicles)}
     cur = np.full(len(vehicles), -1, dtype=np.int64)
     for v, j in current.items():
         if v in index and 0 <= j < state.n:
             cur[index[v]] = j
+    allowed = state.outside_standoff(route)
+    kept = held_in_clear(state, route, offsets_s, spans_m, cur, held_clear_s) & ~allowed
+    allowed = allowed | kept
     pool = search_pool(cov.matrix, allowed, cur, fresh.candidate_indices)
     table = state.flight_graph.table(starts, state.candidates[pool])
     sv = (
@@ -171,6 +210,10 @@ def horizon(
     moves = (table.lengths > ON_STATION_M) | (wait > 0)  # a take-off is a move
     arrival = np.where(moves, flight + MOVE_OVERHEAD_S, 0.0)  # (V, P)
     at = {int(j): i for i, j in enumerate(pool)}
+    for holder, spot in enumerate(cur.tolist()):
+        if spot >= 0 and kept[spot]:  # no other drone is sent to a spot the parade will pass
+            others = np.arange(len(vehicles)) != holder
+            arrival[others, at[spot]] = np.inf
     local_cur = np.array([at[int(j)] if j >= 0 else -1 for j in cur], dtype=np.int64)
     fresh_cols = np.array([at[int(j)] for j in fresh.candidate_indices], dtype=np.int64)
     # the fresh selection flown with the least total flight time (the fresh plan minimises
@@ -213,11 +256,15 @@ def plan_ahead(
     time_limit_s: float,
     options: RelocationOptions | None = None,
     takeoff_s: FloatArray | None = None,
+    held_clear_s: float | None = None,
 ) -> PlanResult:
     """Plan the horizon ``route_enu`` whose instances are ``spans_m`` at ``offsets_s`` parade
     seconds from now (module docstring). ``current``: the candidate each vehicle holds or
     flies to; ``rate``: parade seconds per wall second (the drones' speeds are wall speeds);
-    ``takeoff_s``: as :meth:`PlanningState.plan`'s. Raises as :meth:`PlanningState.plan`."""
+    ``takeoff_s``: as :meth:`PlanningState.plan`'s; ``held_clear_s``: how long a drone's
+    current spot must stay clear of the parade for it to keep the spot
+    (:func:`held_in_clear`; None: the whole horizon). Raises as
+    :meth:`PlanningState.plan`."""
     fresh = state.plan(
         route_enu,
         vehicles,
@@ -244,6 +291,7 @@ def plan_ahead(
         speeds=speeds,
         rate=rate,
         takeoff_s=takeoff_s,
+        held_clear_s=held_clear_s,
     )
     if ahead is None:  # no point of the horizon in any instance: nothing to time
         return fresh

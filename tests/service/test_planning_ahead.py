@@ -7,12 +7,16 @@ from typing import Any
 
 import numpy as np
 import pytest
+import shapely
 
 from planner.scenarios import polyline_length, report_city, route_stretch
+from service.mission_runtime import held_clear_s
 from service.planning import PlanningState
 from service.planning_ahead import (
+    HELD_CLEAR_MARGIN_S,
     MOVE_OVERHEAD_S,
     POOL_PER_POINT,
+    held_in_clear,
     horizon,
     instance_masks,
     plan_ahead,
@@ -167,3 +171,67 @@ def test_a_long_horizon_searches_a_spread_of_its_instances() -> None:
     assert np.all(np.diff(picked) > 0)
     gaps = np.diff(long[picked])
     assert gaps.max() <= 2 * gaps.min()  # spread, not bunched
+
+
+def _passed_later(state: PlanningState) -> tuple[np.ndarray, int]:
+    """A 400 m stretch of the report's route and a candidate ``j`` inside its standoff whose
+    nearest point is 200-300 m in, clear of the standoff of the first 150 m: the parade,
+    walking the stretch, passes ``j`` late."""
+    route = route_stretch(np.asarray(report_city().route), 0.0, 400.0)
+    r, _ = state.route_points(route)
+    inside = ~state.outside_standoff(r)
+    clear = state.outside_standoff(route_stretch(r, 0.0, 150.0))
+    line = shapely.LineString(r)
+    for j in np.flatnonzero(inside & clear):
+        if 200.0 < line.project(shapely.Point(state.candidates[j])) < 300.0:
+            return r, int(j)
+    raise AssertionError("no such candidate")
+
+
+def test_a_drone_keeps_a_spot_the_parade_passes_only_after_the_clear_time() -> None:
+    """A drone's spot inside the standoff of the horizon's far end is kept while the stretch
+    of the first ``clear_s`` seconds stays clear of it, and not once that stretch reaches it;
+    spots no drone holds, and the whole-horizon rule (None), keep nothing."""
+    state = _state()
+    r, j = _passed_later(state)
+    offsets = np.arange(0.0, 61.0, 5.0)
+    spans = [(6.0 * o, 60.0 + 6.0 * o) for o in offsets]  # the head at 60 + 6 t metres
+    current = np.array([j, -1, -1, -1, -1, -1])
+    kept = held_in_clear(state, r, offsets, spans, current, 10.0)  # the head 120 m in
+    assert kept[j] and kept.sum() == 1
+    late = held_in_clear(state, r, offsets, spans, current, 55.0)  # 390 m: past j
+    assert not late.any()
+    assert not held_in_clear(state, r, offsets, spans, current, None).any()
+    assert not held_in_clear(state, r, offsets, spans, current, 60.0).any()  # the whole horizon
+    assert not held_in_clear(state, r, offsets, spans, np.full(6, -1), 10.0).any()
+
+
+def test_a_kept_spot_is_its_drones_alone() -> None:
+    """In the horizon, the spot drone 0 keeps is allowed (the whole horizon's standoff would
+    refuse it) and reachable by drone 0 only: no other drone is sent where the parade will
+    walk; without the clear time it is refused to every drone, drone 0 included."""
+    state = _state()
+    r, j = _passed_later(state)
+    offsets = np.arange(0.0, 61.0, 5.0)
+    spans = [(6.0 * o, 60.0 + 6.0 * o) for o in offsets]
+    vehicles = [f"d{i}" for i in range(6)]
+    fresh = state.plan(r, vehicles, np.zeros((6, 2)), 6, speeds=SPEEDS)
+    starts = np.zeros((6, 2))
+    starts[0] = state.candidates[j]
+    kw: dict[str, Any] = {"current": {"d0": j}, "speeds": SPEEDS, "rate": 1.0}
+    kept = horizon(state, r, offsets, spans, vehicles, starts, fresh, held_clear_s=10.0, **kw)
+    whole = horizon(state, r, offsets, spans, vehicles, starts, fresh, **kw)
+    assert kept is not None and whole is not None
+    col = int(np.flatnonzero(kept.pool == j)[0])
+    assert kept.allowed[col] and kept.current[0] == col
+    assert kept.arrival_s[0, col] == 0.0
+    assert np.isinf(kept.arrival_s[1:, col]).all()
+    wcol = int(np.flatnonzero(whole.pool == j)[0])  # in the pool as drone 0's current target
+    assert not whole.allowed[wcol]
+
+
+def test_a_spot_must_stay_clear_until_the_next_re_plan_and_a_margin() -> None:
+    """The mission's clear time: its re-plan interval and the margin; without predicted
+    re-plans the next plan's time is unknown, so the whole horizon's standoff holds."""
+    assert held_clear_s(10.0) == pytest.approx(10.0 + HELD_CLEAR_MARGIN_S)
+    assert held_clear_s(0.0) is None
