@@ -23,13 +23,14 @@ The loop
     plan's ``on_station_at`` (what the planner counted: its autopilot's cruise speed and
     acceleration, here PX4 5 m/s and ArduCopter 10 m/s, times ``--fleet-speed``, plus the
     planner's overhead a move), moving along the path at an even pace meanwhile; its camera
-    turns to the new heading on arrival.
+    turns to the new guard's heading at once (every goto of a dispatcher's order carries the
+    guard's yaw).
 
 Two brackets
     Every second the true instance's least coverage
     (:func:`planner.realized.realized_coverage`, the mission's camera and buildings) with the
     drones in transit counted two ways: **seeing** (from where they are, at the camera
-    altitude, with their old heading: a level hop) and **blind** (not at all: a climb to a
+    altitude, with their new guard's heading: a level hop) and **blind** (not at all: a climb to a
     transit layer). The simulated fleet lies between them (its vehicles hop level where they
     can and climb over roofs where they must; they also wait for airspace, which this loop
     does not model).
@@ -164,7 +165,6 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
     limit = Settings().planner_timeout_s
     motions = {v: Motion.resting(h) for v, h in zip(ids, setup.homes, strict=True)}
     headings: dict[str, float] = {}
-    turning: dict[str, float] = {}  # the heading a drone in transit takes on arrival
     counts = {"plans_route": 0, "plans_predicted": 0, "moves": 0}
     flown_m = cpu_s = 0.0
 
@@ -187,7 +187,7 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
             p = guard.properties
             vehicle, heading = str(p.vehicle), float(np.pi / 2 - np.radians(p.heading_deg))
             if teleport:
-                motions[vehicle], headings[vehicle] = Motion.resting(path[-1]), heading
+                motions[vehicle] = Motion.resting(path[-1])
             elif before.get(vehicle) != p.candidate:
                 length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
                 i = ids.index(vehicle)
@@ -197,11 +197,10 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
                     else t + float(travel_time_s(length, *speeds[i])) + MOVE_OVERHEAD_S
                 )
                 motions[vehicle] = Motion(t, max(arrive, t), path)
-                turning[vehicle] = heading
                 counts["moves"] += 1
                 flown_m += length
-            else:
-                headings[vehicle] = heading
+            # every goto of an order carries its guard's yaw: the camera turns at once
+            headings[vehicle] = heading
 
     def update_at(t: float, seq: int, timed: bool) -> RouteUpdateIn:
         stamp = {"timestamp": (rz.SYNTHETIC_EPOCH + timedelta(seconds=t)).isoformat()}
@@ -224,9 +223,6 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
         elif latest is not None and runtime.ahead().replan_due(epoch + t):
             plan(latest, "predicted", float(t))
         where = [motions[v].at(float(t)) for v in ids]
-        for v, (_, moving) in zip(ids, where, strict=True):
-            if not moving and v in turning:
-                headings[v] = turning.pop(v)
         moving_samples += sum(m for _, m in where)
         _, points = runtime.state.route_points(parade.instance(float(t)))
         pos = np.array([p for p, _ in where])
