@@ -30,18 +30,19 @@ Two brackets
     Every second the true instance's least coverage
     (:func:`planner.realized.realized_coverage`, the mission's camera and buildings) with the
     drones in transit counted two ways: **seeing** (from where they are, at the camera
-    altitude, with their new guard's heading: a level hop) and **blind** (not at all: a climb to a
-    transit layer). The simulated fleet lies between them (its vehicles hop level where they
-    can and climb over roofs where they must; they also wait for airspace, which this loop
-    does not model).
+    altitude, with their new guard's heading: a level hop) and **blind** (not at all: a
+    climb to a transit layer). The simulated fleet comes out between them (its vehicles hop
+    level where they can and climb over roofs where they must; they also wait for airspace,
+    which this loop does not model).
 
 Not modelled: the dispatcher (transit layers, giving way, airspace waits, corner
 lookahead), the autopilots' own flight, command round trips, the planner's CPU time on the
 parade's clock, route updates arriving late.
 
-``python -m benchmarks.ahead_loop [--cities report] [--vehicles 6] [--speeds 1.25,1.3,1.35]
-[--fleet-speed F] [--move-cost C] [--hold S] [--replan S] [--json FILE]`` (the report's
-city, 6 vehicles, three paces: ~1 minute).
+``python -m benchmarks.ahead_loop [--cities report] [--vehicles 6] [--modes ahead]
+[--speeds 1.25,1.3,1.35] [--minutes M] [--fleet-speed F] [--move-cost C] [--hold S]
+[--lead S] [--replan S] [--json FILE]`` (the report's city, 6 vehicles, three paces: ~1
+minute; Munich ~4 minutes a parade).
 """
 
 from __future__ import annotations
