@@ -24,7 +24,7 @@ from planner.coverage import compute_coverage
 from planner.kinematics import travel_time_s
 from planner.paths import PathTable
 from planner.relocation import Relocation, RelocationOptions, relocate
-from planner.scenarios import route_stretch
+from planner.scenarios import polyline_length, route_stretch
 from planner.separation import ConflictGraph
 from service.anticipation import FALLBACK_SPEED_M_S
 from service.planning import PlanningState, PlanResult, delays
@@ -93,9 +93,9 @@ def held_in_clear(
     held = current[current >= 0]
     if clear_s is None or held.size == 0 or not len(offsets) or clear_s >= offsets[-1]:
         return out
-    k = min(int(np.searchsorted(offsets, clear_s - 1e-9)), len(offsets) - 1)
+    k = int(np.searchsorted(offsets, clear_s - 1e-9))  # < len: clear_s < offsets[-1]
     head = max(float(end) for _, end in spans_m[: k + 1])
-    near = route_stretch(route, 0.0, head)
+    near = route_stretch(route, 0.0, min(head, polyline_length(route)))
     out[held] = state.outside_standoff(near)[held]
     return out
 
@@ -197,7 +197,7 @@ def horizon(
             cur[index[v]] = j
     allowed = state.outside_standoff(route)
     kept = held_in_clear(state, route, offsets_s, spans_m, cur, held_clear_s) & ~allowed
-    allowed = allowed | kept
+    allowed = allowed | kept  # a new array: a kept spot reached too late is taken back below
     pool = search_pool(cov.matrix, allowed, cur, fresh.candidate_indices)
     table = state.flight_graph.table(starts, state.candidates[pool])
     sv = (
@@ -211,9 +211,15 @@ def horizon(
     arrival = np.where(moves, flight + MOVE_OVERHEAD_S, 0.0)  # (V, P)
     at = {int(j): i for i, j in enumerate(pool)}
     for holder, spot in enumerate(cur.tolist()):
-        if spot >= 0 and kept[spot]:  # no other drone is sent to a spot the parade will pass
-            others = np.arange(len(vehicles)) != holder
-            arrival[others, at[spot]] = np.inf
+        if spot < 0 or not kept[spot]:
+            continue
+        # no other drone is sent to a spot the parade will pass, nor its own drone when it
+        # would get there (a flight, a take-off) after the clear time
+        others = np.arange(len(vehicles)) != holder
+        arrival[others, at[spot]] = np.inf
+        if held_clear_s is None or arrival[holder, at[spot]] > held_clear_s:
+            arrival[holder, at[spot]] = np.inf
+            allowed[spot] = False
     local_cur = np.array([at[int(j)] if j >= 0 else -1 for j in cur], dtype=np.int64)
     fresh_cols = np.array([at[int(j)] for j in fresh.candidate_indices], dtype=np.int64)
     # the fresh selection flown with the least total flight time (the fresh plan minimises

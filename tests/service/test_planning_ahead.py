@@ -209,7 +209,8 @@ def test_a_drone_keeps_a_spot_the_parade_passes_only_after_the_clear_time() -> N
 def test_a_kept_spot_is_its_drones_alone() -> None:
     """In the horizon, the spot drone 0 keeps is allowed (the whole horizon's standoff would
     refuse it) and reachable by drone 0 only: no other drone is sent where the parade will
-    walk; without the clear time it is refused to every drone, drone 0 included."""
+    walk; without the clear time it is refused to every drone, drone 0 included, and so it
+    is when drone 0, still on its way, would get there after the clear time."""
     state = _state()
     r, j = _passed_later(state)
     offsets = np.arange(0.0, 61.0, 5.0)
@@ -228,6 +229,17 @@ def test_a_kept_spot_is_its_drones_alone() -> None:
     assert np.isinf(kept.arrival_s[1:, col]).all()
     wcol = int(np.flatnonzero(whole.pool == j)[0])  # in the pool as drone 0's current target
     assert not whole.allowed[wcol]
+    # drone 0 still flying to it from far off (a PX4: > 100 m at 5 m/s is past the clear
+    # time): it would get there too late to stay, so the spot is refused to it too
+    far = state.candidates[
+        int(np.argmax(np.linalg.norm(state.candidates - state.candidates[j], axis=1)))
+    ]
+    starts[0] = far
+    late = horizon(state, r, offsets, spans, vehicles, starts, fresh, held_clear_s=10.0, **kw)
+    assert late is not None
+    lcol = int(np.flatnonzero(late.pool == j)[0])
+    assert not late.allowed[lcol]
+    assert np.isinf(late.arrival_s[:, lcol]).all()
 
 
 def test_a_spot_must_stay_clear_until_the_next_re_plan_and_a_margin() -> None:
