@@ -38,7 +38,7 @@ IntArray = npt.NDArray[np.int64]
 #: moves are level hops.
 MOVE_OVERHEAD_S = 3.0
 #: Parade seconds a guard is kept clear of the parade beyond the next re-plan: a drone already
-#: on (or flying to) a spot the parade will walk past later in the horizon may stay there
+#: on a spot the parade will walk past later in the horizon (or there by then) may stay there
 #: while the stretch the parade occupies until the next re-plan plus this margin is outside the
 #: standoff (:func:`held_in_clear`); a re-plan then moves it, and 15 m of standoff take a PX4
 #: 3 s to leave at 5 m/s.
