@@ -52,7 +52,7 @@ import json
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -62,9 +62,10 @@ import numpy.typing as npt
 
 from benchmarks import realized as rz
 from benchmarks.common import table
+from fleet.autopilots import ARDUPILOT, PX4
+from fleet.types import Performance
 from planner.kinematics import travel_time_s
 from planner.realized import realized_coverage
-from planner.scenarios import ParadeScenario, polyline_length
 from service.demo import home_points_enu
 from service.frames import LocalFrame
 from service.mission_runtime import FleetNow, MissionRuntime
@@ -87,10 +88,12 @@ FloatArray = npt.NDArray[np.float64]
 
 #: The walking paces of a default run, m/s: three parades, so one lucky one does not decide.
 SPEEDS_M_S: tuple[float, ...] = (1.25, 1.3, 1.35)
-#: Cruise m/s and acceleration m/s^2: the first half of the fleet PX4s, the rest ArduCopters
-#: (:func:`benchmarks.sim_service.real_speed_configs`; the autopilots' defaults).
-PX4_SPEED = (5.0, 3.0)
-ARDUCOPTER_SPEED = (10.0, 2.5)
+#: The fleet: the first half PX4s, the rest ArduCopters, at their autopilots' default
+#: speeds and accelerations (:func:`benchmarks.sim_service.real_speed_configs`).
+FLEET_PERFORMANCE: tuple[Performance, Performance] = (
+    PX4.default_performance,
+    ARDUPILOT.default_performance,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,19 +137,11 @@ class LoopOptions:
     mode: str = "ahead"
 
 
-def _parade(scenario: ParadeScenario, minutes: float | None, speed_m_s: float) -> rz.Parade:
-    base = rz.Parade.of(scenario, minutes)
-    duration = (polyline_length(base.route) - base.length_m) / speed_m_s
-    if minutes is not None:
-        duration = min(duration, 60.0 * minutes)
-    return replace(base, speed_m_s=speed_m_s, duration_s=duration)
-
-
 def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
     """One parade through the loop (module docstring); its figures."""
     scenario = rz.SCENARIOS[city]()
     minutes = rz.MINUTES.get(city) if opts.minutes is None else opts.minutes
-    parade = _parade(scenario, minutes, opts.speed_m_s)
+    parade = rz.Parade.of(scenario, minutes, opts.speed_m_s)
     setup = rz.Setup(city, scenario, parade, vehicles, home_points_enu(scenario, vehicles))
     best = rz.best_on_grid(setup, rz.planning_state(setup))
     body = setup.body(opts.mode, rz.Options())
@@ -160,7 +155,10 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
     half = (vehicles + 1) // 2
     f = opts.fleet_speed
     speeds = np.array(
-        [(s * f, a * f * f) for s, a in [PX4_SPEED] * half + [ARDUCOPTER_SPEED] * (vehicles - half)]
+        [
+            (p.cruise_m_s * f, p.accel_m_s2 * f * f)
+            for p in [FLEET_PERFORMANCE[0]] * half + [FLEET_PERFORMANCE[1]] * (vehicles - half)
+        ]
     )
     epoch = rz.SYNTHETIC_EPOCH.timestamp()
     limit = Settings().planner_timeout_s

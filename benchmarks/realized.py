@@ -188,14 +188,16 @@ class Parade:
     duration_s: float
 
     @classmethod
-    def of(cls, scenario: ParadeScenario, minutes: float | None) -> Parade:
+    def of(
+        cls, scenario: ParadeScenario, minutes: float | None, speed_m_s: float = PARADE_SPEED_M_S
+    ) -> Parade:
         middle = scenario.steps // 2
         length = float(scenario.head_m[middle] - scenario.tail_m[middle])
         total = polyline_length(scenario.route)
-        duration = (total - length) / PARADE_SPEED_M_S
+        duration = (total - length) / speed_m_s
         if minutes is not None:
             duration = min(duration, 60.0 * minutes)
-        return cls(np.asarray(scenario.route), length, PARADE_SPEED_M_S, duration)
+        return cls(np.asarray(scenario.route), length, speed_m_s, duration)
 
     def instance(self, t: float) -> FloatArray:
         """The route stretch between tail and head at parade time ``t`` (s)."""
