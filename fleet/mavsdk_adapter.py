@@ -1,8 +1,10 @@
 """Vehicles through MAVSDK 4 (the native ``mavsdk`` binding, not the gRPC one).
 
-One :class:`MavsdkHub` per fleet owns the single ``Mavsdk`` instance, a thread pool sized for
-the fleet and the register of system ids; one :class:`MavsdkVehicle` per vehicle owns one
-connection (URL) and implements :class:`fleet.adapter.VehicleAdapter`.
+One :class:`fleet.mavsdk_hub.MavsdkHub` per fleet owns the single ``Mavsdk`` instance, a
+thread pool sized for the fleet and the register of system ids; one :class:`MavsdkVehicle` per
+vehicle (``MavsdkVehicle(hub, spec)``) owns one connection (URL) and implements
+:class:`fleet.adapter.VehicleAdapter`; :mod:`fleet.mavsdk_telemetry` turns MAVSDK's cached
+telemetry into the fleet's values.
 
 What MAVSDK 4.1 does not do for us, and is done here:
 
@@ -23,9 +25,10 @@ What MAVSDK 4.1 does not do for us, and is done here:
   its bounded retries and raises :class:`CommandError` (the MAVSDK result) or
   :class:`CommandTimeout`; a command whose ACK was lost but whose effect shows in telemetry
   (armed, in air) counts as done.
-* **Telemetry.** :meth:`MavsdkVehicle.telemetry` reads MAVSDK's cached values on demand (about
-  2 us per value); subscribing to each stream instead costs ~700 Python callbacks a second at
-  24 vehicles, which MAVSDK's callback queue dropped on 2 cores. Armed and flight mode come from
+* **Telemetry.** :meth:`MavsdkVehicle.telemetry` reads MAVSDK's cached values on demand
+  (:func:`fleet.mavsdk_telemetry.cached_values`); subscribing to each stream instead costs
+  ~700 Python callbacks a second at 24 vehicles, which MAVSDK's callback queue dropped on 2
+  cores. Armed and flight mode come from
   the latest HEARTBEAT (native mode names), or from an arm/disarm ACK newer than it.
 * **ArduPilot streams.** ArduPilot sends only HEARTBEAT until asked, and MAVSDK 4.1 does not ask
   for SYS_STATUS and friends, so after connecting (and after every reconnection, e.g. a
@@ -40,10 +43,8 @@ import dataclasses
 import json
 import logging
 import math
-import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import mavsdk
@@ -53,7 +54,7 @@ from mavsdk.plugins.geofence import Point as FencePoint
 from mavsdk.plugins.geofence import Polygon as FencePolygon
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectResult, MavlinkMessage
 from mavsdk.plugins.param import Param, ParamError
-from mavsdk.plugins.telemetry import FixType, Telemetry
+from mavsdk.plugins.telemetry import Telemetry
 
 from fleet import autopilots
 from fleet.adapter import VehicleAdapter
@@ -66,15 +67,20 @@ from fleet.errors import (
     DuplicateSystemId,
     VehicleLost,
 )
-from fleet.mavsdk_callbacks import FiredCallbacks, newest_callback
-from fleet.mavsdk_log import route_mavsdk_log
+from fleet.mavsdk_callbacks import newest_callback, result_callback, threadsafe_setter
+from fleet.mavsdk_hub import MavsdkHub
+from fleet.mavsdk_telemetry import (
+    cached_values,
+    distance_m,
+    finite_or_none,
+    geo_position,
+    gps_fix,
+)
 from fleet.native_calls import NativeCalls
 from fleet.probe import GCS_SYSTEM_ID, ProbeResult, probe_heartbeat
 from fleet.types import (
     Autopilot,
-    GeoPosition,
     GotoTarget,
-    GpsFix,
     HealthState,
     ModeSeen,
     Performance,
@@ -130,145 +136,6 @@ _ARDUPILOT_MESSAGES = {
 }
 # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM): EXTENDED_STATUS, POSITION, EXTRA1, EXTRA3.
 _ARDUPILOT_DATA_STREAMS = (2, 6, 10, 12)
-_FIX_TYPES = {
-    FixType.FIX_2D: GpsFix.FIX_2D,
-    FixType.FIX_3D: GpsFix.FIX_3D,
-    FixType.FIX_DGPS: GpsFix.DGPS,
-    FixType.RTK_FLOAT: GpsFix.RTK,
-    FixType.RTK_FIXED: GpsFix.RTK,
-}
-
-
-# --------------------------------------------------------------------------------------------
-# Hub: one Mavsdk per fleet
-# --------------------------------------------------------------------------------------------
-class MavsdkHub:
-    """The fleet's single ``Mavsdk`` instance, its executor and its system-id register.
-
-    Parameters
-    ----------
-    max_vehicles
-        Fleet size the executor is sized for (``2 * max_vehicles + 4`` threads): every vehicle
-        may have a probe or a blocking parameter call in flight at once.
-    """
-
-    def __init__(self, max_vehicles: int = 24) -> None:
-        if max_vehicles < 1:
-            raise ValueError(f"max_vehicles must be >= 1, got {max_vehicles}")
-        self.max_vehicles = max_vehicles
-        self._executor = ThreadPoolExecutor(
-            max_workers=2 * max_vehicles + 4, thread_name_prefix="mavsdk"
-        )
-        config = mavsdk.Configuration.create_with_component_type(
-            mavsdk.ComponentType.GROUND_STATION
-        )
-        route_mavsdk_log()
-        self.mavsdk = mavsdk.Mavsdk(config)
-        self._claims: dict[int, str] = {}
-        self._lock = threading.Lock()
-        #: guards what MAVSDK's callback thread writes and the loop reads (STATUSTEXTs)
-        self.lock = threading.Lock()
-        # ctypes trampolines of destroyed plugins, kept for the life of the process: MAVSDK's
-        # callback thread may still run a queued callback after ``destroy()`` returned, and
-        # the binding drops its last reference to the trampoline there (a segfault seen in
-        # the test suite once a vehicle had three message subscriptions)
-        self._retired: list[Any] = []
-        #: the one-shot command callbacks that fired, released a few seconds later
-        self.fired = FiredCallbacks()
-        self._closed = False
-
-    async def run(self, fn: Callable[..., T], *args: Any) -> T:
-        """Run a blocking MAVSDK (or probe) call on the hub's executor."""
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._executor, fn, *args)
-
-    def claim(self, sysid: int, vehicle_id: str) -> None:
-        """Reserve ``sysid`` for ``vehicle_id``; :class:`DuplicateSystemId` if another has it."""
-        with self._lock:
-            owner = self._claims.get(sysid)
-            if owner is not None and owner != vehicle_id:
-                raise DuplicateSystemId(sysid, (owner, vehicle_id))
-            self._claims[sysid] = vehicle_id
-
-    def release(self, sysid: int, vehicle_id: str) -> None:
-        with self._lock:
-            if self._claims.get(sysid) == vehicle_id:
-                del self._claims[sysid]
-
-    def owner_of(self, sysid: int) -> str | None:
-        with self._lock:
-            return self._claims.get(sysid)
-
-    def vehicle(self, spec: VehicleSpec, **options: Any) -> MavsdkVehicle:
-        """A (not yet connected) adapter for one fleet-file entry."""
-        return MavsdkVehicle(self, spec, **options)
-
-    def keep(self, native: Any) -> None:
-        """Keep ``native`` (a plugin or system a blocking call may still use) from ever being
-        destroyed: its ``__del__`` would destroy it under the call."""
-        self._retired.append(native)
-
-    def retire(self, plugin: Any) -> None:
-        """Keep ``plugin``'s callback trampolines alive past its ``destroy()``."""
-        for name in ("_subscriptions", "_callbacks"):
-            held = getattr(plugin, name, None)
-            if isinstance(held, dict):
-                self._retired.extend(held.values())
-            elif isinstance(held, list):
-                self._retired.extend(held)
-
-    def find_system(self, sysid: int) -> Any | None:
-        """The MAVSDK system with this id, if discovered and connected (blocking)."""
-        found = None
-        for system in self.mavsdk.get_systems():
-            if found is None and system.get_system_id() == sysid and system.is_connected():
-                found = system
-            else:
-                system.destroy()
-        return found
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
-
-    def close(self) -> None:
-        """Destroy the Mavsdk instance (idempotent) and stop the executor."""
-        if self._closed:
-            return
-        self._closed = True
-        self.mavsdk.destroy()
-        self._executor.shutdown(wait=False, cancel_futures=True)
-
-    async def __aenter__(self) -> MavsdkHub:
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        self.close()
-
-
-def _resolve(fut: asyncio.Future[T], value: T) -> None:
-    if not fut.done():
-        fut.set_result(value)
-
-
-def _threadsafe_setter(
-    loop: asyncio.AbstractEventLoop, fut: asyncio.Future[T]
-) -> Callable[[T], None]:
-    def setter(value: T) -> None:
-        # Called on MAVSDK's callback thread, possibly after we gave up and the loop closed.
-        with contextlib.suppress(RuntimeError):
-            loop.call_soon_threadsafe(_resolve, fut, value)
-
-    return setter
-
-
-def _result_callback(setter: Callable[[Any], None]) -> Callable[[Any, Any], None]:
-    """A MAVSDK ``(result, user_data)`` callback bound to one attempt's future."""
-
-    def callback(result: Any, _user_data: Any) -> None:
-        setter(result)
-
-    return callback
 
 
 # --------------------------------------------------------------------------------------------
@@ -748,40 +615,17 @@ class MavsdkVehicle:
         ``guided``/``loiter``... (MAVSDK's own names would call GUIDED "offboard")."""
         return self._messages.flight_mode
 
-    def _read_cache(self) -> dict[str, Any]:
-        """MAVSDK's latest telemetry values (its getters return the cached value at once)."""
-        tel = self._telemetry
-        if tel is None:
-            return {}
-        getters = {
-            "position": tel.position,
-            "home": tel.home,
-            "armed": tel.armed,
-            "in_air": tel.in_air,
-            "velocity": tel.velocity_ned,
-            "heading": tel.heading,
-            "gps": tel.gps_info,
-            "battery": tel.battery,
-        }
-        values: dict[str, Any] = {}
-        for key, getter in getters.items():
-            try:
-                values[key] = getter()
-            except Exception:  # plugin destroyed under us (close() racing): no value
-                values[key] = None
-        return values
-
     def telemetry(self) -> TelemetrySnapshot:
         """The latest values MAVSDK delivered; never blocks.
 
         ``health`` is the adapter's own heartbeat-only view (``connected`` while heartbeats
         are fresh, ``lost`` otherwise); :mod:`fleet.health` refines it with GPS and battery.
         """
-        v = self._read_cache()
-        position = _geo(v.get("position"), "absolute_altitude_m")
+        v = cached_values(self._telemetry)
+        position = geo_position(v.get("position"))
         alt_rel = None
         if position is not None:
-            alt_rel = _finite(v["position"].relative_altitude_m)
+            alt_rel = finite_or_none(v["position"].relative_altitude_m)
         velocity = v.get("velocity")
         vel = None
         if velocity is not None and position is not None:
@@ -799,13 +643,13 @@ class MavsdkVehicle:
         acked = self._arm_acked
         if acked is not None and (beat is None or beat.base_mode is None or acked[0] > beat.at_s):
             armed = acked[1]  # an arm/disarm ACK newer than the last heartbeat
-        percent = None if battery is None else _finite(battery.remaining_percent)
+        percent = None if battery is None else finite_or_none(battery.remaining_percent)
         remaining_s, estimated = self._time_remaining(battery, percent, armed)
         return TelemetrySnapshot(
             vehicle_id=self.vehicle_id,
             position=position,
             alt_rel_m=alt_rel,
-            heading_deg=None if heading is None else _finite(heading.heading_deg),
+            heading_deg=None if heading is None else finite_or_none(heading.heading_deg),
             velocity_ned_m_s=vel,
             armed=armed,
             in_air=bool(v.get("in_air", False)),
@@ -813,8 +657,8 @@ class MavsdkVehicle:
             battery_percent=percent,
             battery_time_remaining_s=remaining_s,
             battery_time_remaining_estimated=estimated,
-            gps_fix=GpsFix.NONE if gps is None else _FIX_TYPES.get(gps.fix_type, GpsFix.NONE),
-            home=_geo(v.get("home"), "absolute_altitude_m"),
+            gps_fix=gps_fix(gps),
+            home=geo_position(v.get("home")),
             heartbeat_age_s=age,
             health=HealthState.LOST if age > self.lost_after_s else HealthState.CONNECTED,
         )
@@ -825,7 +669,7 @@ class MavsdkVehicle:
         """The autopilot's time remaining (MAVLink 0 = not sent; MAVSDK may give NaN), else
         the estimate from this vehicle's percentages while armed (a landed vehicle consumes
         nothing: its samples would only flatten the next flight's slope)."""
-        reported = None if battery is None else _finite(battery.time_remaining_s)
+        reported = None if battery is None else finite_or_none(battery.time_remaining_s)
         if reported is not None and reported > 0:
             return reported, False
         if percent is None or not armed:
@@ -869,12 +713,12 @@ class MavsdkVehicle:
             attempts += 1
             texts_before = self._messages.text_seq
             fut: asyncio.Future[ActionResult] = loop.create_future()
-            setter = _threadsafe_setter(loop, fut)
+            setter = threadsafe_setter(loop, fut)
             action = self._action
             if action is None:
                 raise ConnectionFailed(self.vehicle_id, self.spec.url, f"{command}: closed")
             self._hub.fired.prune()
-            start(action, _result_callback(setter))
+            start(action, result_callback(setter))
             kept = newest_callback(action)
             try:
                 result = await asyncio.wait_for(fut, remaining)
@@ -938,7 +782,7 @@ class MavsdkVehicle:
                 break
             attempts += 1
             fut: asyncio.Future[tuple[Any, Any]] = loop.create_future()
-            setter = _threadsafe_setter(loop, fut)
+            setter = threadsafe_setter(loop, fut)
             direct = self._direct
             if direct is None:
                 raise ConnectionFailed(self.vehicle_id, self.spec.url, f"{command}: closed")
@@ -1116,7 +960,7 @@ class MavsdkVehicle:
         loop = asyncio.get_running_loop()
         pos = target.position
         start = self.telemetry().position
-        start_dist = math.inf if start is None else _distance_m(start, pos)
+        start_dist = math.inf if start is None else distance_m(start, pos)
         fields = {
             "time_boot_ms": 0,
             "target_system": self._sysid,
@@ -1148,7 +992,7 @@ class MavsdkVehicle:
             tel = self.telemetry()
             if tel.flight_mode != "guided" or tel.position is None:
                 return False
-            dist = _distance_m(tel.position, pos)
+            dist = distance_m(tel.position, pos)
             return dist < 2.0 or dist < start_dist - 1.0
 
         sends = 0
@@ -1282,31 +1126,3 @@ if TYPE_CHECKING:
 
     def _conforms(vehicle: MavsdkVehicle) -> VehicleAdapter:
         return vehicle  # mypy checks MavsdkVehicle against the protocol here
-
-
-def _distance_m(a: GeoPosition, b: GeoPosition) -> float:
-    """3-D distance, local flat-earth approximation (metres; fine below ~10 km)."""
-    north = math.radians(b.lat - a.lat) * 6_371_008.8
-    east = math.radians(b.lon - a.lon) * 6_371_008.8 * math.cos(math.radians((a.lat + b.lat) / 2))
-    return math.sqrt(north * north + east * east + (b.alt_amsl_m - a.alt_amsl_m) ** 2)
-
-
-def _finite(value: float) -> float | None:
-    return float(value) if value is not None and math.isfinite(value) else None
-
-
-def _geo(value: Any, alt_field: str) -> GeoPosition | None:
-    """A GeoPosition from a MAVSDK position/home, ``None`` if unknown.
-
-    ArduPilot reports lat = lon = 0 until its EKF has an origin: that is "unknown", not the
-    Gulf of Guinea.
-    """
-    if value is None:
-        return None
-    lat, lon, alt = value.latitude_deg, value.longitude_deg, getattr(value, alt_field)
-    if not all(math.isfinite(x) for x in (lat, lon, alt)) or (lat == 0.0 and lon == 0.0):
-        return None
-    try:
-        return GeoPosition(lat, lon, alt)
-    except ValueError:
-        return None

@@ -7,15 +7,22 @@ each goto, hold or command adds one for the life of the process (the soak benchm
 :class:`FiredCallbacks` takes it out of its plugin's list a grace period after it fired (its
 C frame has long returned by then). A callback that never fired (a command that timed out)
 is left where it is: the C side may still call it.
+
+:func:`threadsafe_setter` and :func:`result_callback` bridge such a callback, run on MAVSDK's
+own thread, to an asyncio future of the command's attempt.
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 #: Seconds between a callback firing and its release.
 GRACE_S = 5.0
@@ -60,3 +67,31 @@ class FiredCallbacks:
                         break
             self.released += count
         return count
+
+
+def _resolve(fut: asyncio.Future[T], value: T) -> None:
+    if not fut.done():
+        fut.set_result(value)
+
+
+def threadsafe_setter(
+    loop: asyncio.AbstractEventLoop, fut: asyncio.Future[T]
+) -> Callable[[T], None]:
+    """A setter MAVSDK's callback thread may call to resolve ``fut`` on ``loop`` (once; a
+    value for a future already done, or a loop already closed, is dropped)."""
+
+    def setter(value: T) -> None:
+        # Called on MAVSDK's callback thread, possibly after we gave up and the loop closed.
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(_resolve, fut, value)
+
+    return setter
+
+
+def result_callback(setter: Callable[[Any], None]) -> Callable[[Any, Any], None]:
+    """A MAVSDK ``(result, user_data)`` callback bound to one attempt's future."""
+
+    def callback(result: Any, _user_data: Any) -> None:
+        setter(result)
+
+    return callback

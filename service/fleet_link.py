@@ -2,7 +2,7 @@
 
 :func:`fleet_extension` is a lifespan extension (see :data:`service.app.Extension`): it loads
 the fleet file (``settings.fleet_file``; none = an empty fleet), builds the
-:class:`fleet.manager.Fleet` with MAVSDK adapters on one :class:`fleet.mavsdk_adapter.MavsdkHub`,
+:class:`fleet.manager.Fleet` with MAVSDK adapters on one :class:`fleet.mavsdk_hub.MavsdkHub`,
 connects every vehicle (one that does not answer stays ``lost`` until it does), runs the
 watchdog, and puts a :class:`FleetLink` on ``app.state.fleet_link``: the fleet, the
 :class:`service.dispatch.dispatcher.Dispatcher`, the :class:`service.events.EventBus` and the
@@ -42,7 +42,8 @@ from fastapi import FastAPI
 from fleet.fleetfile import load_fleet_file
 from fleet.health import HealthConfig
 from fleet.manager import Fleet
-from fleet.mavsdk_adapter import MavsdkHub
+from fleet.mavsdk_adapter import MavsdkVehicle
+from fleet.mavsdk_hub import MavsdkHub
 from fleet.types import HealthEvent, HealthState
 from service.background import background
 from service.coverage_monitor import MONITOR_ATTR, CoverageMonitor
@@ -380,7 +381,7 @@ def fleet_extension(
         bus = EventBus()
         fleet = Fleet(
             specs,
-            partial(hub.vehicle, command_timeout_s=opts.command_timeout_s),
+            partial(MavsdkVehicle, hub, command_timeout_s=opts.command_timeout_s),
             health=opts.health,
         )
         dispatcher = Dispatcher(

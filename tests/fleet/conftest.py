@@ -27,7 +27,8 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from fleet.mavsdk_adapter import MavsdkHub, MavsdkVehicle
+from fleet.mavsdk_adapter import MavsdkVehicle
+from fleet.mavsdk_hub import MavsdkHub
 from fleet.sim import FAST_OVERRIDES, SimConfig, SimFleet, SimFleetThread, fleet_configs
 from fleet.types import GeoPosition, VehicleSpec
 
@@ -97,7 +98,7 @@ async def connect_vehicles(mavsdk_hub: MavsdkHub) -> AsyncIterator[ConnectVehicl
     ) -> list[MavsdkVehicle]:
         hub = hub or mavsdk_hub
         vehicles = [
-            hub.vehicle(VehicleSpec(f"d{h.sysid}", h.url, sysid=h.sysid), **options)
+            MavsdkVehicle(hub, VehicleSpec(f"d{h.sysid}", h.url, sysid=h.sysid), **options)
             for h in fleet.handles
         ]
         made.extend(vehicles)

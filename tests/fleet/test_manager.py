@@ -6,6 +6,7 @@ import asyncio
 import logging
 import socket
 import time
+from functools import partial
 from typing import Any
 
 import pytest
@@ -14,7 +15,8 @@ from fleet.altitude import distance_3d_m, offset_position
 from fleet.errors import DuplicateSystemId
 from fleet.health import HealthConfig
 from fleet.manager import Fleet, summarize
-from fleet.mavsdk_adapter import MavsdkHub
+from fleet.mavsdk_adapter import MavsdkVehicle
+from fleet.mavsdk_hub import MavsdkHub
 from fleet.safety import KeepOut, SafetyConfig, SafetyGate, SafetyRule
 from fleet.sim import SimFleet, fleet_configs
 from fleet.types import Autopilot, GeoPosition, GotoTarget, HealthEvent, HealthState, VehicleSpec
@@ -53,7 +55,10 @@ def specs_of(sims: SimFleet) -> list[VehicleSpec]:
 
 async def connected_fleet(sims: SimFleet, hub: MavsdkHub, wait_until: Any) -> Fleet:
     fleet = Fleet(
-        specs_of(sims), hub.vehicle, safety=gate_around(sims[0].config.home), health=HEALTH
+        specs_of(sims),
+        partial(MavsdkVehicle, hub),
+        safety=gate_around(sims[0].config.home),
+        health=HEALTH,
     )
     outcomes = await fleet.connect(timeout_s=15.0)
     assert all(o.ok for o in outcomes.values()), outcomes
@@ -195,7 +200,7 @@ async def test_a_timed_out_and_a_refused_goto_are_values_in_the_batch(
     """No ACK (d3) and DENIED (d5) are values; unconfirmed or in-flight gotos claim both spots."""
 
     def factory(spec: VehicleSpec) -> Any:
-        return mavsdk_hub.vehicle(spec, command_timeout_s=2.0, attempts=2)
+        return MavsdkVehicle(mavsdk_hub, spec, command_timeout_s=2.0, attempts=2)
 
     home = sim_fleet[0].config.home
     fleet = Fleet(specs_of(sim_fleet), factory, safety=gate_around(home), health=HEALTH)
@@ -306,7 +311,7 @@ async def test_two_vehicles_with_one_system_id_are_refused(
     sims = make_sim_fleet(configs=configs)
     specs = [VehicleSpec(f"v{i}", h.url) for i, h in enumerate(sims.handles)]
     async with Fleet(
-        specs, mavsdk_hub.vehicle, safety=gate_around(sim_home), health=HEALTH
+        specs, partial(MavsdkVehicle, mavsdk_hub), safety=gate_around(sim_home), health=HEALTH
     ) as fleet:
         with pytest.raises(DuplicateSystemId) as error:
             await fleet.connect(timeout_s=10.0)
@@ -323,7 +328,7 @@ async def test_unreachable_vehicle_is_an_outcome_and_the_others_connect(
         probe.bind(("127.0.0.1", 0))
         silent_port = probe.getsockname()[1]
     specs = [*specs_of(sims), VehicleSpec("mute", f"udpout://127.0.0.1:{silent_port}", sysid=42)]
-    async with Fleet(specs, mavsdk_hub.vehicle, health=HEALTH) as fleet:
+    async with Fleet(specs, partial(MavsdkVehicle, mavsdk_hub), health=HEALTH) as fleet:
         outcomes = await fleet.connect(timeout_s=3.0)
         assert outcomes["d1"].ok
         assert outcomes["mute"].error_type == "ConnectionFailed"
@@ -365,7 +370,7 @@ async def test_fleet_refuses_duplicate_ids_in_its_specs(
 
     def factory(spec: VehicleSpec) -> Any:
         made.append(spec)
-        return mavsdk_hub.vehicle(spec)
+        return MavsdkVehicle(mavsdk_hub, spec)
 
     with pytest.raises(error, match=message):
         Fleet(specs, factory)
@@ -379,7 +384,9 @@ async def test_fleet_from_a_ready_fleet_file_builds_one_adapter_per_vehicle(
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[2] / "sitl_configs" / "sim-6.toml"
-    async with Fleet.from_fleet_file(path, mavsdk_hub.vehicle, health=HEALTH) as fleet:
+    async with Fleet.from_fleet_file(
+        path, partial(MavsdkVehicle, mavsdk_hub), health=HEALTH
+    ) as fleet:
         assert fleet.vehicle_ids == ("d1", "d2", "d3", "d4", "d5", "d6")
         assert all(fleet.health(v) is HealthState.LOST for v in fleet.vehicle_ids)
         outcomes = await asyncio.wait_for(fleet.hold(), 5.0)

@@ -19,7 +19,8 @@ from fleet.errors import (
     DuplicateSystemId,
     VehicleLost,
 )
-from fleet.mavsdk_adapter import MavsdkHub, MavsdkVehicle
+from fleet.mavsdk_adapter import MavsdkVehicle
+from fleet.mavsdk_hub import MavsdkHub
 from fleet.probe import probe_heartbeat
 from fleet.sim import SimConfig, SimFleet
 from fleet.types import Autopilot, GeoPosition, GotoTarget, GpsFix, HealthState, VehicleSpec
@@ -179,7 +180,14 @@ async def test_packet_loss_20_percent_commands_succeed_or_time_out_within_deadli
     assert await wait_until(
         lambda: all(h.vehicle.ekf_uses_gps(time.monotonic()) for h in fleet.handles), 15.0
     )
-    assert await wait_until(lambda: all(v.telemetry().position is not None for v in vehicles), 10)
+    # a home as well: the goto targets below are offsets from it, and a PX4 streams
+    # HOME_POSITION at 0.5 Hz only once its EKF has an origin (a loss or two: seconds)
+    assert await wait_until(
+        lambda: all(
+            v.telemetry().position is not None and v.telemetry().home is not None for v in vehicles
+        ),
+        15.0,
+    )
 
     outcomes: list[str] = []
 
@@ -287,7 +295,7 @@ async def test_unreachable_or_bad_url_raises_connection_failed(
 ) -> None:
     """Nothing answering (or an unusable URL) fails within the timeout, with the URL named."""
     url = url.format(port=_free_udp_port())
-    vehicle = mavsdk_hub.vehicle(VehicleSpec("ghost", url))
+    vehicle = MavsdkVehicle(mavsdk_hub, VehicleSpec("ghost", url))
     start = time.monotonic()
     with pytest.raises(ConnectionFailed) as error:
         await vehicle.connect(timeout_s=1.0)
@@ -301,10 +309,10 @@ async def test_serial_link_needs_sysid_and_a_device(mavsdk_hub: MavsdkHub) -> No
     """A serial URL is not probed: without a sysid it is refused, a missing device fails."""
     url = "serial:///dev/does-not-exist:57600"
     with pytest.raises(ConnectionFailed, match="sysid"):
-        await mavsdk_hub.vehicle(VehicleSpec("s1", url)).connect(1.0)
+        await MavsdkVehicle(mavsdk_hub, VehicleSpec("s1", url)).connect(1.0)
     start = time.monotonic()
     with pytest.raises(ConnectionFailed, match="MAVSDK refused"):
-        await mavsdk_hub.vehicle(VehicleSpec("s2", url, sysid=3)).connect(2.0)
+        await MavsdkVehicle(mavsdk_hub, VehicleSpec("s2", url, sysid=3)).connect(2.0)
     assert time.monotonic() - start < 3.0
     assert mavsdk_hub.owner_of(3) is None  # the claim was released
 
@@ -318,8 +326,10 @@ async def test_duplicate_system_id_is_refused(
         SimConfig(sysid=7, autopilot=Autopilot.ARDUPILOT, home=sim_home),
     ]
     fleet = make_sim_fleet(configs=configs)
-    first = mavsdk_hub.vehicle(VehicleSpec("a", fleet[0].url, sysid=7))
-    second = mavsdk_hub.vehicle(VehicleSpec("b", fleet[1].url))  # no expected id: still caught
+    first = MavsdkVehicle(mavsdk_hub, VehicleSpec("a", fleet[0].url, sysid=7))
+    second = MavsdkVehicle(
+        mavsdk_hub, VehicleSpec("b", fleet[1].url)
+    )  # no expected id: still caught
     try:
         await first.connect(5.0)
         with pytest.raises(DuplicateSystemId) as error:
@@ -372,7 +382,7 @@ async def test_a_heartbeat_from_another_autopilot_on_its_sysid_is_not_its_mode(
 async def test_wrong_expected_system_id_fails(make_sim_fleet: Any, mavsdk_hub: MavsdkHub) -> None:
     """A URL whose vehicle is not the expected sysid is refused before MAVSDK sees it."""
     fleet = make_sim_fleet(1, "px4", first_sysid=9)
-    vehicle = mavsdk_hub.vehicle(VehicleSpec("x", fleet[0].url, sysid=3))
+    vehicle = MavsdkVehicle(mavsdk_hub, VehicleSpec("x", fleet[0].url, sysid=3))
     start = time.monotonic()
     with pytest.raises(ConnectionFailed) as error:
         await vehicle.connect(10.0)
@@ -520,7 +530,7 @@ async def test_closed_hub_refuses_connections(mavsdk_hub: MavsdkHub) -> None:
     """Connecting through a closed hub is a ConnectionFailed, not a RuntimeError."""
     mavsdk_hub.close()
     with pytest.raises(ConnectionFailed, match="closed"):
-        await mavsdk_hub.vehicle(VehicleSpec("z", "udpout://127.0.0.1:9")).connect(1.0)
+        await MavsdkVehicle(mavsdk_hub, VehicleSpec("z", "udpout://127.0.0.1:9")).connect(1.0)
 
 
 def test_probe_reads_the_system_id_of_a_url(make_sim_fleet: Any) -> None:
@@ -543,7 +553,7 @@ def test_hub_and_vehicle_validate_their_arguments(sim_home: GeoPosition) -> None
         spec = VehicleSpec("v", "udpout://127.0.0.1:1")
         for name in ("command_timeout_s", "lost_after_s", "stream_rate_hz", "attempts"):
             with pytest.raises(ValueError, match=name):
-                hub.vehicle(spec, **{name: 0})
+                MavsdkVehicle(hub, spec, **{name: 0})
     finally:
         hub.close()
 
@@ -558,7 +568,7 @@ async def test_closing_leaves_no_threads_or_ports(sim_home: GeoPosition, wait_un
     fleet = runner.start()
     port = fleet[0].port
     hub = MavsdkHub(max_vehicles=2)
-    vehicle = hub.vehicle(VehicleSpec("d1", fleet[0].url, sysid=1))
+    vehicle = MavsdkVehicle(hub, VehicleSpec("d1", fleet[0].url, sysid=1))
     await vehicle.connect(5.0)
     assert vehicle.heartbeat_age_s() < 2.0
     await vehicle.close()
