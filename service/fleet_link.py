@@ -406,7 +406,7 @@ def fleet_extension(
             remove()
             await link.close()
             # the missions end with the service: their fences and speeds come off the vehicles
-            await dispatcher.clear_vehicle_limits()
+            await dispatcher.limits.clear()
             await dispatcher.close()
             await fleet.close()
             hub.close()

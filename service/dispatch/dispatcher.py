@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from shapely.geometry import Point, Polygon
 
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate
@@ -38,8 +37,9 @@ from planner.layers import plan_layers
 from service.actor import actor_name
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
-from service.dispatch.gate import Footprints, mission_gate, vehicle_fence
-from service.dispatch.layers import TYPICAL_LAYERS, Layers, mission_layers, return_altitudes
+from service.dispatch.gate import Footprints, mission_gate
+from service.dispatch.layers import TYPICAL_LAYERS, Layers, mission_layers
+from service.dispatch.limits import VehicleLimits
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
 from service.dispatch.takeover import (
     Sending,
@@ -137,13 +137,8 @@ class Dispatcher:
         self._text_seq: dict[str, int] = {}
         #: the last mode change of each vehicle judged (fleet.modes_seen's seq)
         self._mode_seq: dict[str, int] = {}
-        # the return altitude, fence and ceiling set on each vehicle (only changes are sent)
-        self._limits: dict[
-            str, tuple[float | None, tuple[tuple[float, float], ...], float, float | None]
-        ] = {}
-        self._fenced: set[str] = set()
-        self._sped: set[str] = set()  # vehicles whose cruise speed a mission changed
-        self._returning: set[str] = set()  # ... and whose return altitude
+        #: what the missions set on the vehicles themselves (fence, return altitude, speed)
+        self.limits = VehicleLimits(fleet, self.config, self.command, self._in_background)
         # per mission: its footprints and, with a geofence, its gate (a real city's take a
         # hundred milliseconds or more to build; a mission's spec never changes)
         self._footprints: dict[int, Footprints] = {}
@@ -588,7 +583,7 @@ class Dispatcher:
         # vehicles flying on a layer re-plan first: they are moving, the others can wait
         for order in sorted(orders, key=lambda o: o.vehicle_id not in on_layer):
             self.pilot(order.vehicle_id).assign(order)
-        self._send_limits(mission, orders, gate, layers)
+        self.limits.send(mission, orders, gate, layers)
         self.history.append(record)
         del self.history[:-100]
         if wait and futures:
@@ -750,31 +745,8 @@ class Dispatcher:
         self.pilot(vehicle_id).assign(order)
         # a relief taking off for its waiting spot has the mission's fence and return
         # altitude before it is handed the guard (SITL: a spare flew 90 s without them)
-        self._send_limits(mission, [order], gate, layers)
+        self.limits.send(mission, [order], gate, layers)
         return future
-
-    def _send_limits(
-        self,
-        mission: MissionPublic,
-        orders: Sequence[FlightOrder],
-        gate: SafetyGate,
-        layers: Layers,
-    ) -> None:
-        """Set the mission's limits (:meth:`_set_limits`) on each order's vehicle where they
-        are not set yet, in the background."""
-        returns = return_altitudes(mission, self.config)
-        fence = vehicle_fence(gate.config.geofence, max(mission.min_separation_m, 5.0))
-        ceiling = mission.origin.ground_alt_amsl_m + self.config.max_alt_m + layers.spacing_m
-        for order in orders:
-            limits = (
-                returns.get(order.vehicle_id),
-                tuple(fence),
-                ceiling,
-                mission.cruise_speed_m_s,
-            )
-            if self._limits.get(order.vehicle_id) != limits:
-                self._limits[order.vehicle_id] = limits
-                self._in_background(self._set_limits(order, *limits))
 
     def _in_background(self, work: Coroutine[Any, Any, None]) -> None:
         task = asyncio.get_running_loop().create_task(work)
@@ -824,93 +796,6 @@ class Dispatcher:
         if not outcome.ok and self._accepted_mode.get(vehicle_id) == mode:
             del self._accepted_mode[vehicle_id]
         return outcome
-
-    async def _set_limits(
-        self,
-        order: FlightOrder,
-        return_amsl_m: float | None,
-        fence: Sequence[tuple[float, float]],
-        ceiling_amsl_m: float,
-        cruise_m_s: float | None,
-    ) -> None:
-        """What the mission sets on the vehicle itself: its own return altitude (a
-        failsafe's or an operator's RTL climbs there, one separation from the others'), the
-        mission's fence and ceiling as its own fence (second lines behind the layers and the
-        gate), and the mission's transit speed, if it asks for one."""
-        vid = order.vehicle_id
-        # after the order's first command: parameter writes must not delay that one (the
-        # shield keeps a cancelled task from cancelling the future the dispatch waits on)
-        await asyncio.shield(order.first)
-        t = self.fleet.telemetry(vid)[vid]
-        if t.home is None:
-            self._limits.pop(vid, None)  # try again with the next dispatch
-            return
-        home = t.home
-        ok = True
-        if return_amsl_m is not None:
-            alt_rel = return_amsl_m - home.alt_amsl_m
-            outcome = await self.command(
-                order,
-                "set_return_altitude",
-                {"alt_rel_m": alt_rel, "alt_amsl_m": return_amsl_m},
-                lambda f: f.set_return_altitude(alt_rel, vid),
-            )
-            ok = outcome.ok
-            if ok:
-                self._returning.add(vid)
-        if cruise_m_s is not None or vid in self._sped:
-            outcome = await self.command(
-                order,
-                "set_cruise_speed",
-                {"speed_m_s": cruise_m_s},
-                lambda f: f.set_cruise_speed(cruise_m_s, vid),
-            )
-            ok = ok and outcome.ok
-            if outcome.ok and cruise_m_s is not None:
-                self._sped.add(vid)
-            elif outcome.ok:
-                self._sped.discard(vid)
-        if _inside(home, fence):
-            ceiling_rel = ceiling_amsl_m - home.alt_amsl_m
-            outcome = await self.command(
-                order,
-                "set_fence",
-                {"vertices": len(fence), "ceiling_rel_m": ceiling_rel},
-                lambda f: f.set_fence(fence, ceiling_rel, vid),
-            )
-            ok = ok and outcome.ok
-            if outcome.ok:
-                self._fenced.add(vid)
-        else:
-            logger.warning(
-                "%s: home outside mission %s's fence; no fence uploaded to the vehicle",
-                vid,
-                order.mission_id,
-                extra={"vehicle_id": vid},
-            )
-        if not ok:
-            self._limits.pop(vid, None)
-
-    async def clear_vehicle_limits(self, timeout_s: float = 10.0) -> None:
-        """The missions end (shutdown): their fences come off the vehicles, and the vehicles'
-        own cruise speeds and return altitudes go back."""
-
-        def alive(vids: set[str]) -> list[str]:
-            return [v for v in sorted(vids) if self.fleet.health(v) is not HealthState.LOST]
-
-        fenced, sped, returning = alive(self._fenced), alive(self._sped), alive(self._returning)
-        self._fenced.clear()
-        self._sped.clear()
-        self._returning.clear()
-        self._limits.clear()
-        with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout(timeout_s):
-                if fenced:
-                    await self.fleet.set_fence(None, 0.0, fenced)
-                if sped:
-                    await self.fleet.set_cruise_speed(None, sped)
-                if returning:
-                    await self.fleet.set_return_altitude(None, returning)
 
     def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
         """Set each order's hop flag and transit layer (:func:`planner.layers.plan_layers`)
@@ -1098,8 +983,3 @@ def _result_word(outcome: CommandOutcome) -> str:
         "VehicleLost": "lost",
         "UnknownVehicle": "unknown_vehicle",
     }.get(outcome.error_type or "", "error")
-
-
-def _inside(point: GeoPosition, ring: Sequence[tuple[float, float]]) -> bool:
-    """Whether ``point`` lies inside the ``(lat, lon)`` polygon ``ring``."""
-    return bool(Polygon(ring).contains(Point(point.lat, point.lon)))
