@@ -24,7 +24,9 @@ The loop
     acceleration, here PX4 5 m/s and ArduCopter 10 m/s, times ``--fleet-speed``, plus the
     planner's overhead a move), moving along the path at an even pace meanwhile; its camera
     turns to the new guard's heading at once (every goto of a dispatcher's order carries the
-    guard's yaw).
+    guard's yaw); with ``--transit-yaw watch`` it turns instead, every second, to where the
+    planner's camera rule would look from where the drone is
+    (:func:`planner.realized.watch_headings`), until it is on station.
 
 Two brackets
     Every second the true instance's least coverage
@@ -41,8 +43,8 @@ parade's clock, route updates arriving late.
 
 ``python -m benchmarks.ahead_loop [--cities report] [--vehicles 6] [--modes ahead]
 [--speeds 1.25,1.3,1.35] [--minutes M] [--fleet-speed F] [--move-cost C] [--hold S]
-[--lead S] [--replan S] [--json FILE]`` (the report's city, 6 vehicles, three paces: ~1
-minute; Munich ~4 minutes a parade).
+[--lead S] [--replan S] [--transit-yaw guard|watch] [--json FILE]`` (the report's city, 6
+vehicles, three paces: ~1 minute; Munich ~4 minutes a parade).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ from benchmarks.common import table
 from fleet.autopilots import ARDUPILOT, PX4
 from fleet.types import Performance
 from planner.kinematics import travel_time_s
-from planner.realized import realized_coverage
+from planner.realized import realized_coverage, watch_headings
 from service.demo import home_points_enu
 from service.frames import LocalFrame
 from service.mission_runtime import FleetNow, MissionRuntime
@@ -94,6 +96,10 @@ FLEET_PERFORMANCE: tuple[Performance, Performance] = (
     PX4.default_performance,
     ARDUPILOT.default_performance,
 )
+
+
+#: Where a drone in transit may look (:attr:`LoopOptions.transit_yaw`).
+TRANSIT_YAWS = ("guard", "watch")
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,6 +141,14 @@ class LoopOptions:
     minutes: float | None = None
     #: the mission's anticipation mode: "ahead", or "reactive" (the report's loop)
     mode: str = "ahead"
+    #: where a drone in transit looks (the seeing bracket): "guard", its new guard's heading
+    #: (what a dispatcher's goto commands), or "watch", every second the heading the
+    #: planner's camera rule would take from where it is (a camera turned en route)
+    transit_yaw: str = "guard"
+
+    def __post_init__(self) -> None:
+        if self.transit_yaw not in TRANSIT_YAWS:
+            raise ValueError(f"transit_yaw must be one of {TRANSIT_YAWS}, got {self.transit_yaw!r}")
 
 
 def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
@@ -213,7 +227,7 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
     plan(update_at(0.0, 1, timed=False), "route", 0.0, teleport=True)
     times = np.arange(0.0, parade.duration_s + 1e-9, rz.SAMPLE_S)
     seeing, blind = np.zeros(len(times)), np.zeros(len(times))
-    moving_samples = 0
+    moving = np.zeros(len(times), dtype=np.int64)  # drones in transit at each sample
     latest: RouteUpdateIn | None = None
     for i, t in enumerate(times):
         if t % rz.UPDATE_S < 1e-9:
@@ -222,11 +236,21 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
         elif latest is not None and runtime.ahead().replan_due(epoch + t):
             plan(latest, "predicted", float(t))
         where = [motions[v].at(float(t)) for v in ids]
-        moving_samples += sum(m for _, m in where)
+        moving[i] = sum(m for _, m in where)
         _, points = runtime.state.route_points(parade.instance(float(t)))
         pos = np.array([p for p, _ in where])
         hd = np.array([headings[v] for v in ids])
         still = np.array([not m for _, m in where])
+        if opts.transit_yaw == "watch" and not still.all():
+            cam = runtime.state.camera
+            flying = ~still
+            hd[flying] = watch_headings(
+                runtime.state.scene,
+                points,
+                pos[flying],
+                np.full(int(flying.sum()), cam.altitude_m),
+                cam,
+            )
         for out, keep in ((seeing, np.ones(vehicles, dtype=bool)), (blind, still)):
             if keep.any():
                 alt = np.full(int(keep.sum()), runtime.state.camera.altitude_m)
@@ -242,6 +266,7 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
         "vehicles": vehicles,
         "mode": opts.mode,
         "speed_m_s": opts.speed_m_s,
+        "transit_yaw": opts.transit_yaw,
     }
     for name, real in (("seeing", seeing), ("blind", blind)):
         ratio = np.minimum(real[ok] / b[ok], 1.0)
@@ -253,9 +278,10 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
         "seeing": np.round(seeing, 4).tolist(),
         "blind": np.round(blind, 4).tolist(),
         "best": np.round(b, 4).tolist(),
+        "moving": moving.tolist(),
     }
     row["flown_km"] = flown_m / 1e3
-    row["moving_pct"] = 100.0 * moving_samples / (len(times) * vehicles)
+    row["moving_pct"] = 100.0 * float(moving.sum()) / (len(times) * vehicles)
     row["plan_cpu_s"] = cpu_s
     return row
 
@@ -341,6 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--fleet-speed", type=float, default=1.0)
     parser.add_argument("--minutes", type=float, default=None)
     parser.add_argument("--modes", default="ahead", help="ahead,reactive")
+    parser.add_argument("--transit-yaw", choices=TRANSIT_YAWS, default="guard")
     for name in ("move-cost", "hold", "replan", "lead"):
         parser.add_argument(f"--{name}", type=float, default=None)
     parser.add_argument("--json", type=Path, default=None)
@@ -357,7 +384,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     rows = [
         run_loop(
-            city, int(n), LoopOptions(float(s), args.fleet_speed, overrides, args.minutes, mode)
+            city,
+            int(n),
+            LoopOptions(
+                float(s), args.fleet_speed, overrides, args.minutes, mode, args.transit_yaw
+            ),
         )
         for city in args.cities.split(",")
         for n in args.vehicles.split(",")

@@ -25,7 +25,7 @@ from planner.errors import PlannerInputError
 from planner.scene import Scene
 from planner.visibility import line_of_sight, validate_points
 
-__all__ = ["realized_coverage"]
+__all__ = ["realized_coverage", "watch_headings"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -80,16 +80,54 @@ def realized_coverage(
     if len(pts) == 0:
         return total
     for position, height, heading in zip(pos, heights, headings, strict=True):
-        if not 0.0 < height < camera.range_m:
-            continue
-        reach = math.sqrt(camera.range_m**2 - height**2)
-        seen = line_of_sight(scene, pts, position[None, :], float(height), max_distance_m=reach)
-        dx = (pts[:, 0] - position[0])[None, :]
-        dy = (pts[:, 1] - position[1])[None, :]
-        rho = np.hypot(dx, dy)
-        own = replace(camera, altitude_m=float(height))
-        weight = own.falloff(rho)
-        weight *= seen.T
-        weight *= own.in_fov(dx, dy, np.array([heading]), rho)
-        total += weight[0]
+        sight = _sight(scene, pts, position, float(height), camera)
+        if sight is not None:
+            weight, dx, dy, rho, own = sight
+            total += weight * own.in_fov(dx, dy, np.array([heading]), rho)[0]
     return total
+
+
+def watch_headings(
+    scene: Scene,
+    points: npt.ArrayLike,
+    positions: npt.ArrayLike,
+    heights_m: npt.ArrayLike,
+    camera: Camera,
+) -> FloatArray:
+    """``(k,)`` the heading (ENU radians) each drone's camera would take, under the planner's
+    own rule (:meth:`planner.camera.Camera.headings`), to watch ``points`` from where it is
+    at its height: where a drone in transit could look. 0 for a drone that sees none of
+    them. Shapes and errors as :func:`realized_coverage`'s."""
+    pts = validate_points(points, "points")
+    pos = validate_points(positions, "positions")
+    heights = np.asarray(heights_m, dtype=np.float64).reshape(-1)
+    if heights.shape != (len(pos),) or not np.all(np.isfinite(heights)):
+        raise PlannerInputError("heights_m", f"must be {len(pos)} finite heights")
+    out = np.zeros(len(pos))
+    if len(pts) == 0:
+        return out
+    for i, (position, height) in enumerate(zip(pos, heights, strict=True)):
+        sight = _sight(scene, pts, position, float(height), camera)
+        if sight is not None:
+            weight, dx, dy, _, _ = sight
+            bearings = np.arctan2(dy, dx)  # (1, m)
+            out[i] = camera.headings(bearings, weight[None, :], pts, position[None, :])[0]
+    return out
+
+
+def _sight(
+    scene: Scene, pts: FloatArray, position: FloatArray, height: float, camera: Camera
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, Camera] | None:
+    """What one drone at ``position`` and ``height`` sees of ``pts`` ``(m, 2)`` whatever its
+    heading: the falloff times the line of sight ``(m,)``, the offsets ``dx``, ``dy`` and
+    distances ``rho`` ``(1, m)``, and its camera at that height; None when it sees nothing."""
+    if not 0.0 < height < camera.range_m:
+        return None
+    reach = math.sqrt(camera.range_m**2 - height**2)
+    seen = line_of_sight(scene, pts, position[None, :], height, max_distance_m=reach)
+    dx = (pts[:, 0] - position[0])[None, :]
+    dy = (pts[:, 1] - position[1])[None, :]
+    rho = np.hypot(dx, dy)
+    own = replace(camera, altitude_m=height)
+    weight = (own.falloff(rho) * seen.T)[0]
+    return weight, dx, dy, rho, own

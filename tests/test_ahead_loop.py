@@ -37,3 +37,22 @@ def test_two_parade_minutes_plan_ahead_and_bracket_the_realized_coverage() -> No
     assert 0.0 <= row["ratio_blind"] <= row["ratio_seeing"] <= 1.0
     assert row["unseen_pct_blind"] >= row["unseen_pct_seeing"]
     assert 0.0 < row["moving_pct"] < 100.0
+
+
+def test_a_camera_watching_in_transit_changes_only_the_moments_a_drone_flies() -> None:
+    """The transit yaw is the loop's camera only: the same plans, moves and blind bracket;
+    the seeing bracket the same wherever no drone flies and different somewhere one does."""
+    guard = run_loop("report", 6, LoopOptions(minutes=1.5))
+    watch = run_loop("report", 6, LoopOptions(minutes=1.5, transit_yaw="watch"))
+    assert watch["transit_yaw"] == "watch" and guard["transit_yaw"] == "guard"
+    for key in ("plans_route", "plans_predicted", "moves", "flown_km", "ratio_blind"):
+        assert watch[key] == guard[key], key
+    g, w = guard["series"], watch["series"]
+    assert g["moving"] == w["moving"] and g["blind"] == w["blind"]
+    moving = np.array(g["moving"]) > 0
+    assert moving.any() and not moving.all()
+    seeing_g, seeing_w = np.array(g["seeing"]), np.array(w["seeing"])
+    np.testing.assert_array_equal(seeing_w[~moving], seeing_g[~moving])
+    assert np.any(seeing_w[moving] != seeing_g[moving])
+    with pytest.raises(ValueError, match="transit_yaw"):
+        LoopOptions(transit_yaw="gimbal")

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from planner.camera import Camera
 from planner.coverage import compute_coverage
 from planner.errors import PlannerInputError
-from planner.realized import realized_coverage
+from planner.realized import realized_coverage, watch_headings
 from planner.scene import Building, Scene
 from tests.planner.scenes import general_case
 
@@ -75,3 +75,50 @@ def test_guards_on_station_realize_the_plans_coverage(
     heights = np.full(len(guards), camera.altitude_m)
     got = realized_coverage(scene, points, guards, heights, cov.headings_rad, camera)
     np.testing.assert_allclose(got, cov.matrix.sum(axis=1), atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(general_case())
+def test_watch_headings_are_the_plans_headings_on_station(
+    case: tuple[Scene, np.ndarray, np.ndarray],
+) -> None:
+    """At the camera altitude on a guard, where a drone would look is the heading the plan
+    gives that guard (one rule for both), and no other of 72 headings covers more in sum
+    under the default (best wedge) rule."""
+    scene, points, guards = case
+    camera = Camera(fov_deg=120.0, range_m=60.0, altitude_m=25.0)
+    cov = compute_coverage(scene, points, guards, camera)
+    heights = np.full(len(guards), camera.altitude_m)
+    got = watch_headings(scene, points, guards, heights, camera)
+    np.testing.assert_allclose(np.cos(got), np.cos(cov.headings_rad), atol=1e-9)
+    np.testing.assert_allclose(np.sin(got), np.sin(cov.headings_rad), atol=1e-9)
+    if camera.heading_rule == "best_wedge":
+        for j in range(len(guards)):
+            mine = realized_coverage(
+                scene, points, guards[j : j + 1], heights[:1], got[j : j + 1], camera
+            )
+            for h in np.linspace(-math.pi, math.pi, 72, endpoint=False):
+                other = realized_coverage(
+                    scene, points, guards[j : j + 1], heights[:1], [h], camera
+                )
+                assert other.sum() <= mine.sum() + 1e-9
+
+
+def test_watch_headings_by_hand() -> None:
+    """The block of the hand case: a drone at (0, 0) with points only north of it looks north;
+    one whose points are all behind the block (hidden) or out of reach looks nowhere (0); a
+    drone higher up sees less far (a point 35 m away is out of its 30 m reach at 40 m)."""
+    block = Building(np.array([[20.0, -5.0], [30.0, -5.0], [30.0, 5.0], [20.0, 5.0]]), 40.0)
+    scene = Scene((block,), (-100.0, -100.0, 100.0, 100.0))
+    camera = Camera(fov_deg=90.0, range_m=50.0, altitude_m=30.0)
+    north = np.array([[0.0, 10.0], [3.0, 20.0], [-3.0, 25.0]])
+    got = watch_headings(scene, north, [[0.0, 0.0]], [30.0], camera)
+    assert abs(got[0] - math.pi / 2) < math.radians(15.0)
+    assert realized_coverage(scene, north, [[0.0, 0.0]], [30.0], got, camera).min() > 0
+    hidden = np.array([[35.0, 0.0], [36.0, 1.0]])  # behind the block, seen from (0, 0)
+    assert watch_headings(scene, hidden, [[0.0, 0.0]], [30.0], camera).tolist() == [0.0]
+    far = np.array([[0.0, 35.0]])
+    assert watch_headings(scene, far, [[0.0, 0.0]], [30.0], camera)[0] == pytest.approx(math.pi / 2)
+    assert watch_headings(scene, far, [[0.0, 0.0]], [40.0], camera).tolist() == [0.0]
+    with pytest.raises(PlannerInputError, match="heights_m"):
+        watch_headings(scene, north, [[0.0, 0.0]], [30.0, 30.0], camera)
