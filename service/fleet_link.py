@@ -388,7 +388,7 @@ def fleet_extension(
             fleet, app.state.store, bus, opts.dispatch, metrics=app.state.metrics
         )
         link = FleetLink(fleet, dispatcher, bus, opts)
-        dispatcher.on_takeover = link.on_takeover
+        dispatcher.takeovers.on_takeover = link.on_takeover
         remove = fleet.on_health_event(link.on_health)
         app.state.events = bus
         setattr(app.state, LINK_ATTR, link)

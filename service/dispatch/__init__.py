@@ -6,6 +6,8 @@ those listed after it:
 
 * :mod:`service.dispatch.dispatcher` -- :class:`Dispatcher`: a pilot per vehicle, the airspace
   they share, the command log;
+* :mod:`service.dispatch.takeover_watch` -- :class:`~service.dispatch.takeover_watch.TakeoverWatch`:
+  who else flies a vehicle (the rule: :mod:`service.dispatch.takeover`);
 * :mod:`service.dispatch.limits` -- :class:`~service.dispatch.limits.VehicleLimits`: the
   fence, return altitude and speed a mission sets on each vehicle;
 * :mod:`service.dispatch.pilot` -- :class:`FlightOrder` and the :class:`Pilot` flying it

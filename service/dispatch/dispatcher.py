@@ -11,16 +11,15 @@ a command-log entry. A vehicle whose order fails holds where it is. Every comman
 to the store's command log before it is sent and completed with its result
 (:meth:`Dispatcher.command`). How the vehicles keep apart: ``docs/dispatch.md``.
 
-A vehicle someone else flies (:mod:`service.dispatch.takeover`) is noticed by
-:meth:`Dispatcher.watch` within a poll (and by every pilot command, before it goes out) and
-from then on sent nothing until an operator's ``resume``.
+A vehicle someone else flies is noticed by :meth:`Dispatcher.watch` within a poll (and by every
+pilot command, before it goes out; :mod:`service.dispatch.takeover_watch`) and from then on sent
+nothing until an operator's ``resume``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import logging
 import math
 import time
@@ -32,7 +31,7 @@ import numpy.typing as npt
 
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate
-from fleet.types import CommandOutcome, GeoPosition, HealthState, ModeSeen, Telemetry
+from fleet.types import CommandOutcome, GeoPosition, HealthState, Telemetry
 from planner.layers import plan_layers
 from service.actor import actor_name
 from service.dispatch.airspace import XYZ, Airspace
@@ -41,13 +40,7 @@ from service.dispatch.gate import Footprints, mission_gate
 from service.dispatch.layers import TYPICAL_LAYERS, Layers, mission_layers
 from service.dispatch.limits import VehicleLimits
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
-from service.dispatch.takeover import (
-    Sending,
-    Takeover,
-    foreign_mode,
-    give_back_command,
-    reason_of,
-)
+from service.dispatch.takeover_watch import TakeoverWatch
 from service.errors import UnavailableError
 from service.events import EventBus, EventKind
 from service.metrics import Metrics
@@ -69,12 +62,6 @@ LIVE_CACHE_S = 0.02
 #: Commands that start a flight go out only once the command log has their row; the others
 #: (hold, land, return, fence, speeds) make a vehicle safer and go out even when it cannot.
 NEEDS_RECORD = frozenset({"goto", "takeoff", "arm"})
-#: Modes the service's own landing and return leave a vehicle in (PX4's and ArduCopter's
-#: names alike): accepted, not taken for a takeover, until the vehicle is down.
-OWN_MODES = frozenset({"land", "rtl"})
-#: How long a mode given back waits for the command that undid it to be answered and a
-#: HEARTBEAT after that (a 1 Hz HEARTBEAT, a slow ACK).
-GIVE_BACK_WAIT_S = 10.0
 
 
 class Dispatcher:
@@ -122,21 +109,9 @@ class Dispatcher:
         # the mission each vehicle last flew for: an operator's command to the vehicle (hold,
         # land, resume ...) is logged under it, so the mission's command log tells it all
         self._mission_of: dict[str, int] = {}
-        # Vehicles someone else took (service.dispatch.takeover); each is in ``manual`` too.
-        self.taken_over: dict[str, Takeover] = {}
-        #: called (on the loop) when a vehicle is taken over: the fleet link re-plans
-        self.on_takeover: Callable[[Takeover], None] | None = None
         #: vehicles a relief flight holds (service.relief_flights): no plan's order for them
         self.busy: Callable[[], set[str]] = set
-        self._accepted_mode: dict[str, str] = {}
-        # the service's last command to each vehicle: a HEARTBEAT heard before its answer that
-        # still shows the mode from before it is not judged (a take-off from the LAND a landing
-        # left showed LAND with the vehicle already in the air: the 3-hour benchmark took a
-        # relief for taken over, and it hovered until its battery failsafe)
-        self._last_sent: dict[str, Sending] = {}
         self._text_seq: dict[str, int] = {}
-        #: the last mode change of each vehicle judged (fleet.modes_seen's seq)
-        self._mode_seq: dict[str, int] = {}
         #: what the missions set on the vehicles themselves (fence, return altitude, speed)
         self.limits = VehicleLimits(fleet, self.config, self.command, self._in_background)
         # per mission: its footprints and, with a geofence, its gate (a real city's take a
@@ -145,6 +120,13 @@ class Dispatcher:
         self._gates: dict[int, SafetyGate] = {}
         self._watch_task: asyncio.Task[None] | None = None
         self._background: set[asyncio.Task[None]] = set()
+        #: who else flies a vehicle (service.dispatch.takeover_watch): its ``taken_over``
+        #: are in ``manual`` too, and its ``on_takeover`` hook re-plans (the fleet link's)
+        self.takeovers = TakeoverWatch(
+            fleet, self.config, self.manual, self.release, self.command, self._in_background,
+            metrics=metrics, bus=bus,
+        )  # fmt: skip
+        self.taken_over = self.takeovers.taken_over
 
     # -- queries ------------------------------------------------------------------------
 
@@ -209,96 +191,9 @@ class Dispatcher:
 
     # -- someone else flies it -----------------------------------------------------------
 
-    def foreign_mode(self, vehicle_id: str, telemetry: Telemetry | None = None) -> str | None:
-        """The mode someone else put ``vehicle_id`` in (:func:`takeover.foreign_mode`);
-        ``None`` from a HEARTBEAT heard before the service's last command was answered that
-        still shows the mode from before it (:meth:`takeover.Sending.stale`)."""
-        t = telemetry if telemetry is not None else self.fleet.telemetry(vehicle_id)[vehicle_id]
-        sending = self._last_sent.get(vehicle_id)
-        if sending is not None and sending.stale(t.heard_at_s, t.flight_mode):
-            return None
-        modes = self.fleet.client_modes(vehicle_id)
-        accepted = self._accepted_mode.get(vehicle_id)
-        # back under the service's own modes: the accepted one is over -- but the service's own
-        # landing or return only once down (a HEARTBEAT from before it still shows GUIDED/Hold)
-        own = accepted in OWN_MODES
-        over = t.flight_mode in modes and not (own and t.in_air)
-        if accepted is not None and (over or (own and not t.in_air)):
-            del self._accepted_mode[vehicle_id]
-            accepted = None
-        return foreign_mode(t, modes, accepted)
-
-    def take_over(
-        self, vehicle_id: str, mode: str, *, heard_s: float | None = None
-    ) -> Takeover | None:
-        """Someone else flies ``vehicle_id`` now: stop its pilot, send it nothing more, say
-        so (log, ``takeover`` event, the ``on_takeover`` hook); ``None`` if already known or
-        under an operator's manual control. ``heard_s``: when the mode was heard (default:
-        the latest HEARTBEAT)."""
-        if vehicle_id in self.manual:
-            return None
-        self._log_evidence(vehicle_id, mode, heard_s)
-        now = time.monotonic()
-        texts = self.fleet.status_texts(vehicle_id)
-        event = Takeover(vehicle_id, mode, reason_of(mode, texts, now), now)
-        self.taken_over[vehicle_id] = event
-        self.release(vehicle_id)
-        sending = self._last_sent.get(vehicle_id)
-        if heard_s is None:
-            heard_s = self.fleet.telemetry(vehicle_id)[vehicle_id].heard_at_s
-        if sending is not None and sending.may_have_undone(heard_s):
-            self._in_background(self._give_back(event, sending))
-        logger.warning(
-            "%s taken over: %s; the service sends it nothing until resumed",
-            vehicle_id,
-            event.reason,
-            extra={"vehicle_id": vehicle_id},
-        )
-        if self.metrics is not None:
-            self.metrics.inc("paradeguard_takeovers_total", mode=mode)
-        if self.bus is not None:
-            self.bus.publish(
-                EventKind.TAKEOVER,
-                {"mode": mode, "reason": event.reason},
-                vehicle=vehicle_id,
-            )
-        if self.on_takeover is not None:
-            self.on_takeover(event)
-        return event
-
-    async def _give_back(self, taken: Takeover, sending: Sending) -> None:
-        """``sending`` was on its way when ``taken`` was seen: once it is answered and a later
-        HEARTBEAT is in, a vehicle it switched back to the client's mode is put back in the
-        taken mode (:func:`takeover.give_back_command`) -- the failsafe's RTL wins over a goto
-        that crossed it. Nothing when the vehicle was resumed meanwhile, or is down."""
-        vid = taken.vehicle_id
-        end = time.monotonic() + GIVE_BACK_WAIT_S
-        while True:
-            t = self.fleet.telemetry(vid)[vid]
-            if sending.answered_s is not None and t.heard_at_s > sending.answered_s:
-                break
-            if time.monotonic() > end:
-                return  # no HEARTBEAT since: nothing to tell the mode from
-            await asyncio.sleep(self.config.poll_s)
-        if self.taken_over.get(vid) is not taken or not t.in_air:
-            return
-        if t.flight_mode not in self.fleet.client_modes(vid):
-            return  # the taken mode (or another one not the service's) stands
-        command = give_back_command(taken.mode)
-        reason = (
-            f"give back {taken.mode}: the {sending.command} on its way when {vid} was taken "
-            f"over switched it to {t.flight_mode}"
-        )
-        logger.warning("%s: %s", vid, reason, extra={"vehicle_id": vid})
-        sends: dict[str, Callable[[Fleet], Awaitable[dict[str, CommandOutcome]]]] = {
-            "return_to_launch": lambda f: f.return_to_launch(vid),
-            "land": lambda f: f.land(vid),
-            "hold": lambda f: f.hold(vid),
-        }
-        await self.command(None, command, {"reason": reason}, sends[command], vehicle_id=vid)
-
     def check_vehicles(self) -> None:
-        """One pass of :meth:`watch`: publish new STATUSTEXTs, notice takeovers."""
+        """One pass of :meth:`watch`: publish new STATUSTEXTs, free what landed vehicles
+        reserved, notice takeovers (:meth:`TakeoverWatch.judge`)."""
         for vehicle_id, t in self.fleet.telemetry().items():
             texts = self.fleet.status_texts(vehicle_id, self._text_seq.get(vehicle_id, 0))
             for text in texts:
@@ -311,67 +206,7 @@ class Dispatcher:
             if texts:
                 self._text_seq[vehicle_id] = texts[-1].seq
             self._release_if_down(vehicle_id, t)
-            changes = self._new_modes(vehicle_id)
-            if vehicle_id in self.manual:
-                continue
-            # every mode shown since the last pass, then the latest: a failsafe's RTL that a
-            # goto on its way undid within 6 ms showed in one HEARTBEAT, which the latest
-            # mode read every 50 ms missed 3 times in 4 (ArduCopter SITL), and it flew on
-            for change in changes:
-                now = time.monotonic()
-                heard = dataclasses.replace(
-                    t,
-                    flight_mode=change.mode,
-                    armed=t.armed if change.armed is None else change.armed,
-                    heartbeat_age_s=max(now - change.at_s, 0.0),
-                    sampled_at_s=now,
-                )
-                mode = self.foreign_mode(vehicle_id, heard)
-                if mode is not None:
-                    self.take_over(vehicle_id, mode, heard_s=change.at_s)
-                    break
-            else:
-                mode = self.foreign_mode(vehicle_id, t)
-                if mode is not None:
-                    self.take_over(vehicle_id, mode)
-
-    def _log_evidence(self, vehicle_id: str, mode: str, heard_s: float | None) -> None:
-        """Say what a takeover was judged from: the mode and when it was heard, the latest
-        telemetry, the last mode changes and the service's last command: a false takeover
-        (the 3-hour benchmark's take-offs from LAND, a HEARTBEAT's time misread) is told from
-        a real one by this line alone."""
-        now = time.monotonic()
-        t = self.fleet.telemetry(vehicle_id)[vehicle_id]
-        sending = self._last_sent.get(vehicle_id)
-        sent = "none"
-        if sending is not None:
-            answered = sending.answered_s
-            age = "on its way" if answered is None else f"answered {now - answered:.3f} s ago"
-            sent = f"{sending.command} (sent in {sending.mode}, {age})"
-        heard = "latest" if heard_s is None else f"{now - heard_s:.3f} s ago"
-        changes = self.fleet.modes_seen(vehicle_id)[-6:]
-        logger.warning(
-            "%s: takeover judged from %s heard %s; now %s armed=%s in_air=%s heartbeat "
-            "%.3f s ago; modes %s; last command %s",
-            vehicle_id,
-            mode,
-            heard,
-            t.flight_mode,
-            t.armed,
-            t.in_air,
-            t.heartbeat_age_s,
-            [(m.mode, round(now - m.at_s, 3), m.armed) for m in changes],
-            sent,
-            extra={"vehicle_id": vehicle_id},
-        )
-
-    def _new_modes(self, vehicle_id: str) -> list[ModeSeen]:
-        """The mode changes ``vehicle_id`` showed since the last pass, oldest first (none on
-        the first pass: what it showed before the service watched, the latest mode tells)."""
-        seen = self.fleet.modes_seen(vehicle_id, self._mode_seq.get(vehicle_id, 0))
-        first = vehicle_id not in self._mode_seq
-        self._mode_seq[vehicle_id] = seen[-1].seq if seen else self._mode_seq.get(vehicle_id, 0)
-        return [] if first else seen
+            self.takeovers.judge(vehicle_id, t)
 
     def _release_if_down(self, vehicle_id: str, t: Telemetry) -> None:
         """A vehicle on the ground that no pilot is flying frees what it reserved in the air:
@@ -437,9 +272,9 @@ class Dispatcher:
             if order is not None and vid not in self.manual:
                 # the freshest telemetry decides: a goto now would switch it back (MAVSDK's
                 # goto sets Hold / GUIDED first) and undo the pilot's or the failsafe's mode
-                mode = self.foreign_mode(vid)
+                mode = self.takeovers.foreign_mode(vid)
                 if mode is not None:
-                    self.take_over(vid, mode)
+                    self.takeovers.take_over(vid, mode)
             if order is not None and vid in self.manual:
                 # taken over while this pilot command waited: it must not go out
                 taken = self.taken_over.get(vid)
@@ -468,8 +303,7 @@ class Dispatcher:
                 order.record.first_sent_s.setdefault(vid, time.monotonic())
             if gate is not None:
                 self.fleet.safety = gate
-            sending = Sending(command, self.fleet.telemetry(vid)[vid].flight_mode)
-            self._last_sent[vid] = sending
+            sending = self.takeovers.sending(vid, command)
             try:
                 sent = await send(self.fleet)
                 outcome = sent[vid] if isinstance(sent, dict) else sent
@@ -784,17 +618,17 @@ class Dispatcher:
         reason: str,
     ) -> CommandOutcome:
         """Stop the vehicle's pilot and send ``command``, which leaves it in ``mode`` (one of
-        :data:`OWN_MODES`): the service's own, not a takeover -- accepted before it is sent, as
-        the HEARTBEAT showing it can come before the ACK, and until the vehicle is down."""
+        :data:`service.dispatch.takeover_watch.OWN_MODES`): the service's own, not a takeover
+        (:meth:`TakeoverWatch.accept`)."""
         pilot = self._pilots.get(vehicle_id)
         if pilot is not None:
             pilot.stop()
-        self._accepted_mode[vehicle_id] = mode
+        self.takeovers.accept(vehicle_id, mode)
         outcome = await self.command(
             None, command, {"reason": reason}, send, vehicle_id=vehicle_id, mission_id=mission_id
         )
-        if not outcome.ok and self._accepted_mode.get(vehicle_id) == mode:
-            del self._accepted_mode[vehicle_id]
+        if not outcome.ok:
+            self.takeovers.unaccept(vehicle_id, mode)
         return outcome
 
     def _plan_layers(self, orders: Sequence[FlightOrder], layers: Layers) -> set[str]:
@@ -917,11 +751,7 @@ class Dispatcher:
         """Hand a vehicle back to the planner and the dispatcher. The mode it is in now is
         accepted until the service's own commands have switched it to one of theirs."""
         self.manual.discard(vehicle_id)
-        self.taken_over.pop(vehicle_id, None)
-        self._new_modes(vehicle_id)  # the modes of the takeover are not judged again
-        mode = self.fleet.telemetry(vehicle_id)[vehicle_id].flight_mode
-        if mode not in self.fleet.client_modes(vehicle_id):
-            self._accepted_mode[vehicle_id] = mode
+        self.takeovers.resume(vehicle_id)
 
     def _hold_reservation(self, vehicle_id: str) -> None:
         t = self.fleet.telemetry(vehicle_id)[vehicle_id]
