@@ -43,6 +43,10 @@ class DispatchConfig:
     fence_margin_m
         Without a mission geofence, the gate's fence is the bounding box of the buildings, the
         plan and the vehicles, grown by this.
+    brake_speed_m_s
+        A vehicle given a new order while it flies at least this fast horizontally checks
+        the arc its momentum sweeps towards its first target, and brakes first when that is
+        not clear (:meth:`service.dispatch.pilot.Pilot._brake_first`).
     stop_margin_m
         A goal short of a motion's target (the rest is not clear yet) keeps this much more than
         the separation from what it waits for: a vehicle stopping there overshoots it (on
@@ -63,6 +67,7 @@ class DispatchConfig:
     progress_m: float = 1.0
     corner_lookahead_max_m: float = 20.0
     stop_margin_m: float = 2.0
+    brake_speed_m_s: float = 2.0
     airspace_wait_s: float = 30.0
     first_command_wait_s: float = 10.0
     poll_s: float = 0.05
@@ -84,6 +89,7 @@ class DispatchConfig:
             "progress_m",
             "airspace_wait_s",
             "first_command_wait_s",
+            "brake_speed_m_s",
             "poll_s",
             "fence_margin_m",
             "launch_retry_s",

@@ -25,7 +25,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
-from fleet.altitude import distance_m
+from fleet.altitude import distance_m, offset_position
 from fleet.errors import SafetyViolation
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate, SafetyRule
@@ -115,6 +115,10 @@ class FlightOrder:
     @property
     def guard(self) -> GeoPosition:
         return self.path[-1]
+
+
+#: The motions that keep the vehicle's altitude.
+_LEVEL = frozenset({"leg", "hop"})
 
 
 class _Preempted(Exception):
@@ -327,6 +331,7 @@ class Pilot:
         settle = self._settle(order, telemetry.position)
         if settle is not None and motions[0].what != "hop":
             motions = await self._start_or_settle(order, motions, settle)
+        motions = await self._brake_first(order, motions)
         if motions and motions[0].what == "hop":
             try:
                 await self._move(order, motions[0], clear="all")
@@ -349,6 +354,60 @@ class Pilot:
                 motions = self._motions(order, telemetry.position, hop=False)
                 continue
             motions = motions[1:]
+
+    async def _brake_first(self, order: FlightOrder, motions: list[_Motion]) -> list[_Motion]:
+        """The motions to fly, after braking first if the vehicle's momentum would sweep it
+        too close to another.
+
+        A vehicle given a new order while it flies fast does not fly the straight segment
+        to its first target: it turns in an arc, carried on along its course (the autopilot
+        plans from its stopping point, ``v^2 / 2a`` ahead), inside the triangle of where it
+        is, that stopping point and the target (ArduCopter SITL, re-planned at 10 m/s: 0.84 m
+        inside a segment clear by 0.10 m, 9.16 m from a guard). When that triangle's far
+        sides are not clear by the separation, it first flies on to the stopping point (the
+        way it is going, at its altitude), and its motions start from there, slow: straight
+        to the first target if that is clear, else back to where it braked first."""
+        cfg = self.dispatcher.config
+        t = self._telemetry()
+        here, velocity = t.position, t.velocity_ned_m_s
+        if not motions or here is None or velocity is None or motions[0].what not in _LEVEL:
+            return motions
+        first = motions[0]
+        if abs(first.target.alt_amsl_m - here.alt_amsl_m) > cfg.arrive_alt_tolerance_m:
+            return motions
+        speed = math.hypot(velocity[0], velocity[1])
+        accel = self.dispatcher.fleet.performance(self.vehicle_id).accel_m_s2
+        if speed < cfg.brake_speed_m_s or not math.isfinite(accel) or accel <= 0:
+            return motions
+        ahead = speed * speed / (2.0 * accel)
+        stop = offset_position(here, velocity[0] / speed * ahead, velocity[1] / speed * ahead)
+        if _depth(here, stop, first.target) < cfg.arrive_tolerance_m:
+            return motions  # on its way there already: the segment is what it flies
+        why = self._clear(order, stop, first.target) or self._clear(order, here, stop)
+        if why is None:
+            return motions
+        if order.gate.check(self.vehicle_id, stop) is not None:
+            return motions  # the gate would refuse the stop: fly as routed
+        logger.info(
+            "%s brakes %.0f m on before its new course (%.1f m/s): %s",
+            self.vehicle_id,
+            ahead,
+            speed,
+            why,
+            extra=self._extra,
+        )
+        try:
+            await self._move(order, _Motion(stop, "leg"), clear="start")
+        except _NotClear:
+            return motions
+        there = self._telemetry().position
+        assert there is not None
+        if self._clear(order, there, first.target) is None:
+            return self._motions(order, there)
+        # the way on from the stop passes the other too close: back to where it braked, from
+        # where the first motion was clear, and on as routed from there
+        back = _Motion(GeoPosition(here.lat, here.lon, there.alt_amsl_m), "leg")
+        return [back, *self._motions(order, here)]
 
     def _settle(self, order: FlightOrder, here: GeoPosition) -> _Motion | None:
         """The rest of the climb or descent the vehicle is in the middle of (its airspace is
@@ -682,7 +741,11 @@ class Pilot:
             here = self._here(motion)
             if commanded is None and self._drifted_off(order, motion, here):
                 raise _OffRoute
-            goal, why = self._clear_goal(order, here, motion.target, motion.margin_m)
+            # the segment starts at the motion's altitude, the vehicle within the tolerance of
+            # it: the separation holds from where it really is (ArduCopter SITL began a leg
+            # 0.6 m under its layer and passed 9.7 m over a guard a layer below)
+            margin = motion.margin_m + self._off_level_m(motion, here)
+            goal, why = self._clear_goal(order, here, motion.target, margin)
             refused = False
             if motion.corner is not None and commanded is None and goal is not motion.target:
                 # the cut corner is not clear with its margin: finish the corner instead (the
@@ -699,11 +762,7 @@ class Pilot:
                 assert goal is not None
                 flying = d.airspace.reservation(self.vehicle_id)
                 d.airspace.reserve(
-                    self.vehicle_id,
-                    d.airspace.xyz(here),
-                    d.airspace.xyz(goal),
-                    motion.what,
-                    motion.margin_m,
+                    self.vehicle_id, d.airspace.xyz(here), d.airspace.xyz(goal), motion.what, margin
                 )
                 outcome = await self._goto(order, motion, goal)
                 if outcome.ok:
@@ -798,6 +857,12 @@ class Pilot:
         )
         point = self.dispatcher.airspace.xyz(corner)
         self.dispatcher.airspace.reserve(self.vehicle_id, point, point, "position")
+
+    def _off_level_m(self, motion: _Motion, here: GeoPosition) -> float:
+        """How far the vehicle is from ``here``, the start of ``motion`` as :meth:`_here` gave
+        it (snapped to the motion's altitude), vertically: 0 off a level move."""
+        actual = self._telemetry().position
+        return 0.0 if actual is None else abs(actual.alt_amsl_m - here.alt_amsl_m)
 
     def _here(self, motion: _Motion) -> GeoPosition:
         """Where the vehicle is, snapped to the motion's altitude on a level move (the segment
