@@ -160,6 +160,19 @@ class Anticipation:
         wall, t = self.arrivals[-1]
         return t + self.rate * max(0.0, wall_s - wall)
 
+    def now_route(self, wall_s: float) -> FloatArray | None:
+        """Where the parade is at ``wall_s``: the track's instance at the parade clock then
+        (:meth:`planner.prediction.ParadeTrack.predict`: along the planned route or straight
+        on, the latest route as observed when the track cannot predict or the parade stands
+        still), whatever the planning mode; None without timed updates."""
+        now = self.parade_now(wall_s)
+        if now is None:
+            return None
+        try:
+            return np.asarray(self.track.predict(now), dtype=np.float64)
+        except PlannerInputError:
+            return None
+
     @property
     def predictive(self) -> bool:
         return (

@@ -21,9 +21,13 @@ They reach ``/metrics`` (gauges ``paradeguard_realized_min_coverage{mission}``,
 ``paradeguard_planned_min_coverage{mission}``, counters
 ``paradeguard_coverage_below_plan_seconds_total{mission}``,
 ``paradeguard_coverage_unseen_seconds_total{mission}``), the event stream (a ``coverage``
-event per mission per second) and ``GET /v1/missions/{id}/coverage``. The route is the one
-the service last heard: between route updates the parade walks on, which the anticipatory
-planner (not this monitor) accounts for.
+event per mission per second) and ``GET /v1/missions/{id}/coverage``. The route is where
+the parade is now: with timed route updates the mission's track predicts it at each sample
+(:meth:`service.anticipation.Anticipation.now_route`; the parade walks on between updates,
+30 s and 40 m apart), and the plan's promise is then what its guards on station see of it;
+without timestamps, the latest plan's route and its ``min_coverage``. (Against the latest
+route heard, real ArduCopter SITL's parade read 4.0 % of the time with a point unseen where
+9.4 % was true, reactive, and 3.3 % where 0.12 % was, ahead.)
 """
 
 from __future__ import annotations
@@ -81,6 +85,11 @@ class CoverageView:
     planned_min: float
     vehicles: tuple[str, ...]
     ground_amsl_m: float
+    #: the plan's guards, ENU ``(k, 2)``, and their camera headings ``(k,)`` (ENU radians):
+    #: given, the plan's promise for ``points`` is what its guards on station see of them
+    #: (``points`` the parade now, not the stretch the plan was for); else ``planned_min``
+    guards: FloatArray | None = None
+    guard_headings_rad: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -138,12 +147,19 @@ def sample_of(
         )
     else:
         cover = np.zeros(len(view.points))
+    planned = view.planned_min
+    if view.guards is not None and view.guard_headings_rad is not None and len(view.points):
+        on_station = realized_coverage(
+            view.scene, view.points, view.guards, np.full(len(view.guards), view.camera.altitude_m),
+            view.guard_headings_rad, view.camera,
+        )  # fmt: skip
+        planned = float(on_station.min()) if len(view.guards) else 0.0
     return CoverageSample(
         mission=view.mission,
         seq=view.seq,
         at=at,
         realized_min=float(cover.min()) if len(cover) else 0.0,
-        planned_min=view.planned_min,
+        planned_min=planned,
         unseen_points=int(np.count_nonzero(cover <= 0.0)),
         points=len(cover),
         vehicles_in_air=len(poses),

@@ -7,7 +7,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -89,6 +89,9 @@ class MissionRuntime:
     selection: npt.NDArray[np.int64] | None = None
     #: what the latest plan promises: its route points and their least coverage
     plan_view: CoverageView | None = None
+    #: the latest plan's guards, ENU ``(k, 2)``, and their camera headings ``(k,)``, ENU rad
+    guards_enu: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    guard_headings_rad: FloatArray = field(default_factory=lambda: np.zeros(0))
     #: the parade's progress as the route updates tell it (None until first needed)
     anticipation: Anticipation | None = None
     #: the candidate each vehicle's latest guard is (what it holds or flies to)
@@ -143,6 +146,13 @@ class MissionRuntime:
             if g.properties.candidate is not None and g.properties.vehicle is not None
         }
         props = plan.properties
+        lonlat = np.array([g.geometry.coordinates[:2] for g in guards], dtype=np.float64)
+        self.guards_enu = (
+            frame.to_enu(lonlat, field="plan").reshape(-1, 2) if guards else np.zeros((0, 2))
+        )
+        self.guard_headings_rad = np.pi / 2 - np.radians(
+            np.array([g.properties.heading_deg for g in guards], dtype=np.float64)
+        )
         self.plan_view = CoverageView(
             mission=props.mission,
             seq=props.seq,
@@ -154,6 +164,26 @@ class MissionRuntime:
             planned_min=float(props.min_coverage),
             vehicles=tuple(self.spec.vehicles),
             ground_amsl_m=self.spec.origin.ground_alt_amsl_m,
+        )
+
+    def coverage_view(self, wall_s: float) -> CoverageView | None:
+        """What the coverage monitor compares the vehicles with at ``wall_s``: the latest
+        plan's view, its points where the parade is then when the route updates are timed
+        (:meth:`service.anticipation.Anticipation.now_route`) and the plan's guards to say what
+        it promised of them; the plan's own route where they are not, or where that route
+        cannot be sampled (a prediction into a building)."""
+        view = self.plan_view
+        if view is None or self.anticipation is None:
+            return view
+        route = self.anticipation.now_route(wall_s)
+        if route is None or len(route) < 2:
+            return view
+        try:
+            _, points = self.state.route_points(route)
+        except FieldError:
+            return view
+        return replace(
+            view, points=points, guards=self.guards_enu, guard_headings_rad=self.guard_headings_rad
         )
 
     def fleet_now(self, directory: VehicleDirectory | None) -> FleetNow:

@@ -313,7 +313,8 @@ class MissionService:
     def coverage_views(self) -> list[CoverageView]:
         """The latest plan of every mission in memory (one that has a plan): what the
         coverage monitor compares the vehicles' real positions with."""
-        return [r.plan_view for r in self._runtimes.values() if r.plan_view is not None]
+        wall = time.time()
+        return [v for r in self._runtimes.values() if (v := r.coverage_view(wall)) is not None]
 
     # -- planning -------------------------------------------------------------------------
 

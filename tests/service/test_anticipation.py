@@ -66,6 +66,29 @@ def test_the_parade_clock_follows_the_updates_rate() -> None:
     assert fast.parade_now(1035.0) == pytest.approx(EPOCH.timestamp() + 120 + 4 * 5.0)
 
 
+@pytest.mark.parametrize("mode", ["ahead", "reactive"])
+def test_where_the_parade_is_now_walks_on_between_updates(mode: str) -> None:
+    """The coverage monitor's route (:meth:`Anticipation.now_route`): 20 s after the last of
+    three updates 30 s apart, the parade's stretch 26 m on along the route -- in either
+    planning mode; without timed updates, none."""
+    ahead = Anticipation.start(AnticipationOptions(mode=mode), SCENARIO.route)
+    assert ahead.now_route(1000.0) is None
+    untimed = ahead.observe(None, _stretch(150), 1000.0)
+    assert untimed.now_route(1010.0) is None
+    for k in range(3):
+        ahead = ahead.observe(
+            EPOCH + timedelta(seconds=30 * k), _stretch(150 + 39 * k), 1000 + 30 * k
+        )
+    now = ahead.now_route(1060.0 + 20.0)
+    assert now is not None
+    expected = _stretch(228 + SPEED * 20)
+    assert np.allclose(now[-1], expected[-1], atol=2.0), (now[-1], expected[-1])
+    assert np.allclose(now[0], expected[0], atol=2.0)
+    assert polyline_length(now) == pytest.approx(120.0, abs=2.0)
+    # at the last update's arrival: the route as it was posted
+    assert np.allclose(ahead.now_route(1060.0)[-1], _stretch(228)[-1], atol=1.0)
+
+
 def test_ahead_plans_the_union_from_the_tail_now_to_the_head_after_lead_and_hold() -> None:
     options = AnticipationOptions(lead_s=12.0, hold_s=20.0)
     ahead = Anticipation.start(options, SCENARIO.route)

@@ -12,14 +12,23 @@ import numpy as np
 import pytest
 from pydantic import SecretStr
 
-from planner.scenarios import report_city
+from planner.scenarios import report_city, route_stretch
 from service.coverage_monitor import (
     BELOW_PLAN_FRACTION,
     CoverageMonitor,
     CoverageSample,
+    sample_of,
 )
 from service.metrics import Metrics
-from service.scenario_geojson import scenario_mission_body, scenario_route_bodies
+from service.mission_runtime import FleetNow, MissionRuntime
+from service.planning import PlanningState
+from service.scenario_geojson import (
+    route_feature,
+    scenario_frame,
+    scenario_mission_body,
+    scenario_route_bodies,
+)
+from service.schemas import MissionCreate, MissionPublic, RouteUpdateIn
 from service.settings import Settings
 from service.store import Store
 from tests.service.fleet_support import (
@@ -177,3 +186,55 @@ async def test_realized_coverage_follows_the_vehicles(tmp_path: Path) -> None:
     assert rows and sum(r.observed_s for r in rows) > 1.0
     assert any(r.below_plan_s > 0 for r in rows)
     assert np.isfinite([r.realized_min_mean for r in rows]).all()
+
+
+@pytest.mark.parametrize("timed", [True, False], ids=["timed", "untimed"])
+def test_the_monitor_watches_where_the_parade_is_now(timed: bool) -> None:
+    """With timed route updates the monitor's points are the parade's stretch now, walked on
+    since the last update, and the plan's promise is what its guards on station see of it
+    (planning ahead, at least the plan's least coverage of its horizon, which holds that
+    stretch); untimed, the plan's own route and ``min_coverage``."""
+    scenario = report_city()
+    frame = scenario_frame(scenario)
+    vehicles = ["d1", "d2", "d3"]
+    body = scenario_mission_body(scenario, vehicles=vehicles, robots=3, candidates=256)
+    create = MissionCreate.model_validate(body)
+    spec = MissionPublic.model_validate(
+        {**create.model_dump(), "id": 1, "created_at": datetime.now(UTC)}
+    )
+    assert spec.anticipation.mode == "ahead"
+    runtime = MissionRuntime(spec=spec, state=PlanningState(spec, spec.candidates))
+    fleet = FleetNow(vehicles, np.array([[30.0, 15.0], [45.0, 15.0], [60.0, 15.0]]), None, None)
+    wall0, speed, length = 1_800_000_000.0, 1.3, 150.0
+    epoch = datetime(2026, 7, 14, 10, 0, tzinfo=UTC)
+    public = None
+    for k in range(2):
+        head = 200.0 + speed * 30.0 * k
+        stamp = {"timestamp": (epoch + timedelta(seconds=30 * k)).isoformat()} if timed else {}
+        feature = route_feature(route_stretch(scenario.route, head - length, head), frame, k + 1,
+                                **stamp)  # fmt: skip
+        update = RouteUpdateIn.model_validate(feature)
+        runtime.anticipation = runtime.ahead().observe(
+            update.properties.timestamp, update.to_enu(frame), wall0 + 30 * k
+        )
+        _, public, state, ahead = runtime.plan(
+            update, 1, "route", fleet, runtime.ahead(), 10.0, wall_s=wall0 + 30 * k
+        )
+        runtime.state, runtime.anticipation = state, ahead
+        runtime.remember(public)
+    assert public is not None and runtime.plan_view is not None
+    later = runtime.coverage_view(wall0 + 30 + 20)
+    assert later is not None
+    sample = sample_of(later, {}, datetime.now(UTC))
+    assert sample.realized_min == 0.0 and sample.vehicles_in_air == 0
+    if not timed:
+        assert later is runtime.plan_view
+        assert sample.planned_min == pytest.approx(public.properties.min_coverage)
+        return
+    head = 200.0 + speed * 50.0  # 20 s after the second update
+    now = route_stretch(scenario.route, head - length, head)
+    assert np.allclose(later.points[-1], now[-1], atol=3.0), (later.points[-1], now[-1])
+    assert np.allclose(later.points[0], now[0], atol=3.0)
+    assert len(later.points) != len(runtime.plan_view.points)  # not the plan's horizon
+    assert later.guards is not None and len(later.guards) == 3
+    assert sample.planned_min >= 0.95 * public.properties.min_coverage > 0
