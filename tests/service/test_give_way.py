@@ -47,12 +47,10 @@ ONE_LAYER = dataclasses.replace(FAST, dispatch=dataclasses.replace(FAST.dispatch
 
 
 @contextlib.asynccontextmanager
-async def _d1_at_its_guard(
-    tmp_path: Path, options: FleetOptions
-) -> AsyncIterator[tuple[FleetLink, MissionPublic, Sims]]:
-    """Two simulated PX4s (homes x = 0, 15), the app, a mission of both, and d1 flown up
-    first to its guard (-60, 0), west of both homes."""
-    sims = start_sims(2, scenario_home(ORIGIN, 0.0, 0.0), spacing_m=15.0)
+async def mission_of_two(
+    tmp_path: Path, sims: Sims, options: FleetOptions
+) -> AsyncIterator[tuple[FleetLink, MissionPublic]]:
+    """The app flying ``sims`` (d1, d2; stopped at the end) and a mission of both."""
     settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
     try:
         async with running_app(with_fleet(settings, tmp_path / "f.toml", sims), options) as (
@@ -61,17 +59,29 @@ async def _d1_at_its_guard(
         ):
             fl = link(app)
             await wait_fleet_ready(fl, sims)
-            mission = await post_mission(client, fl, ["d1", "d2"])
-            first = {"d1": ([(0.0, 0.0), (-60.0, 0.0)], 90.0)}
-            answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
-            assert answer.accepted == 1, answer
-            assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 60.0)
-            yield fl, mission, sims
+            yield fl, await post_mission(client, fl, ["d1", "d2"])
     finally:
         sims.stop()
 
 
-def _path(points: list[tuple[float, float]]) -> list[GeoPosition]:
+@contextlib.asynccontextmanager
+async def _d1_at_its_guard(
+    tmp_path: Path, options: FleetOptions
+) -> AsyncIterator[tuple[FleetLink, MissionPublic, Sims]]:
+    """Two simulated PX4s (homes x = 0, 15), the app, a mission of both, and d1 flown up
+    first to its guard (-60, 0), west of both homes."""
+    sims = start_sims(2, scenario_home(ORIGIN, 0.0, 0.0), spacing_m=15.0)
+    async with mission_of_two(tmp_path, sims, options) as (fl, mission):
+        first = {"d1": ([(0.0, 0.0), (-60.0, 0.0)], 90.0)}
+        answer = await fl.dispatcher.dispatch(mission, hand_plan(mission.id, 1, first))
+        assert answer.accepted == 1, answer
+        assert await wait_until(lambda: fl.dispatcher.state("d1") == "arrived", 60.0)
+        yield fl, mission, sims
+
+
+def path_enu(points: list[tuple[float, float]]) -> list[GeoPosition]:
+    """A flight path through ENU ``points`` (the mission's frame), as ``Dispatcher.fly``
+    takes it."""
     lonlat = FRAME.to_lonlat([list(p) for p in points])
     return [GeoPosition(float(lat), float(lon), ORIGIN[2]) for lon, lat in lonlat]
 
@@ -108,10 +118,10 @@ async def test_two_vehicles_waiting_for_each_other_give_way_and_both_arrive(
         sims.handle("d1").set_battery(40.0)
         sampler = Sampler(sims).start()
         west = await fl.dispatcher.fly(
-            mission, "d2", _path([(15.0, 0.0), (-100.0, 0.0)]), 270.0, seq=2, revision=0
+            mission, "d2", path_enu([(15.0, 0.0), (-100.0, 0.0)]), 270.0, seq=2, revision=0
         )
         east = await fl.dispatcher.fly(
-            mission, "d1", _path([(-60.0, 0.0), (100.0, 0.0)]), 90.0, seq=2, revision=0
+            mission, "d1", path_enu([(-60.0, 0.0), (100.0, 0.0)]), 90.0, seq=2, revision=0
         )
 
         def both() -> bool:
@@ -156,14 +166,14 @@ async def test_a_descent_the_gate_refuses_beside_a_climb_that_waits_for_it_gives
     caplog.set_level(logging.INFO, logger="service.dispatch.pilot")
     async with _d1_at_its_guard(tmp_path, FAST) as (fl, mission, sims):
         beside = await fl.dispatcher.fly(
-            mission, "d2", _path([(15.0, 0.0), (7.0, 0.0)]), 0.0, seq=2, revision=0
+            mission, "d2", path_enu([(15.0, 0.0), (7.0, 0.0)]), 0.0, seq=2, revision=0
         )
         assert (await beside).ok
         assert await wait_until(lambda: fl.dispatcher.state("d2") == "arrived", 60.0)
         sims.handle("d1").set_battery(40.0)
         sampler = Sampler(sims).start()
         home = await fl.dispatcher.fly(
-            mission, "d1", _path([(-60.0, 0.0), (0.0, 0.0)]), 90.0, seq=3, revision=0
+            mission, "d1", path_enu([(-60.0, 0.0), (0.0, 0.0)]), 90.0, seq=3, revision=0
         )
 
         def refused() -> bool:
@@ -174,7 +184,7 @@ async def test_a_descent_the_gate_refuses_beside_a_climb_that_waits_for_it_gives
 
         assert await wait_until(refused, 60.0), "d1's descent was never refused"
         on = await fl.dispatcher.fly(
-            mission, "d2", _path([(7.0, 0.0), (-60.0, 60.0)]), 270.0, seq=4, revision=0
+            mission, "d2", path_enu([(7.0, 0.0), (-60.0, 60.0)]), 270.0, seq=4, revision=0
         )
 
         def both() -> bool:

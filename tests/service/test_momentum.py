@@ -12,24 +12,18 @@ import math
 from pathlib import Path
 
 import pytest
-from pydantic import SecretStr
 
 from fleet.sim.runner import FAST_OVERRIDES
-from fleet.types import GeoPosition
 from service.fleet_link import FleetOptions
-from service.settings import Settings
 from tests.service.fleet_support import (
     FAST,
     Sampler,
-    link,
-    running_app,
     scenario_home,
     start_sims,
-    wait_fleet_ready,
     wait_until,
-    with_fleet,
 )
-from tests.service.test_dispatch import FRAME, MIN_SEP, OPERATOR, ORIGIN, post_mission
+from tests.service.test_dispatch import FRAME, MIN_SEP, ORIGIN
+from tests.service.test_give_way import mission_of_two, path_enu
 
 #: ArduCopter's defaults: WPNAV_SPEED 10 m/s, WPNAV_ACCEL 2.5 m/s^2 (a 20 m stopping distance).
 REAL_SPEED = {**FAST_OVERRIDES, "max_speed_m_s": 10.0, "accel_m_s2": 2.5}
@@ -38,11 +32,6 @@ REAL_SPEED = {**FAST_OVERRIDES, "max_speed_m_s": 10.0, "accel_m_s2": 2.5}
 #: south before it turns, much closer.
 GUARD = (120.0, 0.0)
 TARGET = (60.0, -53.0)
-
-
-def _path(points: list[tuple[float, float]]) -> list[GeoPosition]:
-    lonlat = FRAME.to_lonlat([list(p) for p in points])
-    return [GeoPosition(float(lat), float(lon), ORIGIN[2]) for lon, lat in lonlat]
 
 
 @pytest.mark.parametrize("brake", [True, False], ids=["brakes", "without-braking"])
@@ -60,54 +49,44 @@ async def test_a_vehicle_re_planned_at_speed_keeps_the_separation_by_braking_fir
     sims = start_sims(
         2, scenario_home(ORIGIN, 100.0, 0.0), autopilot="ardupilot", overrides=REAL_SPEED
     )
-    settings = Settings(db_path=tmp_path / "pg.db", tokens=SecretStr(f"{OPERATOR}:operator"))
-    try:
-        async with running_app(with_fleet(settings, tmp_path / "f.toml", sims), options) as (
-            app,
-            client,
-        ):
-            fl = link(app)
-            await wait_fleet_ready(fl, sims)
-            mission = await post_mission(client, fl, ["d1", "d2"])
-            d = fl.dispatcher
-            guard = await d.fly(mission, "d2", _path([(115.0, 0.0), GUARD]), 0.0, seq=1, revision=0)
-            start = await d.fly(
-                mission, "d1", _path([(100.0, 0.0), (140.0, 150.0)]), 180.0, seq=1, revision=0
-            )
-            assert (await guard).ok and (await start).ok
+    async with mission_of_two(tmp_path, sims, options) as (fl, mission):
+        d = fl.dispatcher
+        guard = await d.fly(mission, "d2", path_enu([(115.0, 0.0), GUARD]), 0.0, seq=1, revision=0)
+        start = await d.fly(
+            mission, "d1", path_enu([(100.0, 0.0), (140.0, 150.0)]), 180.0, seq=1, revision=0
+        )
+        assert (await guard).ok and (await start).ok
 
-            def both_arrived() -> bool:
-                return all(d.state(v) == "arrived" for v in ("d1", "d2"))
+        def both_arrived() -> bool:
+            return all(d.state(v) == "arrived" for v in ("d1", "d2"))
 
-            assert await wait_until(both_arrived, 90.0)
-            south = await d.fly(
-                mission, "d1", _path([(140.0, 150.0), (140.0, -55.0)]), 180.0, seq=2, revision=0
-            )
-            assert (await south).ok
-            sim = sims.handle("d1").vehicle
+        assert await wait_until(both_arrived, 90.0)
+        south = await d.fly(
+            mission, "d1", path_enu([(140.0, 150.0), (140.0, -55.0)]), 180.0, seq=2, revision=0
+        )
+        assert (await south).ok
+        sim = sims.handle("d1").vehicle
 
-            def at_y_40() -> bool:
-                p = sim.position()
-                return float(FRAME.to_enu([[p.lon, p.lat]])[0][1]) <= 40.0
+        def at_y_40() -> bool:
+            p = sim.position()
+            return float(FRAME.to_enu([[p.lon, p.lat]])[0][1]) <= 40.0
 
-            assert await wait_until(at_y_40, 60.0, poll_s=0.02)
-            speed = math.hypot(*sim.vel_enu[:2])
-            assert speed > 8.0, speed  # at cruise when re-planned
-            sampler = Sampler(sims).start()
-            here = FRAME.to_enu([[sim.position().lon, sim.position().lat]])[0]
-            new = await d.fly(
-                mission, "d1", _path([(float(here[0]), float(here[1])), TARGET]), 225.0,
-                seq=3, revision=0,
-            )  # fmt: skip
-            assert (await new).ok
-            assert await wait_until(lambda: d.state("d1") == "arrived", 90.0), (
-                d.state("d1"),
-                d.pilot("d1").failure,
-            )
-            await asyncio.sleep(0.5)
-            await sampler.stop()
-    finally:
-        sims.stop()
+        assert await wait_until(at_y_40, 60.0, poll_s=0.02)
+        speed = math.hypot(*sim.vel_enu[:2])
+        assert speed > 8.0, speed  # at cruise when re-planned
+        sampler = Sampler(sims).start()
+        here = FRAME.to_enu([[sim.position().lon, sim.position().lat]])[0]
+        new = await d.fly(
+            mission, "d1", path_enu([(float(here[0]), float(here[1])), TARGET]), 225.0,
+            seq=3, revision=0,
+        )  # fmt: skip
+        assert (await new).ok
+        assert await wait_until(lambda: d.state("d1") == "arrived", 90.0), (
+            d.state("d1"),
+            d.pilot("d1").failure,
+        )
+        await asyncio.sleep(0.5)
+        await sampler.stop()
     closest, a, b, k = sampler.closest_pair(min_height_m=2.0, ground_amsl_m=ORIGIN[2])
     braked = [r.getMessage() for r in caplog.records if "brakes" in r.getMessage()]
     if brake:
