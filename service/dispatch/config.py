@@ -43,10 +43,13 @@ class DispatchConfig:
     fence_margin_m
         Without a mission geofence, the gate's fence is the bounding box of the buildings, the
         plan and the vehicles, grown by this.
-    brake_speed_m_s
-        A vehicle given a new order while it flies at least this fast horizontally checks
-        the arc its momentum sweeps towards its first target, and brakes first when that is
-        not clear (:meth:`service.dispatch.pilot.Pilot._brake_first`).
+    brake_speed_m_s, brake_reaction_s
+        A vehicle given a new order while it flies at least ``brake_speed_m_s``
+        horizontally checks the arc its momentum sweeps towards its first target, and brakes
+        first when that is not clear (:meth:`service.dispatch.pilot.Pilot._brake_first`); it
+        is taken to fly on ``brake_reaction_s`` at its speed before it decelerates (the
+        command's way, the autopilot's jerk limit: PX4 SITL at 9.6 m/s stopped 24 m on, 15 m
+        by ``v^2 / 2a`` alone).
     stop_margin_m
         A goal short of a motion's target (the rest is not clear yet) keeps this much more than
         the separation from what it waits for: a vehicle stopping there overshoots it (on
@@ -68,6 +71,7 @@ class DispatchConfig:
     corner_lookahead_max_m: float = 20.0
     stop_margin_m: float = 2.0
     brake_speed_m_s: float = 2.0
+    brake_reaction_s: float = 1.0
     airspace_wait_s: float = 30.0
     first_command_wait_s: float = 10.0
     poll_s: float = 0.05
@@ -90,6 +94,7 @@ class DispatchConfig:
             "airspace_wait_s",
             "first_command_wait_s",
             "brake_speed_m_s",
+            "brake_reaction_s",
             "poll_s",
             "fence_margin_m",
             "launch_retry_s",

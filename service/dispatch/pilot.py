@@ -379,7 +379,7 @@ class Pilot:
         accel = self.dispatcher.fleet.performance(self.vehicle_id).accel_m_s2
         if speed < cfg.brake_speed_m_s or not math.isfinite(accel) or accel <= 0:
             return motions
-        ahead = speed * speed / (2.0 * accel)
+        ahead = speed * cfg.brake_reaction_s + speed * speed / (2.0 * accel)
         stop = offset_position(here, velocity[0] / speed * ahead, velocity[1] / speed * ahead)
         if _depth(here, stop, first.target) < cfg.arrive_tolerance_m:
             return motions  # on its way there already: the segment is what it flies
@@ -400,6 +400,14 @@ class Pilot:
             await self._move(order, _Motion(stop, "leg"), clear="start")
         except _NotClear:
             return motions
+
+        def slow(t: Telemetry) -> bool:
+            v = t.velocity_ned_m_s
+            return v is not None and math.hypot(v[0], v[1]) < cfg.brake_speed_m_s
+
+        # "there" within the arrival tolerance can still be 8 m/s (PX4 SITL): the way on is
+        # judged once it has slowed down
+        await self._wait_for(order, slow, "goto", "slow down", stop, speed / accel)
         there = self._telemetry().position
         assert there is not None
         if self._clear(order, there, first.target) is None:
