@@ -360,13 +360,16 @@ class Pilot:
         too close to another.
 
         A vehicle given a new order while it flies fast does not fly the straight segment
-        to its first target: it turns in an arc, carried on along its course (the autopilot
-        plans from its stopping point, ``v^2 / 2a`` ahead), inside the triangle of where it
-        is, that stopping point and the target (ArduCopter SITL, re-planned at 10 m/s: 0.84 m
-        inside a segment clear by 0.10 m, 9.16 m from a guard). When that triangle's far
-        sides are not clear by the separation, it first flies on to the stopping point (the
-        way it is going, at its altitude), and its motions start from there, slow: straight
-        to the first target if that is clear, else back to where it braked first."""
+        to its first target: it turns in an arc, carried on along its course, inside the
+        triangle of where it is, its stopping point and the target (ArduCopter SITL,
+        re-planned at 10 m/s: 0.84 m inside a segment clear by 0.10 m, 9.16 m from a guard;
+        PX4 SITL at 9.6 m/s: 12 m inside, 0.38 m from one). The stopping point is
+        ``v t + v^2 / 2a`` ahead, ``t`` :attr:`DispatchConfig.brake_reaction_s` for the
+        command's way and the autopilot's jerk limit (PX4 SITL stopped 24 m on where
+        ``v^2 / 2a`` said 15). When that triangle's far sides are not clear by the
+        separation, the vehicle first flies on to the stopping point (the way it is going, at
+        its altitude) and slows down there; its motions start from there: straight to the
+        first target if that is clear, else back to where it braked first."""
         cfg = self.dispatcher.config
         t = self._telemetry()
         here, velocity = t.position, t.velocity_ned_m_s
