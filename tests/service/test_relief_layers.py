@@ -18,7 +18,7 @@ from tests.service.fleet_support import (
     wait_until,
 )
 from tests.service.test_dispatch import MIN_SEP, OPERATOR, ORIGIN, hand_plan, post_mission
-from tests.service.test_give_way import _path
+from tests.service.test_give_way import path_enu
 
 GUARD_AMSL = ORIGIN[2] + 30.0
 
@@ -49,7 +49,7 @@ async def test_a_relief_flight_that_must_pass_over_two_layers_stays_on_the_count
             }
             assert layer == {"d1": 1, "d2": 2}, layer
             relief = await fl.dispatcher.fly(
-                mission, "d3", _path([(30.0, 0.0), (-50.0, -5.0)]), 270.0, seq=2, revision=0
+                mission, "d3", path_enu([(30.0, 0.0), (-50.0, -5.0)]), 270.0, seq=2, revision=0
             )
             pilot = fl.dispatcher.pilot("d3")
             assert await wait_until(lambda: pilot.order is not None, 5.0)
