@@ -66,16 +66,7 @@ def realized_coverage(
     PlannerInputError
         Arrays of the wrong shape, non-finite values.
     """
-    pts = validate_points(points, "points")
-    pos = validate_points(positions, "positions")
-    heights = np.asarray(heights_m, dtype=np.float64).reshape(-1)
-    headings = np.asarray(headings_rad, dtype=np.float64).reshape(-1)
-    if heights.shape != (len(pos),) or headings.shape != (len(pos),):
-        raise PlannerInputError(
-            "heights_m", f"heights and headings must have one value per position ({len(pos)})"
-        )
-    if not (np.all(np.isfinite(heights)) and np.all(np.isfinite(headings))):
-        raise PlannerInputError("heights_m", "heights and headings must be finite")
+    pts, pos, heights, headings = _poses(points, positions, heights_m, headings_rad)
     total = np.zeros(len(pts))
     if len(pts) == 0:
         return total
@@ -98,11 +89,7 @@ def watch_headings(
     own rule (:meth:`planner.camera.Camera.headings`), to watch ``points`` from where it is
     at its height: where a drone in transit could look. 0 for a drone that sees none of
     them. Shapes and errors as :func:`realized_coverage`'s."""
-    pts = validate_points(points, "points")
-    pos = validate_points(positions, "positions")
-    heights = np.asarray(heights_m, dtype=np.float64).reshape(-1)
-    if heights.shape != (len(pos),) or not np.all(np.isfinite(heights)):
-        raise PlannerInputError("heights_m", f"must be {len(pos)} finite heights")
+    pts, pos, heights, _ = _poses(points, positions, heights_m, None)
     out = np.zeros(len(pos))
     if len(pts) == 0:
         return out
@@ -113,6 +100,31 @@ def watch_headings(
             bearings = np.arctan2(dy, dx)  # (1, m)
             out[i] = camera.headings(bearings, weight[None, :], pts, position[None, :])[0]
     return out
+
+
+def _poses(
+    points: npt.ArrayLike,
+    positions: npt.ArrayLike,
+    heights_m: npt.ArrayLike,
+    headings_rad: npt.ArrayLike | None,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The validated points ``(m, 2)``, positions ``(k, 2)``, heights and headings ``(k,)``
+    (headings 0 when None)."""
+    pts = validate_points(points, "points")
+    pos = validate_points(positions, "positions")
+    heights = np.asarray(heights_m, dtype=np.float64).reshape(-1)
+    headings = (
+        np.zeros(len(pos))
+        if headings_rad is None
+        else np.asarray(headings_rad, dtype=np.float64).reshape(-1)
+    )
+    if heights.shape != (len(pos),) or headings.shape != (len(pos),):
+        raise PlannerInputError(
+            "heights_m", f"heights and headings must have one value per position ({len(pos)})"
+        )
+    if not (np.all(np.isfinite(heights)) and np.all(np.isfinite(headings))):
+        raise PlannerInputError("heights_m", "heights and headings must be finite")
+    return pts, pos, heights, headings
 
 
 def _sight(

@@ -20,6 +20,7 @@ from service.errors import FieldError
 from service.frames import LocalFrame
 from service.plan_geojson import (
     guard_positions_enu,
+    guards_enu,
     guards_of,
     plan_geojson,
     plan_public,
@@ -136,6 +137,7 @@ class MissionRuntime:
         """Take in a stored plan: where its guards are, its selection, what it promises."""
         frame = self.state.frame
         self.positions.update(guard_positions_enu(plan, frame))
+        self.guards_enu = guards_enu(plan, frame)
         guards = guards_of(plan)
         indices = [g.properties.candidate for g in guards]
         if indices and all(i is not None for i in indices):
@@ -146,10 +148,6 @@ class MissionRuntime:
             if g.properties.candidate is not None and g.properties.vehicle is not None
         }
         props = plan.properties
-        lonlat = np.array([g.geometry.coordinates[:2] for g in guards], dtype=np.float64)
-        self.guards_enu = (
-            frame.to_enu(lonlat, field="plan").reshape(-1, 2) if guards else np.zeros((0, 2))
-        )
         self.guard_headings_rad = np.pi / 2 - np.radians(
             np.array([g.properties.heading_deg for g in guards], dtype=np.float64)
         )

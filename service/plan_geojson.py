@@ -164,14 +164,19 @@ def guards_of(plan: PlanPublic) -> list[GuardFeature]:
     return [f for f in plan.features if isinstance(f, GuardFeature)]
 
 
-def guard_positions_enu(plan: PlanPublic, frame: LocalFrame) -> dict[str, FloatArray]:
-    """Each guard's ENU position ``(2,)``, by vehicle (to restart from a stored plan)."""
+def guards_enu(plan: PlanPublic, frame: LocalFrame) -> FloatArray:
+    """The guards' ENU positions ``(k, 2)``, in :func:`guards_of`'s order."""
     guards = guards_of(plan)
     if not guards:
-        return {}
+        return np.zeros((0, 2))
     lonlat = np.array([g.geometry.coordinates[:2] for g in guards], dtype=np.float64)
-    enu = frame.to_enu(lonlat, field="plan")
-    return {g.properties.vehicle: enu[i] for i, g in enumerate(guards)}
+    return np.asarray(frame.to_enu(lonlat, field="plan"), dtype=np.float64).reshape(-1, 2)
+
+
+def guard_positions_enu(plan: PlanPublic, frame: LocalFrame) -> dict[str, FloatArray]:
+    """Each guard's ENU position ``(2,)``, by vehicle (to restart from a stored plan)."""
+    enu = guards_enu(plan, frame)
+    return {g.properties.vehicle: enu[i] for i, g in enumerate(guards_of(plan))}
 
 
 def route_points_enu(plan: PlanPublic, frame: LocalFrame) -> FloatArray:

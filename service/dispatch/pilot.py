@@ -749,13 +749,13 @@ class Pilot:
         patience = self._airspace_patience_s()
         end = time.monotonic() + patience
         while True:
-            here = self._here(motion)
+            here, off_level = self._here_off_level(motion)
             if commanded is None and self._drifted_off(order, motion, here):
                 raise _OffRoute
             # the segment starts at the motion's altitude, the vehicle within the tolerance of
             # it: the separation holds from where it really is (ArduCopter SITL began a leg
             # 0.6 m under its layer and passed 9.7 m over a guard a layer below)
-            margin = motion.margin_m + self._off_level_m(motion, here)
+            margin = motion.margin_m + off_level
             goal, why = self._clear_goal(order, here, motion.target, margin)
             refused = False
             if motion.corner is not None and commanded is None and goal is not motion.target:
@@ -869,22 +869,19 @@ class Pilot:
         point = self.dispatcher.airspace.xyz(corner)
         self.dispatcher.airspace.reserve(self.vehicle_id, point, point, "position")
 
-    def _off_level_m(self, motion: _Motion, here: GeoPosition) -> float:
-        """How far the vehicle is from ``here``, the start of ``motion`` as :meth:`_here` gave
-        it (snapped to the motion's altitude), vertically: 0 off a level move."""
-        actual = self._telemetry().position
-        return 0.0 if actual is None else abs(actual.alt_amsl_m - here.alt_amsl_m)
-
     def _here(self, motion: _Motion) -> GeoPosition:
         """Where the vehicle is, snapped to the motion's altitude on a level move (the segment
         at the altitude it holds within tolerance)."""
-        here = self._telemetry().position or motion.target
-        if (
-            abs(here.alt_amsl_m - motion.target.alt_amsl_m)
-            <= self.dispatcher.config.arrive_alt_tolerance_m
-        ):
-            here = GeoPosition(here.lat, here.lon, motion.target.alt_amsl_m)
-        return here
+        return self._here_off_level(motion)[0]
+
+    def _here_off_level(self, motion: _Motion) -> tuple[GeoPosition, float]:
+        """:meth:`_here`, and how far the vehicle really is from that altitude (0 when it was
+        not snapped)."""
+        actual = self._telemetry().position or motion.target
+        off = abs(actual.alt_amsl_m - motion.target.alt_amsl_m)
+        if off <= self.dispatcher.config.arrive_alt_tolerance_m:
+            return GeoPosition(actual.lat, actual.lon, motion.target.alt_amsl_m), off
+        return actual, 0.0
 
     def _clear_goal(
         self, order: FlightOrder, here: GeoPosition, target: GeoPosition, margin_m: float = 0.0
