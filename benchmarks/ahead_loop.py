@@ -244,13 +244,15 @@ def run_loop(city: str, vehicles: int, opts: LoopOptions) -> dict[str, Any]:
         if opts.transit_yaw == "watch" and not still.all():
             cam = runtime.state.camera
             flying = ~still
-            hd[flying] = watch_headings(
+            watched = watch_headings(
                 runtime.state.scene,
                 points,
                 pos[flying],
                 np.full(int(flying.sum()), cam.altitude_m),
                 cam,
             )
+            # a drone that sees none of the route keeps its guard's heading (it sees nothing)
+            hd[flying] = np.where(np.isnan(watched), hd[flying], watched)
         for out, keep in ((seeing, np.ones(vehicles, dtype=bool)), (blind, still)):
             if keep.any():
                 alt = np.full(int(keep.sum()), runtime.state.camera.altitude_m)

@@ -62,8 +62,8 @@ Reported per (city, vehicles, mode), over the samples where ``best > 0``: the ti
 every sample's realized and best), the % of time with a route point unseen (realized coverage
 0), the % of time below 0.9 x best, the worst 60 s window's mean ratio; then the route updates,
 the plans (every revision of every seq from ``GET /v1/missions/{id}/plans``, by trigger), the
-gotos and holds sent (the command log), the vehicles' share of time moving and distance flown,
-the wall time, and how well the loop kept up (the event loop's worst stall, the sampler's and
+gotos, camera turns and holds sent (the command log), the vehicles' share of time moving and
+distance flown, the wall time, and how well the loop kept up (the event loop's worst stall, the sampler's and
 the updates' worst lateness, in parade seconds). ``plan/best`` is each update's planned min
 over best at its moment (reactive: ~1 by construction; ahead plans for later instances).
 
@@ -216,6 +216,9 @@ class Options:
     #: a diagnostic: the vehicles' speeds this many times the autopilots' defaults (their
     #: accelerations its square), what realized coverage gains from faster flights alone
     fleet_speed: float = 1.0
+    #: seconds of flight between a vehicle's camera looks on its way (the dispatcher's
+    #: ``transit_watch_s``; 0: a goto's guard yaw all the way); None: the dispatcher's default
+    transit_watch_s: float | None = None
     minutes: dict[str, float | None] = field(default_factory=lambda: dict(MINUTES))
     speedups: dict[str, float] = field(default_factory=lambda: dict(SPEEDUPS))
 
@@ -379,6 +382,9 @@ async def fly(setup: Setup, mode: str, opts: Options) -> Flight:
         scale_speeds(config, opts.fleet_speed)
     # the waits for airspace and a new arming are seconds of flight: 1/X of them at X
     options = scaled_fleet_options(x)
+    if opts.transit_watch_s is not None:
+        watch = replace(options.dispatch, transit_watch_s=opts.transit_watch_s / x)
+        options = replace(options, dispatch=watch)
     async with service_on_sims(configs, options=options) as (client, link, sims, headers):
         r = await client.post("/v1/missions", json=setup.body(mode, opts), headers=headers)
         r.raise_for_status()
@@ -643,6 +649,7 @@ def evaluate(
         "gotos": len(goto),
         "gotos_failed": sum(c["result"] not in (None, "ok") for c in goto),
         "holds": sum(c["command"] == "hold" for c in flight.commands),
+        "turns": sum(c["command"] == "turn" for c in flight.commands),
         "moving_pct": 100.0 * float(np.mean(seen.speeds_m_s > MOVING_M_S)) if len(times) else 0,
         "flown_km": float(steps.sum()) / 1e3 if steps is not None else 0.0,
         "guard_moves_km": moved_km,
@@ -792,6 +799,7 @@ def print_result(result: dict[str, Any]) -> None:
                 r["updates"] - r["updates_failed"],
                 f"{trig.get('route', 0)}/{trig.get('predicted', 0)}/{other}",
                 r["gotos"],
+                r.get("turns", 0),
                 r["holds"],
                 _num(r["moving_pct"], 0),
                 _num(r["flown_km"], 1),
@@ -816,6 +824,7 @@ def print_result(result: dict[str, Any]) -> None:
         "upd",
         "plans r/p/o",
         "gotos",
+        "turns",
         "holds",
         "moving%",
         "km",
@@ -906,6 +915,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="a diagnostic: the vehicles fly this many times the autopilots' default speeds "
         "(accelerations its square); default 1",
     )
+    parser.add_argument(
+        "--transit-watch",
+        type=float,
+        default=None,
+        help="seconds of flight between the camera's looks on the way (0: the guard's yaw "
+        "all the way; default the dispatcher's, 2)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args(argv)
     cities = _csv(args.cities) if args.cities else (["report"] if args.quick else list(CITIES))
@@ -915,8 +931,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         counts = [6] if args.quick else list(VEHICLES)
     modes = _csv(args.modes)
     bad_speed = (args.speedup is not None and not args.speedup > 0) or not args.fleet_speed > 0
+    bad_speed = bad_speed or (args.transit_watch is not None and not args.transit_watch >= 0)
     if set(cities) - set(SCENARIOS) or not set(modes) <= set(MODES) or bad_speed:
-        parser.error("cities: report, munich; modes: reactive, ahead; speedup, fleet-speed > 0")
+        parser.error(
+            "cities: report, munich; modes: reactive, ahead; speedup, fleet-speed > 0; "
+            "transit-watch >= 0"
+        )
     minutes = dict(MINUTES)
     if args.quick:
         minutes = {c: QUICK_MINUTES for c in minutes}
@@ -924,7 +944,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         minutes = {c: args.minutes for c in minutes}
     speedups = dict(SPEEDUPS) if args.speedup is None else dict.fromkeys(SPEEDUPS, args.speedup)
     opts = Options(
-        stamps=args.stamps, minutes=minutes, speedups=speedups, fleet_speed=args.fleet_speed
+        stamps=args.stamps,
+        minutes=minutes,
+        speedups=speedups,
+        fleet_speed=args.fleet_speed,
+        transit_watch_s=args.transit_watch,
     )
     print(f"== {NAME}: {DESCRIPTION}")
     result = measure(cities, counts, modes, opts, quick=args.quick)

@@ -114,8 +114,9 @@ BENCH_OPTIONS = FleetOptions(
 #: ``1/X`` of them. Not the motion deadline's margin and the stall time: they allow for
 #: telemetry and the loop, which keep their wall-clock rates at any speed-up (scaled to
 #: 0.7 s and 1.3 s at 15x, pilots failed vehicles hovering at their guards and flights home
-#: -- 12.9 min of the 3-hour event with a guard unheld, 7 landings under the reserve).
-FLIGHT_DURATIONS = ("airspace_wait_s", "launch_retry_s")
+#: -- 12.9 min of the 3-hour event with a guard unheld, 7 landings under the reserve). The
+#: camera's look on the way is one per seconds of flight too (the yaw rates are scaled).
+FLIGHT_DURATIONS = ("airspace_wait_s", "launch_retry_s", "transit_watch_s")
 
 
 def scaled_fleet_options(speedup: float) -> FleetOptions:

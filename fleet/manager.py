@@ -485,6 +485,12 @@ class Fleet:
         """:meth:`goto_many` for one vehicle."""
         return (await self.goto_many({vehicle_id: target}))[vehicle_id]
 
+    async def turn(self, vehicle_id: str, yaw_deg: float) -> CommandOutcome:
+        """Turn a vehicle's camera to ``yaw_deg`` on its way (or on station): its target and
+        its separation claim are unchanged, so no gate (the target passed it)."""
+        self._require(vehicle_id)
+        return (await self._run_many("turn", [vehicle_id], lambda a: a.turn(yaw_deg)))[vehicle_id]
+
     async def arm(self, vehicles: str | Iterable[str] | None = None) -> dict[str, CommandOutcome]:
         """Arm one vehicle, several, or all (``None``)."""
         return await self._run_many("arm", self._select(vehicles), lambda a: a.arm())

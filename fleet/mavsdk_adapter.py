@@ -207,6 +207,8 @@ class MavsdkVehicle:
         self._cruise_read: float | None = None  # the cruise speed before set_cruise_speed
         self._rtl_read: float | None = None  # the return altitude parameter before any change
         self._performance: Performance = self._flavour.default_performance
+        #: the target of the last goto it took, until a hold, return, landing or take-off
+        self._flying_to: GotoTarget | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self._calls = NativeCalls()  # blocking parameter / geofence calls still running
         self._extra = {"vehicle_id": spec.vehicle_id}
@@ -855,6 +857,7 @@ class MavsdkVehicle:
         if not (math.isfinite(alt_rel_m) and alt_rel_m > 0):
             raise ValueError(f"alt_rel_m must be > 0, got {alt_rel_m}")
         self._check_alive("takeoff")
+        self._flying_to = None
         loop = asyncio.get_running_loop()
         end = loop.time() + self.command_timeout_s
         action = self._action
@@ -940,7 +943,9 @@ class MavsdkVehicle:
                 extra=self._extra,
             )
             await self._goto_by_position_target(target, end)
+            self._flying_to = target
             return
+        self._flying_to = target
         if not self._flavour.reposition_honours_yaw:
             if not self._flavour.supports_condition_yaw:
                 log.warning(
@@ -952,6 +957,43 @@ class MavsdkVehicle:
             # CONDITION_YAW: param1 angle (deg), param2 rate (0 = default), param3 direction
             # (0 = shortest), param4 0 = absolute.
             await self._command_long("goto.yaw", 115, [yaw, 0.0, 0.0, 0.0], end=end)
+
+    async def turn(self, yaw_deg: float) -> None:
+        """Face ``yaw_deg`` (compass degrees) and fly on to the last goto's target.
+
+        A camera re-aimed on the way must not re-plan the flight. ArduCopter: a
+        MAV_CMD_CONDITION_YAW alone (GUIDED keeps its position target; a new DO_REPOSITION
+        would restart AC_WPNav from its stopping point and turn the nose to the track). PX4 has
+        no CONDITION_YAW: the last goto's DO_REPOSITION again with the new yaw (its navigator
+        takes where the vehicle is as the start of the segment and flies on to the same
+        target, as it does for any repeated goto). Only while the vehicle flies that goto in a
+        mode of this client's (``client_modes``), so that a turn never takes a vehicle back
+        from a pilot or a failsafe: otherwise refused (``NOT_FLYING_GOTO``).
+        """
+        self._check_alive("turn")
+        target = self._flying_to
+        mode = self.telemetry().flight_mode
+        if target is None or mode not in self._flavour.client_modes:
+            raise CommandError(
+                self.vehicle_id,
+                "turn",
+                "NOT_FLYING_GOTO",
+                "no goto of ours to keep" if target is None else f"in {mode}: not our mode",
+            )
+        yaw = yaw_deg % 360.0
+        if self._flavour.reposition_honours_yaw:
+            pos = target.position
+            await self._action_call(
+                "turn",
+                lambda a, cb: a.goto_location_async(pos.lat, pos.lon, pos.alt_amsl_m, yaw, cb),
+            )
+        elif self._flavour.supports_condition_yaw:
+            await self._command_long("turn", 115, [yaw, 0.0, 0.0, 0.0])
+        else:
+            raise CommandError(
+                self.vehicle_id, "turn", "UNSUPPORTED", "no way to set the yaw on this autopilot"
+            )
+        self._flying_to = GotoTarget(target.position, yaw)
 
     async def _goto_by_position_target(self, target: GotoTarget, end: float) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT in GUIDED: never ACKed, so confirmed by watching
@@ -1015,9 +1057,11 @@ class MavsdkVehicle:
     async def hold(self) -> None:
         """Stop and hover where it is: DO_SET_MODE to PX4 Hold (AUTO.LOITER); on ArduCopter
         MAVSDK 4.1 picks BRAKE (custom mode 17, seen on the wire), which stops and holds."""
+        self._flying_to = None
         await self._action_call("hold", lambda a, cb: a.hold_async(cb))
 
     async def return_to_launch(self) -> None:
+        self._flying_to = None
         await self._action_call("return_to_launch", lambda a, cb: a.return_to_launch_async(cb))
 
     async def set_fence(
@@ -1119,6 +1163,7 @@ class MavsdkVehicle:
 
     async def land(self) -> None:
         """Land in place (ArduCopter then stays in LAND, disarmed on touchdown)."""
+        self._flying_to = None
         await self._action_call("land", lambda a, cb: a.land_async(cb))
 
 

@@ -87,15 +87,16 @@ def watch_headings(
 ) -> FloatArray:
     """``(k,)`` the heading (ENU radians) each drone's camera would take, under the planner's
     own rule (:meth:`planner.camera.Camera.headings`), to watch ``points`` from where it is
-    at its height: where a drone in transit could look. 0 for a drone that sees none of
-    them. Shapes and errors as :func:`realized_coverage`'s."""
+    at its height: where a drone in transit could look. NaN for a drone that sees none of
+    them (any heading is as good: keep the one it has). Shapes and errors as
+    :func:`realized_coverage`'s."""
     pts, pos, heights, _ = _poses(points, positions, heights_m, None)
-    out = np.zeros(len(pos))
+    out = np.full(len(pos), np.nan)
     if len(pts) == 0:
         return out
     for i, (position, height) in enumerate(zip(pos, heights, strict=True)):
         sight = _sight(scene, pts, position, float(height), camera)
-        if sight is not None:
+        if sight is not None and np.any(sight[0] > 0.0):
             weight, dx, dy, _, _ = sight
             bearings = np.arctan2(dy, dx)  # (1, m)
             out[i] = camera.headings(bearings, weight[None, :], pts, position[None, :])[0]

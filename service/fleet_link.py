@@ -44,7 +44,7 @@ from fleet.health import HealthConfig
 from fleet.manager import Fleet
 from fleet.mavsdk_adapter import MavsdkVehicle
 from fleet.mavsdk_hub import MavsdkHub
-from fleet.types import HealthEvent, HealthState
+from fleet.types import GeoPosition, HealthEvent, HealthState
 from service.background import background
 from service.coverage_monitor import MONITOR_ATTR, CoverageMonitor
 from service.dispatch.config import DispatchConfig
@@ -467,6 +467,11 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
     link.missions = service
     service.add_plan_listener(link.on_plan)
 
+    def watch_yaw(mission: int, here: GeoPosition) -> float | None:
+        return service.watch_yaw(mission, here.lon, here.lat, here.alt_amsl_m)
+
+    link.dispatcher.watch_yaw = watch_yaw
+
     def publish(mission: int, data: dict[str, Any]) -> None:
         link.bus.publish(EventKind.COVERAGE, data, mission=mission)
 
@@ -487,6 +492,7 @@ async def coupling_extension(app: FastAPI) -> AsyncIterator[None]:
         monitor.flush()
         await flights.close()
         link.directory.busy = link.dispatcher.busy = set
+        link.dispatcher.watch_yaw = None
         setattr(app.state, MONITOR_ATTR, None)
         setattr(app.state, RELIEF_ATTR, None)
         setattr(app.state, FLIGHTS_ATTR, None)

@@ -64,6 +64,7 @@ from service.store import (
     UnknownMissionError,
     body_hash,
 )
+from service.transit_yaw import watch_yaw_deg
 
 # the planning constants and the vehicle directory are part of this module's interface
 __all__ = [
@@ -315,6 +316,14 @@ class MissionService:
         coverage monitor compares the vehicles' real positions with."""
         wall = time.time()
         return [v for r in self._runtimes.values() if (v := r.coverage_view(wall)) is not None]
+
+    def watch_yaw(self, mission_id: int, lon: float, lat: float, alt_amsl_m: float) -> float | None:
+        """Where a mission vehicle there on its way should look: the compass yaw that
+        watches the parade from there (:func:`service.transit_yaw.watch_yaw_deg`), None when
+        it sees none of it or the mission has no plan in memory."""
+        runtime = self._runtimes.get(mission_id)
+        view = None if runtime is None else runtime.coverage_view(time.time())
+        return None if view is None else watch_yaw_deg(view, lon, lat, alt_amsl_m)
 
     # -- planning -------------------------------------------------------------------------
 

@@ -50,6 +50,14 @@ class DispatchConfig:
         is taken to fly on ``brake_reaction_s`` at its speed before it decelerates (the
         command's way, the autopilot's jerk limit: PX4 SITL at 9.6 m/s stopped 24 m on, 15 m
         by ``v^2 / 2a`` alone).
+    transit_watch_s, transit_turn_deg
+        On its way, every ``transit_watch_s`` a vehicle's camera is turned to where it sees
+        the parade from where it is (the dispatcher's ``watch_yaw``,
+        :mod:`service.transit_yaw`) when that is at least ``transit_turn_deg`` from where
+        it looks; on station its guard's yaw again. ``transit_watch_s`` 0: never (each goto
+        carries its guard's yaw). Every 1 / 3 / 5 s in the planning loop: 0.816 / 0.802 /
+        0.806 realized / best (``benchmarks.ahead_loop --transit-yaw watch``); 2 s keeps
+        the turns a vehicle is sent to one every 2 s at most.
     stop_margin_m
         A goal short of a motion's target (the rest is not clear yet) keeps this much more than
         the separation from what it waits for: a vehicle stopping there overshoots it (on
@@ -72,6 +80,8 @@ class DispatchConfig:
     stop_margin_m: float = 2.0
     brake_speed_m_s: float = 2.0
     brake_reaction_s: float = 1.0
+    transit_watch_s: float = 2.0
+    transit_turn_deg: float = 10.0
     airspace_wait_s: float = 30.0
     first_command_wait_s: float = 10.0
     poll_s: float = 0.05
@@ -102,8 +112,10 @@ class DispatchConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0, got {value}")
-        if not (math.isfinite(self.stop_margin_m) and self.stop_margin_m >= 0):
-            raise ValueError(f"stop_margin_m must be >= 0, got {self.stop_margin_m}")
+        for name in ("stop_margin_m", "transit_watch_s", "transit_turn_deg"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be >= 0, got {value}")
         if not (math.isfinite(self.corner_lookahead_max_m) and self.corner_lookahead_max_m >= 0):
             raise ValueError(
                 f"corner_lookahead_max_m must be >= 0, got {self.corner_lookahead_max_m}"

@@ -127,6 +127,10 @@ class Dispatcher:
             metrics=metrics, bus=bus,
         )  # fmt: skip
         self.taken_over = self.takeovers.taken_over
+        #: where a vehicle of a mission on its way looks, ``(mission, here) -> compass yaw``
+        #: (None: it sees nothing of the parade from there); unset, a flight keeps its guard's
+        #: yaw (the fleet link sets it to the missions', :mod:`service.transit_yaw`)
+        self.watch_yaw: Callable[[int, GeoPosition], float | None] | None = None
 
     # -- queries ------------------------------------------------------------------------
 

@@ -164,6 +164,8 @@ class Controller(Protocol):
     config: DispatchConfig
     airspace: Airspace
     fleet: Fleet
+    #: ``(mission, here) -> compass yaw`` a vehicle on its way turns to (None: keep its own)
+    watch_yaw: Callable[[int, GeoPosition], float | None] | None
 
     def live_positions(self, exclude: str | None = None) -> dict[str, XYZ]:
         """Positions of the airborne vehicles (not ``exclude``) in the airspace frame."""
@@ -215,6 +217,12 @@ class Pilot:
         #: the vehicle whose target the gate keeps its motion from (a goto refused, or backed
         #: off short of it); None once a whole motion goes
         self.refused_for: str | None = None
+        #: the yaw the vehicle was last told (a goto's or a turn's), None before any
+        self.facing_deg: float | None = None
+        #: the order whose gotos went: its waits re-aim the camera (:meth:`_look`)
+        self._looking: FlightOrder | None = None
+        self._look_due = 0.0
+        self._turning: asyncio.Task[None] | None = None
         self._task = asyncio.get_running_loop().create_task(self._run(), name=f"pilot-{vehicle_id}")
 
     # -- control ------------------------------------------------------------------------
@@ -235,9 +243,11 @@ class Pilot:
         self._wake.set()
 
     async def close(self) -> None:
-        self._task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await self._task
+        for task in (self._task, self._turning):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
 
     def _pending_result(self, reason: str) -> CommandResultPublic:
         return CommandResultPublic(
@@ -354,6 +364,89 @@ class Pilot:
                 motions = self._motions(order, telemetry.position, hop=False)
                 continue
             motions = motions[1:]
+        await self._face_guard(order)
+
+    # -- the camera on the way ----------------------------------------------------------
+
+    def _look(self, order: FlightOrder) -> None:
+        """Every :attr:`DispatchConfig.transit_watch_s` of a flight whose goto went, turn the
+        camera to where it sees the parade from here (the dispatcher's ``watch_yaw``). The
+        turn goes beside the flight (the wait that called this goes on polling: a corner's
+        next goto is not held up by a turn's answer); one that fails is logged and the flight
+        goes on looking where it looks."""
+        d = self.dispatcher
+        period = d.config.transit_watch_s
+        now = time.monotonic()
+        if self._looking is not order or d.watch_yaw is None or period <= 0 or now < self._look_due:
+            return
+        if self._turning is not None and not self._turning.done():
+            return
+        self._look_due = now + period
+        yaw = self._watched_yaw(order)
+        if yaw is None or self.facing_deg is None:
+            return
+        if _angle_deg(yaw, self.facing_deg) < d.config.transit_turn_deg:
+            return
+        self._turning = asyncio.get_running_loop().create_task(self._transit_turn(order, yaw))
+
+    async def _transit_turn(self, order: FlightOrder, yaw_deg: float) -> None:
+        outcome = await self._turn(order, yaw_deg, "transit")
+        if not outcome.ok:
+            logger.warning(
+                "%s: camera not re-aimed on the way: %s",
+                self.vehicle_id,
+                outcome.error,
+                extra=self._extra,
+            )
+            if self._looking is order:
+                self._look_due = math.inf  # not again this order: the flight matters more
+
+    async def _face_guard(self, order: FlightOrder) -> None:
+        """On station: the guard's yaw, if the camera was turned on the way (a turn that
+        fails twice fails the order: the guard would watch the wrong way)."""
+        self._looking = None
+        if self._turning is not None:
+            await asyncio.shield(self._turning)  # a turn on the way still going: after it
+        if self.facing_deg is None or _angle_deg(self.facing_deg, order.yaw_deg) <= 1.0:
+            return
+        for _ in range(2):
+            outcome = await self._turn(order, order.yaw_deg, "on_station")
+            if outcome.ok:
+                return
+        raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
+
+    async def _turn(self, order: FlightOrder, yaw_deg: float, why: str) -> CommandOutcome:
+        outcome = await self.dispatcher.command(
+            order,
+            "turn",
+            {"yaw_deg": round(yaw_deg, 1), "why": why},
+            lambda f: f.turn(self.vehicle_id, yaw_deg),
+        )
+        if outcome.ok:
+            self.facing_deg = yaw_deg
+        return outcome
+
+    def _goto_yaw(self, order: FlightOrder, motion: _Motion, goal: GeoPosition) -> float:
+        """A goto's yaw: the guard's on the last one; on the way, where it sees the parade
+        from where it is (when the dispatcher watches and it sees any), so a goto never
+        turns the camera back to the guard's yaw mid-flight."""
+        if (motion.final and goal is motion.target) or self.dispatcher.config.transit_watch_s <= 0:
+            return order.yaw_deg
+        yaw = self._watched_yaw(order)
+        return order.yaw_deg if yaw is None else yaw
+
+    def _watched_yaw(self, order: FlightOrder) -> float | None:
+        """The dispatcher's ``watch_yaw`` from where the vehicle is (None: none, or it sees
+        nothing of the parade); a watch that raises is logged, never the flight's end."""
+        watch = self.dispatcher.watch_yaw
+        here = self._telemetry().position
+        if watch is None or here is None:
+            return None
+        try:
+            return watch(order.mission_id, here)
+        except Exception:
+            logger.exception("%s: where to look on the way", self.vehicle_id, extra=self._extra)
+            return None
 
     async def _brake_first(self, order: FlightOrder, motions: list[_Motion]) -> list[_Motion]:
         """The motions to fly, after braking first if the vehicle's momentum would sweep it
@@ -959,15 +1052,16 @@ class Pilot:
         return _distance3(here, commanded) <= 2.0 * step and _distance3(commanded, goal) >= step
 
     async def _goto(self, order: FlightOrder, motion: _Motion, goal: GeoPosition) -> CommandOutcome:
-        target = GotoTarget(goal, order.yaw_deg)
-        return await self.dispatcher.command(
+        yaw = self._goto_yaw(order, motion, goal)
+        target = GotoTarget(goal, yaw)
+        outcome = await self.dispatcher.command(
             order,
             "goto",
             {
                 "lat": goal.lat,
                 "lon": goal.lon,
                 "alt_amsl_m": goal.alt_amsl_m,
-                "yaw_deg": order.yaw_deg,
+                "yaw_deg": yaw,
                 "motion": motion.what,
                 "final": motion.final and goal is motion.target,
                 "partial": goal is not motion.target,
@@ -975,6 +1069,12 @@ class Pilot:
             lambda f: f.goto(self.vehicle_id, target),
             gate=order.gate,
         )
+        if outcome.ok:
+            self.facing_deg = yaw
+            if self._looking is not order:
+                self._looking = order
+                self._look_due = time.monotonic() + self.dispatcher.config.transit_watch_s
+        return outcome
 
     def _flight_time_s(self, a: GeoPosition, b: GeoPosition) -> float:
         """How long the vehicle takes from ``a`` to ``b`` at its own speeds."""
@@ -1014,8 +1114,8 @@ class Pilot:
     async def _poll(
         self, order: FlightOrder, command: str, end: float, error: str, error_type: str
     ) -> None:
-        """One step of a wait: stop if pre-empted or lost, fail past ``end``, else sleep (a new
-        order or a stop wakes it at once)."""
+        """One step of a wait: stop if pre-empted or lost, fail past ``end``, else re-aim the
+        camera if due (:meth:`_look`) and sleep (a new order or a stop wakes it at once)."""
         self._check_interrupt()
         self._check_lost(order, command)
         if time.monotonic() >= end:
@@ -1028,6 +1128,7 @@ class Pilot:
                     error_type=error_type,
                 )
             )
+        self._look(order)
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._wake.wait(), self.dispatcher.config.poll_s)
 
@@ -1117,6 +1218,11 @@ def _along(a: GeoPosition, b: GeoPosition, f: float) -> GeoPosition:
         a.lon + (b.lon - a.lon) * f,
         a.alt_amsl_m + (b.alt_amsl_m - a.alt_amsl_m) * f,
     )
+
+
+def _angle_deg(a: float, b: float) -> float:
+    """How far apart two compass yaws are, degrees in ``[0, 180]``."""
+    return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
 def _distance3(a: GeoPosition, b: GeoPosition) -> float:

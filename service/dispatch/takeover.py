@@ -52,8 +52,9 @@ class Takeover:
 
 
 #: The service's commands that switch a flying vehicle's mode to one of the client's: one on its
-#: way when someone else switched the mode may have switched it back.
-UNDOES_MODE = frozenset({"goto", "takeoff", "hold"})
+#: way when someone else switched the mode may have switched it back (a turn on PX4 is the
+#: goto again, MAVSDK's DO_SET_MODE included).
+UNDOES_MODE = frozenset({"goto", "takeoff", "hold", "turn"})
 
 
 @dataclass

@@ -581,3 +581,59 @@ async def test_closing_leaves_no_threads_or_ports(sim_home: GeoPosition, wait_un
     assert await wait_until(lambda: not ours(), 5.0), ours()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", port))  # free again
+
+
+def heading(vehicle: MavsdkVehicle) -> float:
+    """Its compass heading, NaN (never near any yaw) until telemetry has one."""
+    value = vehicle.telemetry().heading_deg
+    return math.nan if value is None else value
+
+
+async def test_a_turn_on_the_way_re_aims_the_camera_and_keeps_the_target(
+    make_sim_fleet: Any, connect_vehicles: Any, wait_until: Any
+) -> None:
+    """PX4 (the goto again with the new yaw) and ArduCopter (CONDITION_YAW alone): turned
+    mid-leg, each faces the new yaw while still on its way, then stops on the goto's target."""
+    fleet = make_sim_fleet(2, "mixed", max_speed_m_s=8.0, accel_m_s2=3.0)
+    vehicles = await connect_vehicles(fleet)
+    assert [v.autopilot for v in vehicles] == [Autopilot.PX4, Autopilot.ARDUPILOT]
+    await fly_up(vehicles, fleet, wait_until)
+    for v in vehicles:
+        with pytest.raises(CommandError) as refused:
+            await v.turn(90.0)  # no goto yet: nothing to keep flying to
+        assert refused.value.result == "NOT_FLYING_GOTO"
+    targets = []
+    for i, v in enumerate(vehicles):
+        home = v.telemetry().home
+        assert home is not None
+        targets.append(GotoTarget(offset(home, 30.0 * i, 160.0, 15.0), yaw_deg=0.0))
+    await asyncio.gather(*(v.goto(t) for v, t in zip(vehicles, targets, strict=True)))
+    assert await wait_until(
+        lambda: all(angle_diff(heading(v), 0.0) < 3.0 for v in vehicles),
+        10.0,
+    )
+    await asyncio.gather(*(v.turn(250.0) for v in vehicles))
+
+    def facing_on_the_way() -> bool:
+        return all(
+            angle_diff(heading(v), 250.0) < 3.0
+            and distance_m(v.telemetry().position or t.position, t.position) > 20.0
+            for v, t in zip(vehicles, targets, strict=True)
+        )
+
+    assert await wait_until(facing_on_the_way, 10.0), [v.telemetry() for v in vehicles]
+
+    def there() -> bool:
+        return all(
+            distance_m(v.telemetry().position or home, t.position) < 2.0
+            and angle_diff(heading(v), 250.0) < 3.0
+            for v, t in zip(vehicles, targets, strict=True)
+        )
+
+    assert await wait_until(there, 40.0), [v.telemetry() for v in vehicles]
+    copter = fleet.handles[1]
+    assert copter.vehicle.yaw_follows_track is False
+    # held: no goto to keep, so a turn is refused rather than sending it anywhere
+    await vehicles[0].hold()
+    with pytest.raises(CommandError):
+        await vehicles[0].turn(10.0)

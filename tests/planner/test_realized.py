@@ -90,10 +90,12 @@ def test_watch_headings_are_the_plans_headings_on_station(
     cov = compute_coverage(scene, points, guards, camera)
     heights = np.full(len(guards), camera.altitude_m)
     got = watch_headings(scene, points, guards, heights, camera)
-    np.testing.assert_allclose(np.cos(got), np.cos(cov.headings_rad), atol=1e-9)
-    np.testing.assert_allclose(np.sin(got), np.sin(cov.headings_rad), atol=1e-9)
+    blind = np.isnan(got)  # sees no point whatever its heading: the plan's covers none either
+    assert not cov.matrix[:, blind].any()
+    np.testing.assert_allclose(np.cos(got[~blind]), np.cos(cov.headings_rad[~blind]), atol=1e-9)
+    np.testing.assert_allclose(np.sin(got[~blind]), np.sin(cov.headings_rad[~blind]), atol=1e-9)
     if camera.heading_rule == "best_wedge":
-        for j in range(len(guards)):
+        for j in np.flatnonzero(~blind):
             mine = realized_coverage(
                 scene, points, guards[j : j + 1], heights[:1], got[j : j + 1], camera
             )
@@ -106,7 +108,7 @@ def test_watch_headings_are_the_plans_headings_on_station(
 
 def test_watch_headings_by_hand() -> None:
     """The block of the hand case: a drone at (0, 0) with points only north of it looks north;
-    one whose points are all behind the block (hidden) or out of reach looks nowhere (0); a
+    one whose points are all behind the block (hidden) or out of reach looks nowhere (NaN); a
     drone higher up sees less far (a point 35 m away is out of its 30 m reach at 40 m)."""
     block = Building(np.array([[20.0, -5.0], [30.0, -5.0], [30.0, 5.0], [20.0, 5.0]]), 40.0)
     scene = Scene((block,), (-100.0, -100.0, 100.0, 100.0))
@@ -116,9 +118,9 @@ def test_watch_headings_by_hand() -> None:
     assert abs(got[0] - math.pi / 2) < math.radians(15.0)
     assert realized_coverage(scene, north, [[0.0, 0.0]], [30.0], got, camera).min() > 0
     hidden = np.array([[35.0, 0.0], [36.0, 1.0]])  # behind the block, seen from (0, 0)
-    assert watch_headings(scene, hidden, [[0.0, 0.0]], [30.0], camera).tolist() == [0.0]
+    assert np.isnan(watch_headings(scene, hidden, [[0.0, 0.0]], [30.0], camera)).all()
     far = np.array([[0.0, 35.0]])
     assert watch_headings(scene, far, [[0.0, 0.0]], [30.0], camera)[0] == pytest.approx(math.pi / 2)
-    assert watch_headings(scene, far, [[0.0, 0.0]], [40.0], camera).tolist() == [0.0]
+    assert np.isnan(watch_headings(scene, far, [[0.0, 0.0]], [40.0], camera)).all()
     with pytest.raises(PlannerInputError, match="heights_m"):
         watch_headings(scene, north, [[0.0, 0.0]], [30.0, 30.0], camera)
