@@ -63,9 +63,10 @@ every sample's realized and best), the % of time with a route point unseen (real
 0), the % of time below 0.9 x best, the worst 60 s window's mean ratio; then the route updates,
 the plans (every revision of every seq from ``GET /v1/missions/{id}/plans``, by trigger), the
 gotos, camera turns and holds sent (the command log), the vehicles' share of time moving and
-distance flown, the wall time, and how well the loop kept up (the event loop's worst stall, the sampler's and
-the updates' worst lateness, in parade seconds). ``plan/best`` is each update's planned min
-over best at its moment (reactive: ~1 by construction; ahead plans for later instances).
+distance flown, the wall time, and how well the loop kept up (the event loop's worst stall,
+the sampler's and the updates' worst lateness, in parade seconds). ``plan/best`` is each
+update's planned min over best at its moment (reactive: ~1 by construction; ahead plans for
+later instances).
 
 Targets (issue #13), printed PASS/MISS beside the figures, never asserted: ahead's
 ``realized / best >= 0.90`` on average, a point unseen <= 0.5 % of the time where best > 0,
