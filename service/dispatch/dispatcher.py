@@ -41,6 +41,7 @@ from service.dispatch.layers import TYPICAL_LAYERS, Layers, mission_layers
 from service.dispatch.limits import VehicleLimits
 from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
 from service.dispatch.takeover_watch import TakeoverWatch
+from service.dispatch.transit_camera import WatchYaw, angle_deg
 from service.errors import UnavailableError
 from service.events import EventBus, EventKind
 from service.metrics import Metrics
@@ -130,7 +131,7 @@ class Dispatcher:
         #: where a vehicle of a mission on its way looks, ``(mission, here) -> compass yaw``
         #: (None: it sees nothing of the parade from there); unset, a flight keeps its guard's
         #: yaw (the fleet link sets it to the missions', :mod:`service.transit_yaw`)
-        self.watch_yaw: Callable[[int, GeoPosition], float | None] | None = None
+        self.watch_yaw: WatchYaw | None = None
 
     # -- queries ------------------------------------------------------------------------
 
@@ -489,7 +490,7 @@ class Dispatcher:
             return False
         if abs(order.guard.alt_amsl_m - guard.alt_amsl_m) > 0.01:
             return False
-        if abs((order.yaw_deg - yaw_deg + 180.0) % 360.0 - 180.0) > 1.0:
+        if angle_deg(order.yaw_deg, yaw_deg) > 1.0:
             return False
         here = self.fleet.telemetry(vid)[vid]
         return (

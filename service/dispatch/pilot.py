@@ -23,6 +23,7 @@ import math
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Literal, Protocol
 
 from fleet.altitude import distance_m, offset_position
@@ -42,6 +43,7 @@ from service.actor import SERVICE_ACTOR
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints
+from service.dispatch.transit_camera import TransitCamera, WatchYaw
 from service.schemas import CommandResultPublic
 
 __all__ = [
@@ -165,7 +167,7 @@ class Controller(Protocol):
     airspace: Airspace
     fleet: Fleet
     #: ``(mission, here) -> compass yaw`` a vehicle on its way turns to (None: keep its own)
-    watch_yaw: Callable[[int, GeoPosition], float | None] | None
+    watch_yaw: WatchYaw | None
 
     def live_positions(self, exclude: str | None = None) -> dict[str, XYZ]:
         """Positions of the airborne vehicles (not ``exclude``) in the airspace frame."""
@@ -217,12 +219,13 @@ class Pilot:
         #: the vehicle whose target the gate keeps its motion from (a goto refused, or backed
         #: off short of it); None once a whole motion goes
         self.refused_for: str | None = None
-        #: the yaw the vehicle was last told (a goto's or a turn's), None before any
-        self.facing_deg: float | None = None
-        #: the order whose gotos went: its waits re-aim the camera (:meth:`_look`)
-        self._looking: FlightOrder | None = None
-        self._look_due = 0.0
-        self._turning: asyncio.Task[None] | None = None
+        #: where its camera looks on the way (turned by the waits of an order whose goto went)
+        self.camera = TransitCamera(
+            vehicle_id,
+            dispatcher.config,
+            lambda: self._telemetry().position,
+            lambda: self.dispatcher.watch_yaw,
+        )
         self._task = asyncio.get_running_loop().create_task(self._run(), name=f"pilot-{vehicle_id}")
 
     # -- control ------------------------------------------------------------------------
@@ -243,11 +246,10 @@ class Pilot:
         self._wake.set()
 
     async def close(self) -> None:
-        for task in (self._task, self._turning):
-            if task is not None:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
+        self._task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._task
+        await self.camera.close()
 
     def _pending_result(self, reason: str) -> CommandResultPublic:
         return CommandResultPublic(
@@ -368,85 +370,20 @@ class Pilot:
 
     # -- the camera on the way ----------------------------------------------------------
 
-    def _look(self, order: FlightOrder) -> None:
-        """Every :attr:`DispatchConfig.transit_watch_s` of a flight whose goto went, turn the
-        camera to where it sees the parade from here (the dispatcher's ``watch_yaw``). The
-        turn goes beside the flight (the wait that called this goes on polling: a corner's
-        next goto is not held up by a turn's answer); one that fails is logged and the flight
-        goes on looking where it looks."""
-        d = self.dispatcher
-        period = d.config.transit_watch_s
-        now = time.monotonic()
-        if self._looking is not order or d.watch_yaw is None or period <= 0 or now < self._look_due:
-            return
-        if self._turning is not None and not self._turning.done():
-            return
-        self._look_due = now + period
-        yaw = self._watched_yaw(order)
-        if yaw is None or self.facing_deg is None:
-            return
-        if _angle_deg(yaw, self.facing_deg) < d.config.transit_turn_deg:
-            return
-        self._turning = asyncio.get_running_loop().create_task(self._transit_turn(order, yaw))
-
-    async def _transit_turn(self, order: FlightOrder, yaw_deg: float) -> None:
-        outcome = await self._turn(order, yaw_deg, "transit")
-        if not outcome.ok:
-            logger.warning(
-                "%s: camera not re-aimed on the way: %s",
-                self.vehicle_id,
-                outcome.error,
-                extra=self._extra,
-            )
-            if self._looking is order:
-                self._look_due = math.inf  # not again this order: the flight matters more
-
     async def _face_guard(self, order: FlightOrder) -> None:
-        """On station: the guard's yaw, if the camera was turned on the way (a turn that
-        fails twice fails the order: the guard would watch the wrong way)."""
-        self._looking = None
-        if self._turning is not None:
-            await asyncio.shield(self._turning)  # a turn on the way still going: after it
-        if self.facing_deg is None or _angle_deg(self.facing_deg, order.yaw_deg) <= 1.0:
-            return
-        for _ in range(2):
-            outcome = await self._turn(order, order.yaw_deg, "on_station")
-            if outcome.ok:
-                return
-        raise _OrderFailed(CommandResultPublic.from_outcome(outcome))
+        """On station: the guard's yaw (a turn that fails twice fails the order: the guard
+        would watch the wrong way)."""
+        failed = await self.camera.on_station(order.yaw_deg, partial(self._turn, order))
+        if failed is not None:
+            raise _OrderFailed(CommandResultPublic.from_outcome(failed))
 
     async def _turn(self, order: FlightOrder, yaw_deg: float, why: str) -> CommandOutcome:
-        outcome = await self.dispatcher.command(
+        return await self.dispatcher.command(
             order,
             "turn",
             {"yaw_deg": round(yaw_deg, 1), "why": why},
             lambda f: f.turn(self.vehicle_id, yaw_deg),
         )
-        if outcome.ok:
-            self.facing_deg = yaw_deg
-        return outcome
-
-    def _goto_yaw(self, order: FlightOrder, motion: _Motion, goal: GeoPosition) -> float:
-        """A goto's yaw: the guard's on the last one; on the way, where it sees the parade
-        from where it is (when the dispatcher watches and it sees any), so a goto never
-        turns the camera back to the guard's yaw mid-flight."""
-        if (motion.final and goal is motion.target) or self.dispatcher.config.transit_watch_s <= 0:
-            return order.yaw_deg
-        yaw = self._watched_yaw(order)
-        return order.yaw_deg if yaw is None else yaw
-
-    def _watched_yaw(self, order: FlightOrder) -> float | None:
-        """The dispatcher's ``watch_yaw`` from where the vehicle is (None: none, or it sees
-        nothing of the parade); a watch that raises is logged, never the flight's end."""
-        watch = self.dispatcher.watch_yaw
-        here = self._telemetry().position
-        if watch is None or here is None:
-            return None
-        try:
-            return watch(order.mission_id, here)
-        except Exception:
-            logger.exception("%s: where to look on the way", self.vehicle_id, extra=self._extra)
-            return None
 
     async def _brake_first(self, order: FlightOrder, motions: list[_Motion]) -> list[_Motion]:
         """The motions to fly, after braking first if the vehicle's momentum would sweep it
@@ -1052,7 +989,8 @@ class Pilot:
         return _distance3(here, commanded) <= 2.0 * step and _distance3(commanded, goal) >= step
 
     async def _goto(self, order: FlightOrder, motion: _Motion, goal: GeoPosition) -> CommandOutcome:
-        yaw = self._goto_yaw(order, motion, goal)
+        final = motion.final and goal is motion.target
+        yaw = self.camera.goto_yaw(order.mission_id, order.yaw_deg, final=final)
         target = GotoTarget(goal, yaw)
         outcome = await self.dispatcher.command(
             order,
@@ -1063,17 +1001,14 @@ class Pilot:
                 "alt_amsl_m": goal.alt_amsl_m,
                 "yaw_deg": yaw,
                 "motion": motion.what,
-                "final": motion.final and goal is motion.target,
+                "final": final,
                 "partial": goal is not motion.target,
             },
             lambda f: f.goto(self.vehicle_id, target),
             gate=order.gate,
         )
         if outcome.ok:
-            self.facing_deg = yaw
-            if self._looking is not order:
-                self._looking = order
-                self._look_due = time.monotonic() + self.dispatcher.config.transit_watch_s
+            self.camera.went(order, yaw)
         return outcome
 
     def _flight_time_s(self, a: GeoPosition, b: GeoPosition) -> float:
@@ -1115,7 +1050,8 @@ class Pilot:
         self, order: FlightOrder, command: str, end: float, error: str, error_type: str
     ) -> None:
         """One step of a wait: stop if pre-empted or lost, fail past ``end``, else re-aim the
-        camera if due (:meth:`_look`) and sleep (a new order or a stop wakes it at once)."""
+        camera if due (:meth:`TransitCamera.look`) and sleep (a new order or a stop wakes it
+        at once)."""
         self._check_interrupt()
         self._check_lost(order, command)
         if time.monotonic() >= end:
@@ -1128,7 +1064,7 @@ class Pilot:
                     error_type=error_type,
                 )
             )
-        self._look(order)
+        self.camera.look(order, order.mission_id, partial(self._turn, order))
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._wake.wait(), self.dispatcher.config.poll_s)
 
@@ -1218,11 +1154,6 @@ def _along(a: GeoPosition, b: GeoPosition, f: float) -> GeoPosition:
         a.lon + (b.lon - a.lon) * f,
         a.alt_amsl_m + (b.alt_amsl_m - a.alt_amsl_m) * f,
     )
-
-
-def _angle_deg(a: float, b: float) -> float:
-    """How far apart two compass yaws are, degrees in ``[0, 180]``."""
-    return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
 def _distance3(a: GeoPosition, b: GeoPosition) -> float:
