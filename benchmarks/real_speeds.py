@@ -41,7 +41,8 @@ from benchmarks.sim_service import scale_to_speedup, service_on_sims, wait
 from fleet.sim import fleet_configs
 from fleet.types import GeoPosition, Performance
 from planner.scenarios import report_city
-from service.dispatch.pilot import FlightOrder, flight_time_s, route_from
+from service.dispatch.legs import flight_time_s
+from service.dispatch.pilot import FlightOrder, route_from
 from service.scenario_geojson import scenario_frame, scenario_mission_body, scenario_route_bodies
 
 NAME = "real_speeds"

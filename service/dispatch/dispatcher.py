@@ -38,8 +38,9 @@ from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints, mission_gate
 from service.dispatch.layers import TYPICAL_LAYERS, Layers, mission_layers
+from service.dispatch.legs import horizontal_m
 from service.dispatch.limits import VehicleLimits
-from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, horizontal_m, route_from
+from service.dispatch.pilot import DispatchRecord, FlightOrder, Pilot, route_from
 from service.dispatch.takeover_watch import TakeoverWatch
 from service.dispatch.transit_camera import WatchYaw, angle_deg
 from service.errors import UnavailableError

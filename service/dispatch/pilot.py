@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, Literal, Protocol
 
-from fleet.altitude import distance_m, offset_position
+from fleet.altitude import offset_position
 from fleet.errors import SafetyViolation
 from fleet.manager import Fleet
 from fleet.safety import SafetyGate, SafetyRule
@@ -35,14 +35,22 @@ from fleet.types import (
     GeoPosition,
     GotoTarget,
     HealthState,
-    Performance,
     Telemetry,
 )
-from planner.kinematics import motion_time_s, travel_time_s
+from planner.kinematics import travel_time_s
 from service.actor import SERVICE_ACTOR
 from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.config import DispatchConfig
 from service.dispatch.gate import Footprints
+from service.dispatch.legs import (
+    along,
+    corner_depth_m,
+    distance3_m,
+    flight_time_s,
+    horizontal_m,
+    step_away,
+    turn_cos,
+)
 from service.dispatch.transit_camera import TransitCamera, WatchYaw
 from service.schemas import CommandResultPublic
 
@@ -51,10 +59,7 @@ __all__ = [
     "DispatchRecord",
     "FlightOrder",
     "Pilot",
-    "flight_time_s",
-    "horizontal_m",
     "route_from",
-    "step_away",
 ]
 
 logger = logging.getLogger(__name__)
@@ -414,7 +419,7 @@ class Pilot:
             return motions
         ahead = speed * cfg.brake_reaction_s + speed * speed / (2.0 * accel)
         stop = offset_position(here, velocity[0] / speed * ahead, velocity[1] / speed * ahead)
-        if _depth(here, stop, first.target) < cfg.arrive_tolerance_m:
+        if corner_depth_m(here, stop, first.target) < cfg.arrive_tolerance_m:
             return motions  # on its way there already: the segment is what it flies
         why = self._clear(order, stop, first.target) or self._clear(order, here, stop)
         if why is None:
@@ -568,14 +573,14 @@ class Pilot:
             if not level:
                 continue
             a, b = horizontal_m(start, corner), horizontal_m(corner, after)
-            if min(a, b) < 1e-6 or _turn_cos(start, corner, after) < -0.01:  # > 90 degrees
+            if min(a, b) < 1e-6 or turn_cos(start, corner, after) < -0.01:  # > 90 degrees
                 continue
             lookahead = min(stop, cfg.corner_lookahead_max_m, a / 2.0, b / 2.0)
             while lookahead >= cfg.min_step_m:
-                entry = _along(corner, start, lookahead / a)
+                entry = along(corner, start, lookahead / a)
                 if order.footprints.corner_is_clear(entry, corner, after):
                     motion.lookahead_m = lookahead
-                    following.margin_m = _depth(entry, corner, after)
+                    following.margin_m = corner_depth_m(entry, corner, after)
                     following.corner = corner
                     break
                 lookahead /= 2.0
@@ -934,7 +939,7 @@ class Pilot:
             return None, why
         # the gate keeps every other vehicle's target: back off along the segment to the
         # farthest point it accepts (a goto it refuses would only be retried)
-        length = _distance3(here, target)
+        length = distance3_m(here, target)
         step = d.config.min_step_m / max(length, 1e-9)
         claims = d.fleet.current_targets()
 
@@ -945,7 +950,7 @@ class Pilot:
 
         backed_off = False
         while f > 0.0:
-            goal = target if f >= 1.0 else _along(here, target, f)
+            goal = target if f >= 1.0 else along(here, target, f)
             refusal = refused(goal)
             if refusal is None and backed_off:
                 # the gate stopped it at the separation from another target: the stop margin
@@ -953,7 +958,7 @@ class Pilot:
                 f -= d.config.stop_margin_m / max(length, 1e-9)
                 if f <= 0.0:
                     return None, why
-                short = _along(here, target, f)
+                short = along(here, target, f)
                 return (short, why) if refused(short) is None else (goal, why)
             if refusal is None:
                 return goal, why
@@ -982,11 +987,11 @@ class Pilot:
         if goal is motion.target:
             return True
         step = self.dispatcher.config.min_step_m
-        if _distance3(here, goal) < step:
+        if distance3_m(here, goal) < step:
             return False
         if commanded is None:
             return True
-        return _distance3(here, commanded) <= 2.0 * step and _distance3(commanded, goal) >= step
+        return distance3_m(here, commanded) <= 2.0 * step and distance3_m(commanded, goal) >= step
 
     async def _goto(self, order: FlightOrder, motion: _Motion, goal: GeoPosition) -> CommandOutcome:
         final = motion.final and goal is motion.target
@@ -1033,7 +1038,7 @@ class Pilot:
         while not done(t := self._telemetry()):
             now = time.monotonic()
             if t.position is not None:
-                left = _distance3(t.position, target)
+                left = distance3_m(t.position, target)
                 if left <= best - cfg.progress_m:
                     best, progressed = left, now
             end = max(due, progressed + cfg.stall_s)
@@ -1085,81 +1090,7 @@ def route_from(order: FlightOrder, here: GeoPosition, tolerance_m: float) -> lis
     return rest
 
 
-def step_away(
-    here: GeoPosition, there: GeoPosition, separation_m: float, margin_m: float
-) -> GeoPosition | None:
-    """Where a vehicle at ``here`` hops level, straight away from another at ``there``, to be
-    ``separation_m + margin_m`` from it horizontally; ``None`` unless it is within the
-    separation (beyond it a vertical move gets it out of the way; between the separation and
-    the margin a hop of a metre or two would end within the arrival tolerance at once, and
-    real SITL vehicles were given one every 25 ms), or when right above or below the other
-    (no direction to tell)."""
-    apart = horizontal_m(here, there)
-    if apart >= separation_m or apart < 0.1:
-        return None
-    level = GeoPosition(there.lat, there.lon, here.alt_amsl_m)
-    return _along(level, here, (separation_m + margin_m) / apart)
-
-
 def _vertical(here: GeoPosition, alt_amsl_m: float) -> _Motion:
     """The climb or descent from ``here`` straight up or down to ``alt_amsl_m``."""
     what = "climb" if alt_amsl_m > here.alt_amsl_m else "descent"
     return _Motion(GeoPosition(here.lat, here.lon, alt_amsl_m), what)
-
-
-def flight_time_s(perf: Performance, a: GeoPosition, b: GeoPosition) -> float:
-    """A straight move ``a -> b`` at a vehicle's speeds and accelerations, seconds."""
-    return motion_time_s(
-        horizontal_m(a, b),
-        b.alt_amsl_m - a.alt_amsl_m,
-        cruise_m_s=perf.cruise_m_s,
-        accel_m_s2=perf.accel_m_s2,
-        climb_m_s=perf.climb_m_s,
-        descent_m_s=perf.descent_m_s,
-        accel_z_m_s2=perf.accel_z_m_s2,
-    )
-
-
-def _turn_cos(a: GeoPosition, b: GeoPosition, c: GeoPosition) -> float:
-    """Cosine of the heading change at ``b`` from ``a -> b`` to ``b -> c`` (1: straight on,
-    0: a right angle, < 0: sharper), in a local plane."""
-    k = math.cos(math.radians(b.lat))
-    u = ((b.lon - a.lon) * k, b.lat - a.lat)
-    v = ((c.lon - b.lon) * k, c.lat - b.lat)
-    nu, nv = math.hypot(*u), math.hypot(*v)
-    return (u[0] * v[0] + u[1] * v[1]) / (nu * nv) if nu * nv > 0 else 1.0
-
-
-def _depth(entry: GeoPosition, corner: GeoPosition, after: GeoPosition) -> float:
-    """How far the corner lies from the chord ``entry -> after``, metres: the most a vehicle
-    turning inside the triangle strays from the straight line it reserves."""
-    k = math.cos(math.radians(corner.lat))
-    m = 111_320.0
-
-    def xy(p: GeoPosition) -> tuple[float, float]:
-        return ((p.lon - corner.lon) * k * m, (p.lat - corner.lat) * m)
-
-    (x1, y1), (x2, y2) = xy(entry), xy(after)
-    dx, dy = x2 - x1, y2 - y1
-    length2 = dx * dx + dy * dy
-    t = 0.0 if length2 == 0 else max(0.0, min(1.0, -(x1 * dx + y1 * dy) / length2))
-    return math.hypot(x1 + t * dx, y1 + t * dy)
-
-
-def _along(a: GeoPosition, b: GeoPosition, f: float) -> GeoPosition:
-    """The point a fraction ``f`` of the way from ``a`` to ``b`` (short legs: linear in
-    lat/lon is exact to well under a millimetre)."""
-    return GeoPosition(
-        a.lat + (b.lat - a.lat) * f,
-        a.lon + (b.lon - a.lon) * f,
-        a.alt_amsl_m + (b.alt_amsl_m - a.alt_amsl_m) * f,
-    )
-
-
-def _distance3(a: GeoPosition, b: GeoPosition) -> float:
-    return math.hypot(horizontal_m(a, b), a.alt_amsl_m - b.alt_amsl_m)
-
-
-def horizontal_m(a: GeoPosition, b: GeoPosition) -> float:
-    """Geodesic horizontal distance, metres (a few microseconds; no projection built)."""
-    return distance_m(a.lat, a.lon, b.lat, b.lon)

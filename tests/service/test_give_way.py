@@ -16,7 +16,7 @@ import pytest
 from pydantic import SecretStr
 
 from fleet.types import GeoPosition
-from service.dispatch.pilot import step_away
+from service.dispatch.legs import step_away
 from service.fleet_link import FleetLink, FleetOptions
 from service.schemas import MissionPublic
 from service.settings import Settings

@@ -31,6 +31,7 @@ from service.dispatch.airspace import XYZ, Airspace
 from service.dispatch.gate import Footprints, mission_gate
 from service.dispatch.layers import mission_layers
 from service.dispatch.pilot import FlightOrder, Pilot
+from service.dispatch.transit_camera import WatchYaw
 from service.frames import LocalFrame
 from service.schemas import CommandResultPublic, MissionPublic
 
@@ -133,6 +134,7 @@ class StubController:
         #: (where the vehicle was, the goto's payload, the gate's refusal or None)
         self.gotos: list[tuple[GeoPosition, dict[str, Any], str | None]] = []
         self.sent = asyncio.Event()
+        self.watch_yaw: WatchYaw | None = None  # nobody watches: every goto its guard's yaw
 
     def live_positions(self, exclude: str | None = None) -> dict[str, XYZ]:
         return {}
