@@ -23,10 +23,12 @@ The loop
     plan's ``on_station_at`` (what the planner counted: its autopilot's cruise speed and
     acceleration, here PX4 5 m/s and ArduCopter 10 m/s, times ``--fleet-speed``, plus the
     planner's overhead a move), moving along the path at an even pace meanwhile; its camera
-    turns to the new guard's heading at once (every goto of a dispatcher's order carries the
-    guard's yaw); with ``--transit-yaw watch`` it turns instead, every second, to where the
-    planner's camera rule would look from where the drone is
-    (:func:`planner.realized.watch_headings`), until it is on station.
+    turns to the new guard's heading at once (the dispatcher before session 18: every goto
+    carried the guard's yaw); with ``--transit-yaw watch`` it turns instead, every second, to
+    where the planner's camera rule would look from where the drone is
+    (:func:`planner.realized.watch_headings`), until it is on station -- what the dispatcher
+    does since (every 2 s, :class:`service.dispatch.transit_camera.TransitCamera`). The
+    default stays ``guard`` so that the loop's figures compare with those recorded before.
 
 Two brackets
     Every second the true instance's least coverage

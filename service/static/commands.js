@@ -24,6 +24,7 @@ function when(at) {
 function what(row) {
   const p = row.payload || {};
   if (row.command === "goto" && p.alt_amsl_m != null) return `goto${p.final ? " (guard)" : ""} ${Number(p.alt_amsl_m).toFixed(0)} m AMSL`;
+  if (row.command === "turn" && p.yaw_deg != null) return `turn ${Number(p.yaw_deg).toFixed(0)}°${p.why === "on_station" ? " (guard)" : " (on the way)"}`;
   if (row.command === "takeoff" && p.alt_rel_m != null) return `takeoff ${Number(p.alt_rel_m).toFixed(0)} m`;
   return row.command === "return_to_launch" ? "RTL" : row.command;
 }
