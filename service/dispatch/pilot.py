@@ -378,7 +378,7 @@ class Pilot:
     async def _face_guard(self, order: FlightOrder) -> None:
         """On station: the guard's yaw (a turn that fails twice fails the order: the guard
         would watch the wrong way)."""
-        failed = await self.camera.on_station(order.yaw_deg, partial(self._turn, order))
+        failed = await self.camera.on_station(order, order.yaw_deg, partial(self._turn, order))
         if failed is not None:
             raise _OrderFailed(CommandResultPublic.from_outcome(failed))
 

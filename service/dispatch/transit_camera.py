@@ -103,10 +103,16 @@ class TransitCamera:
         loop = asyncio.get_running_loop()
         self._turning = loop.create_task(self._on_the_way(flight, yaw, turn))
 
-    async def on_station(self, guard_yaw_deg: float, turn: Turn) -> CommandOutcome | None:
-        """The flight is over: the guard's yaw again if the camera was turned on the way (after
-        a turn still going). The failed outcome of two tries, or None (done or not needed)."""
+    async def on_station(
+        self, flight: object, guard_yaw_deg: float, turn: Turn
+    ) -> CommandOutcome | None:
+        """``flight`` is over: the guard's yaw again if the camera was turned on the way (after
+        a turn still going). The failed outcome of two tries, or None (done or not needed: a
+        flight none of whose gotos went has nothing to turn back from)."""
+        went = self._flight is flight
         self._flight = None
+        if not went:
+            return None
         if self._turning is not None:
             await asyncio.shield(self._turning)
         if self.facing_deg is None or angle_deg(self.facing_deg, guard_yaw_deg) <= 1.0:

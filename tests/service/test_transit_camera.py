@@ -44,7 +44,8 @@ def test_angles_the_short_way() -> None:
 async def test_turns_on_the_way_only_when_far_enough_off_and_back_on_station() -> None:
     """Looks every 0.05 s: a watch 5 degrees off sends nothing, one 40 off a turn; a goto on
     the way carries the watch's yaw, the goto onto the guard the guard's; on station one
-    turn back to the guard's yaw, none when already there; no watch, no turn."""
+    turn back to the guard's yaw, none when already there or when no goto of that flight
+    went; no watch, no turn."""
     watched = {"yaw": 95.0}
     config = DispatchConfig(transit_watch_s=0.05, transit_turn_deg=10.0)
     camera = TransitCamera("d1", config, lambda: HERE, lambda: lambda _m, _h: watched["yaw"])
@@ -60,10 +61,14 @@ async def test_turns_on_the_way_only_when_far_enough_off_and_back_on_station() -
     await looks(camera, flight, turns, 0.2)
     assert turns.asked == [(130.0, "transit")]
     assert camera.facing_deg == 130.0
-    assert await camera.on_station(180.0, turns) is None
+    assert await camera.on_station(flight, 180.0, turns) is None
     assert turns.asked[-1] == (180.0, "on_station")
-    assert await camera.on_station(180.0, turns) is None
+    camera.went(flight, 180.0)
+    assert await camera.on_station(flight, 180.0, turns) is None
     assert len(turns.asked) == 2  # facing the guard's yaw already
+    camera.went(flight, 90.0)
+    assert await camera.on_station(object(), 180.0, turns) is None
+    assert len(turns.asked) == 2  # another flight, none of whose gotos went: nothing
     nobody = TransitCamera("d1", config, lambda: HERE, lambda: None)
     assert nobody.goto_yaw(1, 180.0, final=False) == 180.0
     nobody.went(flight, 180.0)
@@ -92,7 +97,7 @@ async def test_a_failed_turn_stops_the_turns_of_that_flight_and_a_broken_watch_s
     camera.went(again, 0.0)
     await looks(camera, again, turns, 0.12)
     assert len(turns.asked) == 2
-    failed = await camera.on_station(180.0, turns)
+    failed = await camera.on_station(again, 180.0, turns)
     assert failed is not None and not failed.ok
     assert [w for _, w in turns.asked[-2:]] == ["on_station", "on_station"]
 
