@@ -516,17 +516,25 @@ class Pilot:
         legs = [_Motion(GeoPosition(w.lat, w.lon, layer), "leg") for w in rest]
         if abs(here.alt_amsl_m - layer) > cfg.arrive_alt_tolerance_m:
             vertical = _vertical(here, layer)
-            if self._refused_in_place(order, vertical.target):
+            # the first waypoint whose spot on the layer the gate allows: the path's start,
+            # put back in front by route_from, is where the vehicle was when planned -- over
+            # a roof on a higher layer, say -- and on this layer may lie in its keep-out
+            allowed = next(
+                (i for i, leg in enumerate(legs) if not self._refused_in_place(order, leg.target)),
+                len(legs) - 1,
+            )
+            if self._refused_in_place(order, vertical.target) or allowed > 0:
                 # over a footprint, the new altitude is inside its keep-out (a lower layer
                 # under its roof's ceiling, or any altitude over a building of unknown
                 # height), or a hair out of the fence (a leg along its edge, overshot: the
-                # 3-hour benchmark's order refused 0.3 m out): leave it level at the
-                # altitude it holds, and change altitude at the first waypoint, which the
-                # planner keeps clear of every footprint and inside the fence
-                first = rest[0]
-                motions.append(_Motion(GeoPosition(first.lat, first.lon, here.alt_amsl_m), "leg"))
-                motions.append(_vertical(motions[0].target, layer))
-                legs = legs[1:]
+                # 3-hour benchmark's order refused 0.3 m out); or the way back onto the path
+                # is: leave it level at the altitude it holds (the way it came), and change
+                # altitude at the first waypoint allowed on the layer (the planner keeps its
+                # waypoints clear of every footprint and inside the fence)
+                for w in rest[: allowed + 1]:
+                    motions.append(_Motion(GeoPosition(w.lat, w.lon, here.alt_amsl_m), "leg"))
+                motions.append(_vertical(motions[-1].target, layer))
+                legs = legs[allowed + 1 :]
             else:
                 motions.append(vertical)
         motions.extend(legs)

@@ -330,3 +330,23 @@ def _full_goto_after(controller: StubController, where: GeoPosition) -> bool:
 async def _until(predicate: Callable[[], bool]) -> None:
     while not predicate():
         await asyncio.sleep(0.01)
+
+
+async def test_the_way_back_onto_the_path_over_a_roof_keeps_the_altitude_it_holds() -> None:
+    """Planned while over the roof on layer 2, the vehicle flew on south of it; re-planned
+    onto layer 1, its way goes back onto the path at the path's start (the leg from here to
+    the next waypoint crosses the roof), a spot inside the roof's keep-out on layer 1: it flies
+    back at layer 2, the altitude it holds, and descends to layer 1 at the first waypoint
+    north of the roof (a Munich run had a goto refused 1.6 m inside a keep-out)."""
+    start = geo(-60.0, 60.0, LAYER_2)  # where it was when planned
+    here = geo(-60.0, 28.0, LAYER_2)  # flown on south of the roof since
+    out = geo(-60.0, 100.0, GUARD_ALT)
+    guard = geo(-60.0, 130.0, GUARD_ALT)
+    motions = await motions_from(here, [start, out, guard], LAYER_1)
+    described = [(m.what, m.target) for m in motions]
+    assert keep_out_refusals([m.target for m in motions]) == [], described
+    assert [m.what for m in motions[:3]] == ["leg", "leg", "descent"], described
+    assert all(math.isclose(m.target.alt_amsl_m, LAYER_2) for m in motions[:2])
+    assert motions[1].target.lat == out.lat and motions[1].target.lon == out.lon
+    assert math.isclose(motions[2].target.alt_amsl_m, LAYER_1)
+    assert motions[-1].final and motions[-1].target == guard
