@@ -21,7 +21,8 @@ give the same candidates):
   candidate, per route point, ray-cast only for points never seen before. It is a pure memo
   (it never changes a result) and is dropped and restarted when it holds more than
   :data:`MAX_CACHE_BYTES` worth of rows;
-* the **conflict graph** of the candidates at ``min_separation_m`` and the **flight graph**
+* the **conflict graph** of the candidates at ``min_separation_m + station_margin_m`` (room
+  for two guards' hover wander) and the **flight graph**
   (visibility graph round the footprints inflated by the clearance).
 
 Route discretization (why not :func:`planner.route.discretize_route`)
@@ -94,7 +95,7 @@ MAX_ROUTE_SAMPLES = 5_000
 MAX_MATRIX_ENTRIES = 4_000_000
 #: The sight cache is restarted when its rows would exceed this many bytes.
 MAX_CACHE_BYTES = 64 * 2**20
-#: Most expected pairs of candidates closer than ``min_separation_m`` (the conflict graph).
+#: Most expected pairs of candidates closer than the stations' separation (the conflict graph).
 MAX_CONFLICT_PAIRS = 2_000_000
 #: How far inside the mission's geofence the planner keeps, metres (see :func:`_inset`).
 FENCE_INSET_M = 0.05
@@ -299,11 +300,11 @@ class PlanningState:
             self.scene = Scene(tuple(buildings), self._bounds(buildings, fence), fence)
         except PlannerInputError as exc:
             raise spec_error(exc) from None
-        self._check_density(candidates, spec.clearance_m, spec.min_separation_m)
+        self._check_density(candidates, spec.clearance_m, spec.station_separation_m)
         self.spacing_m = spec.spacing_m
         self.standoff_m = spec.standoff_m
         self.clearance_m = spec.clearance_m
-        self.min_separation_m = spec.min_separation_m
+        self.station_separation_m = spec.station_separation_m
         self.seed = spec.seed
         self.requested = candidates
         # guards fly at the camera altitude or above (transit layers): buildings they clear by
@@ -371,7 +372,7 @@ class PlanningState:
         self.candidates = candidates
         self.candidates.setflags(write=False)
         self._candidate_geoms = shapely.points(self.candidates)
-        self.conflicts: ConflictGraph = conflict_graph(self.candidates, self.min_separation_m)
+        self.conflicts: ConflictGraph = conflict_graph(self.candidates, self.station_separation_m)
         self.cache = self._new_cache() if cache is None else cache
         self._standoff: tuple[bytes, npt.NDArray[np.bool_]] | None = None
 
@@ -492,7 +493,8 @@ class PlanningState:
             raise FieldError(
                 "body.candidates",
                 f"{n} candidates on {area:.0f} m^2 of free space would give about "
-                f"{pairs:.3g} pairs closer than min_separation_m = {separation_m:g} m (at most "
+                f"{pairs:.3g} pairs closer than min_separation_m + station_margin_m = "
+                f"{separation_m:g} m (at most "
                 f"{MAX_CONFLICT_PAIRS:.0e}); give fewer candidates or a smaller separation",
             )
 

@@ -389,7 +389,7 @@ class ReliefFlights:
         if s.spot_en is None:
             return True
         others = [g for vid, g in r.guards.items() if vid not in (s.relieves, s.vehicle)]
-        return bool(clear_of([s.spot_en], others, r.spec.min_separation_m)[0])
+        return bool(clear_of([s.spot_en], others, r.spec.station_separation_m)[0])
 
     def _clear_of(
         self,
@@ -543,7 +543,7 @@ class ReliefFlights:
         leaving_to = None if tired is None else position_enu(mission.frame, tired.home)
         try:
             spot = handover_spot(
-                guard, start, others, spec.min_separation_m, state.reachable, leaving_to
+                guard, start, others, spec.station_separation_m, state.reachable, leaving_to
             )
         except PlannerError as exc:
             self._fail(s, now_s, f"no waiting spot: {exc}")

@@ -132,6 +132,13 @@ class MissionBase(BaseModel):
     min_separation_m: float = Field(
         default=10.0, ge=0.0, le=1_000.0, description="least distance between two drones"
     )
+    station_margin_m: float = Field(
+        default=1.0,
+        ge=0.0,
+        le=100.0,
+        description="planned guard and waiting spots keep min_separation_m plus this apart: "
+        "room for two vehicles' hover wander on their stations (0: the separation exactly)",
+    )
     cruise_speed_m_s: float | None = Field(
         default=None,
         gt=0.0,
@@ -184,6 +191,14 @@ class MissionBase(BaseModel):
         self.geofence_enu(frame)
         self.planned_route_enu(frame)
         return self
+
+    @property
+    def station_separation_m(self) -> float:
+        """How far apart the planner puts stations (guards, waiting spots): the separation
+        plus the margin for the vehicles' hover wander (the gate keeps the separation on the
+        targets; two vehicles each off its station by half the margin still keep it); 0 when
+        the separation is off."""
+        return self.min_separation_m + self.station_margin_m if self.min_separation_m else 0.0
 
     def building_heights(self) -> list[float | None]:
         """Each building feature's height above ground under the mission's policy: its own

@@ -78,6 +78,23 @@ def test_candidates_keep_clearance_and_geofence() -> None:
     assert fence is not None and np.all(shapely.covers(fence, pts))
 
 
+@pytest.mark.parametrize("margin", [0.0, 1.0, 2.5])
+def test_stations_keep_the_separation_and_the_margin(margin: float) -> None:
+    """Two candidates conflict when closer than the separation plus the station margin (room
+    for two hover wanders), so candidates just over one separation apart never both hold a
+    guard unless the margin is 0; no separation, no margin."""
+    spec, state = _report_state(n=512, station_margin_m=margin)
+    c = state.candidates
+    d = np.hypot(*(c[:, None] - c[None]).transpose(2, 0, 1))
+    near = [(i, j) for i, j in zip(*np.nonzero((d >= 10.0) & (d < 12.5)), strict=True) if i < j]
+    assert len(near) > 20
+    for i, j in near[:200]:
+        assert (j in state.conflicts.neighbours(int(i))) == (d[i, j] < 10.0 + margin)
+    spec, free = _report_state(n=512, station_margin_m=margin, min_separation_m=0.0)
+    assert spec.station_separation_m == 0.0
+    assert all(len(free.conflicts.neighbours(i)) == 0 for i in range(free.n))
+
+
 def test_plan_respects_standoff_separation_and_vehicles() -> None:
     """Guards keep the standoff from the current route and the separation from each other;
     each path runs from its vehicle's start to its guard."""
@@ -90,7 +107,9 @@ def test_plan_respects_standoff_separation_and_vehicles() -> None:
     dist = shapely.distance(shapely.points(result.positions), shapely.linestrings(route))
     assert np.all(dist >= spec.standoff_m)
     d = np.hypot(*(result.positions[:, None] - result.positions[None]).transpose(2, 0, 1))
-    assert np.all(d[np.triu_indices(6, 1)] >= spec.min_separation_m)
+    # the separation and the hover-wander margin on it
+    assert spec.station_separation_m == spec.min_separation_m + spec.station_margin_m > 10.0
+    assert np.all(d[np.triu_indices(6, 1)] >= spec.station_separation_m)
     for vehicle, path, pos in zip(result.vehicles, result.paths, result.positions, strict=True):
         assert np.allclose(path[0], starts[vehicles.index(vehicle)])
         assert np.allclose(path[-1], pos)

@@ -72,6 +72,7 @@ def test_valid_mission_round_trips(mission_body: Callable[..., Body]) -> None:
     assert mission.camera.fov_deg == 175.0
     assert (mission.standoff_m, mission.clearance_m, mission.min_separation_m) == (15, 5, 10)
     assert mission.spacing_m == 10.0 and mission.auto_dispatch is False
+    assert (mission.station_margin_m, mission.station_separation_m) == (1.0, 11.0)
     dumped = mission.model_dump(mode="json")
     assert MissionCreate.model_validate(dumped) == mission
     assert "bbox" not in dumped["buildings"]  # GeoJSON: optional members are left out
@@ -95,6 +96,8 @@ def test_valid_mission_round_trips(mission_body: Callable[..., Body]) -> None:
         ("camera.altitude_m", None, "camera.altitude_m", "valid number"),
         ("name", "   ", "name", "at least 1"),
         ("seed", -1, "seed", "greater than or equal to 0"),
+        ("station_margin_m", -0.5, "station_margin_m", "greater than or equal to 0"),
+        ("station_margin_m", math.inf, "station_margin_m", "finite number"),
         ("robot", 2, "robot", "Extra inputs are not permitted"),
         (
             f"{FEATURE0}.geometry.coordinates.0",
