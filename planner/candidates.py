@@ -27,6 +27,7 @@ import shapely
 from shapely.geometry import LineString, MultiLineString
 
 from planner.errors import PlannerInputError
+from planner.prepared import prepared_copy
 from planner.route import validate_route
 from planner.scene import MIN_AREA_M2, Scene
 
@@ -136,7 +137,7 @@ def sample_candidates(
     accept = region.area / box_area
     if accept < MIN_ACCEPTANCE:
         raise PlannerInputError("scene", f"free space too thin to sample ({region.area:.3g} m^2)")
-    shapely.prepare(region)
+    region = prepared_copy(region)  # the scene's own is shared between threads
     rng = np.random.default_rng(seed)
     found: list[npt.NDArray[np.float64]] = []
     have = 0

@@ -45,6 +45,8 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
+from planner.prepared import PerThread, built_tree, prepared_copy
+
 __all__ = [
     "EPS",
     "BoundedCache",
@@ -220,7 +222,7 @@ def triangulate(region: BaseGeometry) -> Mesh:
     polys = polys[~shapely.is_empty(polys)]
     if len(polys) == 0:
         z = np.zeros((0, 3), dtype=np.int64)
-        return Mesh(np.zeros((0, 2)), z, z, z, shapely.STRtree(polys))
+        return Mesh(np.zeros((0, 2)), z, z, z, built_tree(polys))
     c = shapely.get_coordinates(polys).reshape(-1, 4, 2)[:, :3]
     area2 = (c[:, 1, 0] - c[:, 0, 0]) * (c[:, 2, 1] - c[:, 0, 1]) - (c[:, 1, 1] - c[:, 0, 1]) * (
         c[:, 2, 0] - c[:, 0, 0]
@@ -240,7 +242,7 @@ def triangulate(region: BaseGeometry) -> Mesh:
     nbe = np.zeros(nt * 3, dtype=np.int64)
     nbr[i], nbe[i] = j // 3, j % 3
     nbr[j], nbe[j] = i // 3, i % 3
-    return Mesh(xy, tri, nbr.reshape(nt, 3), nbe.reshape(nt, 3), shapely.STRtree(polys))
+    return Mesh(xy, tri, nbr.reshape(nt, 3), nbe.reshape(nt, 3), built_tree(polys))
 
 
 def in_wedge(
@@ -390,19 +392,29 @@ class LegTester:
     A leg is **free** when it does not meet the interior of the obstacles and, with a fence,
     lies in the closed fence: legs along an obstacle's boundary, or grazing a corner, are
     free. Only the legs the expansion cannot decide come here, so shapely's exact predicates
-    (on the prepared obstacles) are fast enough.
+    (on prepared copies of the obstacles and fence, each thread its own: the flight graph is
+    shared between the service's threads, :mod:`planner.prepared`) are fast enough.
 
     Parameters
     ----------
     obstacles
-        Prepared (multi)polygon of the obstacles.
+        (Multi)polygon of the obstacles (left unprepared).
     fence
         Optional polygon the legs must stay in.
     """
 
     def __init__(self, obstacles: BaseGeometry, fence: BaseGeometry | None) -> None:
-        self.obstacles = obstacles
-        self.fence = fence
+        self._prepared = PerThread(
+            lambda: (prepared_copy(obstacles), None if fence is None else prepared_copy(fence))
+        )
+
+    @property
+    def obstacles(self) -> BaseGeometry:
+        return self._prepared.get()[0]
+
+    @property
+    def fence(self) -> BaseGeometry | None:
+        return self._prepared.get()[1]
 
     def free_points(self, pts: FloatArray) -> BoolArray:
         """``(k,)`` points in the closed free region: not inside an obstacle, in the fence."""

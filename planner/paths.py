@@ -153,7 +153,6 @@ class FlightGraph:
             grow = max(DOMAIN_MARGIN_M, DOMAIN_GROW * max(x1 - x0, y1 - y0))
             domain = shapely.box(x0 - grow, y0 - grow, x1 + grow, y1 + grow)
         self._region = domain.difference(self.obstacles)
-        shapely.prepare(self._region)
         self._mesh: Mesh = triangulate(self._region)
         nv = len(self._mesh.xy)
         # ray points: mesh vertices, then per node c1, c2 and their mirror images (2p - c):

@@ -65,7 +65,7 @@ def validate_route(
         raise PlannerInputError(name, "is a single point; a route needs two distinct vertices")
     if scene is not None and scene.buildings:
         line = LineString(arr)
-        polys = [b.polygon for b in scene.buildings]
+        polys = scene.building_tree.geometries  # this thread's prepared copies
         inside = shapely.relate_pattern(polys, line, "T********")
         if np.any(inside):
             i = int(np.flatnonzero(inside)[0])

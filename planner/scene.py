@@ -16,6 +16,7 @@ import shapely
 from shapely.geometry import Polygon, box
 
 from planner.errors import PlannerInputError
+from planner.prepared import PerThread, built_tree, prepared_copies
 
 __all__ = ["Building", "Scene", "as_polygon_vertices"]
 
@@ -138,10 +139,10 @@ class Building:
 
     @cached_property
     def polygon(self) -> Polygon:
-        """The footprint (with its holes) as a (prepared) shapely polygon."""
-        poly = Polygon(self.vertices, [np.asarray(h) for h in self.holes])
-        shapely.prepare(poly)
-        return poly
+        """The footprint (with its holes) as a shapely polygon, unprepared: it is shared
+        between threads (:mod:`planner.prepared`; :attr:`Scene.building_tree` holds prepared
+        copies)."""
+        return Polygon(self.vertices, [np.asarray(h) for h in self.holes])
 
     @property
     def occlusion_height_m(self) -> float:
@@ -208,12 +209,11 @@ class Scene:
 
     @cached_property
     def geofence_polygon(self) -> Polygon | None:
-        """The geofence as a prepared shapely polygon, or ``None``."""
+        """The geofence as a shapely polygon (unprepared, shared between threads), or
+        ``None``."""
         if self.geofence is None:
             return None
-        poly = Polygon(np.asarray(self.geofence, dtype=np.float64))
-        shapely.prepare(poly)
-        return poly
+        return Polygon(np.asarray(self.geofence, dtype=np.float64))
 
     @cached_property
     def footprints(self) -> shapely.geometry.base.BaseGeometry:
@@ -302,12 +302,18 @@ class Scene:
     @cached_property
     def edge_tree(self) -> shapely.STRtree:
         """An R-tree over :attr:`edges` (tree index = edge index), for box queries."""
-        return shapely.STRtree(shapely.linestrings(self.edges[0]))
+        return built_tree(shapely.linestrings(self.edges[0]))
 
     @cached_property
+    def _building_trees(self) -> PerThread[shapely.STRtree]:
+        return PerThread(lambda: built_tree(prepared_copies([b.polygon for b in self.buildings])))
+
+    @property
     def building_tree(self) -> shapely.STRtree:
-        """An R-tree over the buildings' polygons (tree index = building index)."""
-        return shapely.STRtree([b.polygon for b in self.buildings])
+        """An R-tree over prepared copies of the buildings' polygons, this thread's own (tree
+        index = building index; its ``geometries`` are what predicates should query: see
+        :mod:`planner.prepared`)."""
+        return self._building_trees.get()
 
 
 def _inflate(
@@ -333,7 +339,6 @@ def _inflate(
             for g, b in zip(grown[clearance_m], scene.buildings, strict=True)
             if b.occlusion_height_m > taller_than_m
         ]
-        out = shapely.union_all(polys) if polys else Polygon()
-        shapely.prepare(out)
-        memo[key] = out
+        # unprepared: shared between threads (planner.prepared)
+        memo[key] = shapely.union_all(polys) if polys else Polygon()
     return memo[key]

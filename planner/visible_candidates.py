@@ -66,6 +66,7 @@ from shapely.geometry import MultiPoint, Polygon
 from planner.camera import Camera
 from planner.candidates import DEFAULT_CLEARANCE_M
 from planner.errors import PlannerInputError
+from planner.prepared import prepared_copy
 from planner.scene import MIN_AREA_M2, Scene
 from planner.visibility import line_of_sight, validate_points
 
@@ -166,7 +167,7 @@ def _uniform(
     """``count`` points uniform in ``region`` (rejection from its bounding box)."""
     if count <= 0 or region.is_empty or region.area < MIN_AREA_M2:
         return np.zeros((0, 2))
-    shapely.prepare(region)
+    region = prepared_copy(region)  # the caller's may be shared between threads
     x0, y0, x1, y1 = region.bounds
     accept = region.area / max((x1 - x0) * (y1 - y0), MIN_AREA_M2)
     found: list[FloatArray] = []
