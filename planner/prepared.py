@@ -47,15 +47,13 @@ class PerThread(Generic[T]):
 
 
 def prepared_copy(geometry: G) -> G:
-    """A prepared copy of ``geometry`` (exact: through WKB); the original stays unprepared,
-    so it can be shared."""
-    out = shapely.from_wkb(shapely.to_wkb(geometry))
-    shapely.prepare(out)
-    return cast(G, out)
+    """A prepared copy of ``geometry`` (:func:`prepared_copies`)."""
+    return cast(G, prepared_copies([geometry])[0])
 
 
 def prepared_copies(geometries: Sequence[BaseGeometry]) -> npt.NDArray[np.object_]:
-    """``(n,)`` prepared copies of ``geometries``, in order (:func:`prepared_copy`)."""
+    """``(n,)`` prepared copies of ``geometries``, in order (exact: through WKB); the
+    originals stay unprepared, so they can be shared."""
     arr = np.empty(len(geometries), dtype=object)
     arr[:] = list(geometries)
     out = np.asarray(shapely.from_wkb(shapely.to_wkb(arr)), dtype=object)
